@@ -1,0 +1,124 @@
+"""The ``pvnet-data`` command: the composition root.
+
+It parses arguments, builds the renderer factory from ``renderers/`` and hands
+it to the library, and turns the library's user errors into one-line
+messages. All the work happens in ``pvnet_data``; nothing here is needed to
+use the library from Python.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+from pathlib import Path
+
+
+def _render(args) -> int:
+    from pvnet_data.jobs import render_dataset
+    from pvnet_data.spec import load_spec
+    from renderers import RendererFactory, default_gl
+
+    spec = load_spec(args.spec, args.set)
+    gl = args.gl or default_gl()
+    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    factory = RendererFactory(gl, llvmpipe_threads=1)
+    root = render_dataset(spec, factory, workers=workers, progress=not args.quiet, overwrite=args.overwrite, gl=gl)
+    print(f"wrote {root} ({spec.renders.count * len(spec.objects)} renders); "
+          f"inspect it with `pvnet-data inspect {root}`")
+    return 0
+
+
+def _keypoints(args) -> int:
+    import json
+
+    import numpy as np
+
+    from pvnet_data.models import load_model
+
+    model = load_model(args.model, args.units, keypoint_count=args.count, surface_samples=args.surface_samples)
+    info = model.info
+    if args.json:
+        print(json.dumps(info.to_json(), indent=1))
+        return 0
+    print(f"{args.model}: {len(model.faces)} faces, diameter {info.diameter:.6f} m")
+    print(f"bounding box min {np.round(info.bbox_min, 6).tolist()} size {np.round(info.bbox_size, 6).tolist()}")
+    print(f"{args.count} FPS keypoints and the centre (metres, object frame):")
+    for i, p in enumerate(info.keypoints_3d):
+        tag = " (centre)" if i == len(info.keypoints_3d) - 1 else ""
+        print(f"  {i}: {p[0]: .6f} {p[1]: .6f} {p[2]: .6f}{tag}")
+    return 0
+
+
+def _inspect(args) -> int:
+    from pvnet_data.report import inspect_dataset
+
+    print(inspect_dataset(args.dataset, verify=args.verify))
+    return 0
+
+
+def _preview(args) -> int:
+    from pvnet_data.preview import write_preview
+
+    out = write_preview(args.dataset, args.out, count=args.count, columns=args.columns, seed=args.seed)
+    print(f"wrote {out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="pvnet-data", description="Training and test data for PVNet-style 6DoF pose "
+                                "estimation: renders, keypoints, HDF5 shards.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("render", help="render a data set from a spec file (resumable)")
+    r.add_argument("spec", help="dataset spec file (YAML), e.g. recipes/demo.yaml")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a spec field, e.g. --set renders.count=100 (repeatable)")
+    r.add_argument("--workers", type=int, default=None, help="worker processes (default: the CPU count)")
+    r.add_argument("--gl", choices=["osmesa", "egl"], default=None,
+                   help="OpenGL platform: osmesa (CPU) or egl (GPU); default: egl with an NVIDIA GPU, else osmesa")
+    r.add_argument("--overwrite", action="store_true", help="replace an output made from another spec")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.set_defaults(func=_render)
+
+    k = sub.add_parser("keypoints", help="model info and FPS keypoints of a mesh")
+    k.add_argument("model", help="mesh file (.ply, .obj, .glb)")
+    k.add_argument("--count", type=int, default=8, help="FPS keypoints (the centre is added)")
+    k.add_argument("--units", choices=["m", "cm", "mm"], default="m", help="units of the mesh file")
+    k.add_argument("--surface-samples", type=int, default=20000, help="surface points FPS chooses from")
+    k.add_argument("--json", action="store_true", help="print the model info as JSON (metres)")
+    k.set_defaults(func=_keypoints)
+
+    i = sub.add_parser("inspect", help="summarize a data set: counts, objects, shards, sizes, spec hash")
+    i.add_argument("dataset", help="data set folder or one part of it")
+    i.add_argument("--verify", action="store_true", help="also check every shard's checksum")
+    i.set_defaults(func=_inspect)
+
+    v = sub.add_parser("preview", help="contact sheet of samples with masks, keypoints and 3D boxes")
+    v.add_argument("dataset", help="data set folder or one part of it")
+    v.add_argument("--out", default="preview.png", help="PNG file to write")
+    v.add_argument("--count", type=int, default=16, help="samples to show")
+    v.add_argument("--columns", type=int, default=4)
+    v.add_argument("--seed", type=int, default=0, help="which samples (random but reproducible)")
+    v.set_defaults(func=_preview)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    from pvnet_data.errors import PvnetDataError
+
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except PvnetDataError as exc:
+        print(f"pvnet-data {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"pvnet-data {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,62 @@
+"""Background photos: a SUN397-style folder (any tree of jpg/png), or built-in
+procedural backgrounds when the spec gives none."""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from .errors import SpecError
+from .synthetic import procedural_background
+
+log = logging.getLogger(__name__)
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
+
+
+class Backgrounds:
+    """Draws backgrounds of a given size; ``files`` empty means procedural ones."""
+
+    def __init__(self, folder: Path | None):
+        self.folder = folder
+        self.files: list[Path] = []
+        if folder is not None:
+            self.files = sorted(p for p in Path(folder).rglob("*")
+                                if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+            if not self.files:
+                raise SpecError(None, "backgrounds.dir", f"expected jpg or png photos under {folder}, found none")
+        self._warned: set[Path] = set()
+
+    def digest(self) -> str:
+        """Identifies the photo collection (relative names and sizes) for the spec hash."""
+        h = hashlib.sha256()
+        for p in self.files:
+            h.update(f"{p.relative_to(self.folder)}:{p.stat().st_size}\n".encode())
+        return h.hexdigest() if self.files else "procedural-v1"
+
+    def sample(self, rng: np.random.Generator, width: int, height: int) -> tuple[np.ndarray, str]:
+        """An RGB (height, width, 3) uint8 background and its name ('procedural' or
+        the photo's path relative to the folder): a random crop of a random
+        photo, scaled so that the crop keeps the photo's aspect ratio."""
+        if not self.files:
+            return procedural_background(rng, width, height), "procedural"
+        path = self.files[int(rng.integers(len(self.files)))]
+        import cv2
+
+        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if image is None or image.shape[0] < 2 or image.shape[1] < 2:
+            if path not in self._warned:
+                log.warning("%s: cannot decode this background photo; a procedural background is used instead", path)
+                self._warned.add(path)
+            return procedural_background(rng, width, height), "procedural"
+        image = image[..., ::-1]
+        h, w = image.shape[:2]
+        scale = max(width / w, height / h) * rng.uniform(1.0, 1.5)
+        new_w, new_h = max(width, int(np.ceil(w * scale))), max(height, int(np.ceil(h * scale)))
+        interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
+        image = cv2.resize(np.ascontiguousarray(image), (new_w, new_h), interpolation=interp)
+        x0 = int(rng.integers(0, new_w - width + 1))
+        y0 = int(rng.integers(0, new_h - height + 1))
+        return np.ascontiguousarray(image[y0:y0 + height, x0:x0 + width]), str(path.relative_to(self.folder))

@@ -1,0 +1,135 @@
+"""The data set on disk: its manifest (``dataset.json``) and the reader API.
+
+``open_dataset(path)`` takes a data set folder (all of its parts) or one part
+folder (``out/demo/renders``) and returns a :class:`Dataset`: a sequence of
+sample dicts, with ``.objects`` holding each object's model info.
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .errors import DatasetError
+
+MANIFEST = "dataset.json"
+MANIFEST_FORMAT = "pvnet-data/dataset"
+MANIFEST_FORMAT_VERSION = 1
+ARRAY_FIELDS = ("bbox_min", "bbox_size", "corners_3d", "center_3d", "keypoints_3d")
+
+
+def read_manifest(root: Path) -> dict:
+    path = Path(root) / MANIFEST
+    try:
+        manifest = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DatasetError(root, f"no {MANIFEST} here: expected a pvnet-data data set folder "
+                                 f"(made by `pvnet-data render`) or one of its parts") from None
+    except json.JSONDecodeError as exc:
+        raise DatasetError(path, f"not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    if manifest.get("format") != MANIFEST_FORMAT:
+        raise DatasetError(path, f"format: expected {MANIFEST_FORMAT!r}, got {manifest.get('format')!r}")
+    if manifest.get("format_version") != MANIFEST_FORMAT_VERSION:
+        raise DatasetError(path, f"format_version: expected {MANIFEST_FORMAT_VERSION}, "
+                                 f"got {manifest.get('format_version')!r}")
+    return manifest
+
+
+def write_manifest(root: Path, manifest: dict) -> None:
+    """Atomically replace the manifest."""
+    path = Path(root) / MANIFEST
+    tmp = path.with_name(f"{MANIFEST}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(manifest, indent=1, sort_keys=False) + "\n")
+    os.replace(tmp, path)
+
+
+def objects_from_manifest(root: Path, manifest: dict) -> dict[int, dict]:
+    objects = {}
+    for o in manifest.get("objects", []):
+        info = {k: (np.asarray(v, np.float64) if k in ARRAY_FIELDS else v) for k, v in o.items()}
+        if "model_file" in info:
+            info["model_path"] = str(Path(root) / info["model_file"])
+        objects[int(o["obj_id"])] = info
+    return objects
+
+
+class Dataset(Sequence):
+    """Samples of one or more parts of a data set, in part order then index order.
+
+    Each item is a dict: ``rgb`` (H, W, 3) uint8, ``depth`` (H, W) float32
+    metres or None, ``mask`` (H, W) uint16 (0 background, i+1 for the i-th
+    instance's visible pixels), ``K`` (3, 3), ``kind``, ``id``, ``index``,
+    ``params`` (how it was made) and ``instances`` (per instance ``obj_id``,
+    ``R``, ``t``, ``K``, ``keypoints_2d``, ``visib_fract``, ``px_count_all``,
+    ``px_count_visib``, ``bbox_obj``, ``bbox_visib``).
+    """
+
+    def __init__(self, root: Path, parts: list[str], allow_incomplete: bool = False):
+        from .shards import ShardReader
+
+        self.root = Path(root)
+        self.manifest = read_manifest(self.root)
+        self.objects = objects_from_manifest(self.root, self.manifest)
+        self.parts = list(parts)
+        self._readers: list[tuple[str, "ShardReader"]] = []
+        self._starts: list[int] = []
+        total = 0
+        for part in self.parts:
+            entry = self.manifest["parts"].get(part)
+            if entry is None:
+                raise DatasetError(self.root, f"no part {part!r}; it has {sorted(self.manifest['parts'])}")
+            if not entry.get("complete") and not allow_incomplete:
+                raise DatasetError(self.root / part, "this part is incomplete (an interrupted run?); rerun the "
+                                   "command that made it to finish, or pass allow_incomplete=True")
+            for shard in entry["shards"]:
+                self._starts.append(total)
+                self._readers.append((part, ShardReader(self.root / shard["file"])))
+                total += int(shard["count"])
+        self._len = total
+
+    def __len__(self) -> int:
+        return self._len
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self[j] for j in range(*i.indices(len(self)))]
+        i = int(i)
+        if i < 0:
+            i += self._len
+        if not 0 <= i < self._len:
+            raise IndexError(f"sample {i} out of range for a data set of {self._len}")
+        k = bisect.bisect_right(self._starts, i) - 1
+        part, reader = self._readers[k]
+        return reader.read(i - self._starts[k], part)
+
+    @property
+    def spec(self) -> dict:
+        return self.manifest["spec"]
+
+    def close(self) -> None:
+        for _, reader in self._readers:
+            reader.close()
+
+    def __repr__(self) -> str:
+        return f"Dataset({str(self.root)!r}, parts={self.parts}, samples={len(self)})"
+
+
+def open_dataset(path: str | Path, allow_incomplete: bool = False) -> Dataset:
+    """Open a data set folder (every part) or one part folder of it."""
+    path = Path(path)
+    if not path.exists():
+        raise DatasetError(path, "no such folder")
+    if (path / MANIFEST).is_file():
+        manifest = read_manifest(path)
+        return Dataset(path, list(manifest["parts"]), allow_incomplete)
+    if (path.parent / MANIFEST).is_file():
+        manifest = read_manifest(path.parent)
+        if path.name in manifest["parts"]:
+            return Dataset(path.parent, [path.name], allow_incomplete)
+    raise DatasetError(path, f"expected a pvnet-data data set folder (with {MANIFEST}) or one of its part "
+                             "folders (e.g. out/demo/renders)")

@@ -1,0 +1,170 @@
+"""Object models: mesh loading in metres, and the model info every consumer needs.
+
+``load_model(path, units)`` reads ``.ply`` (LINEMOD and BOP models, vertex
+colours), ``.obj`` with ``.mtl`` textures and ``.glb``/``.gltf`` through
+trimesh, scales to metres and computes :class:`ModelInfo`: the exact diameter,
+the 3D bounding box and its centre, and the FPS keypoints.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ModelError
+from .geometry import bbox_corners
+from .keypoints import surface_keypoints
+
+UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """What consumers know of an object, all in metres, in the object frame."""
+
+    obj_id: int
+    name: str
+    diameter: float  #: largest distance between two vertices
+    bbox_min: np.ndarray  #: (3,)
+    bbox_size: np.ndarray  #: (3,)
+    corners_3d: np.ndarray  #: (8, 3), see :func:`pvnet_data.geometry.bbox_corners`
+    center_3d: np.ndarray  #: (3,) centre of the bounding box
+    keypoints_3d: np.ndarray  #: (K+1, 3) FPS keypoints, the centre last
+    symmetric: bool = False
+    extra: dict = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        return {
+            "obj_id": self.obj_id, "name": self.name, "diameter": self.diameter,
+            "bbox_min": self.bbox_min.tolist(), "bbox_size": self.bbox_size.tolist(),
+            "corners_3d": self.corners_3d.tolist(), "center_3d": self.center_3d.tolist(),
+            "keypoints_3d": self.keypoints_3d.tolist(), "symmetric": self.symmetric, **self.extra,
+        }
+
+    @classmethod
+    def from_json(cls, d: dict) -> "ModelInfo":
+        known = {"obj_id", "name", "diameter", "bbox_min", "bbox_size", "corners_3d", "center_3d",
+                 "keypoints_3d", "symmetric"}
+        arr = lambda k: np.asarray(d[k], dtype=np.float64)  # noqa: E731
+        return cls(obj_id=int(d["obj_id"]), name=str(d["name"]), diameter=float(d["diameter"]),
+                   bbox_min=arr("bbox_min"), bbox_size=arr("bbox_size"), corners_3d=arr("corners_3d"),
+                   center_3d=arr("center_3d"), keypoints_3d=arr("keypoints_3d"),
+                   symmetric=bool(d.get("symmetric", False)),
+                   extra={k: v for k, v in d.items() if k not in known})
+
+
+@dataclass(frozen=True)
+class ObjectModel:
+    """A loaded mesh (a ``trimesh.Trimesh`` in metres, visuals kept) and its info."""
+
+    mesh: object
+    info: ModelInfo
+    digest: str  #: hash of the geometry and appearance as loaded
+
+    @property
+    def vertices(self) -> np.ndarray:
+        return np.asarray(self.mesh.vertices, dtype=np.float64)
+
+    @property
+    def faces(self) -> np.ndarray:
+        return np.asarray(self.mesh.faces, dtype=np.int64)
+
+
+def exact_diameter(vertices: np.ndarray) -> float:
+    """Largest distance between two of ``vertices`` (N, 3); exact (the pair lies
+    on the convex hull, searched exhaustively)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    pts = np.unique(np.asarray(vertices, np.float64), axis=0)
+    if len(pts) < 2:
+        return 0.0
+    try:
+        pts = pts[ConvexHull(pts).vertices]
+    except (QhullError, ValueError):  # flat or degenerate: every point may matter
+        pass
+    best = 0.0
+    for start in range(0, len(pts), 1024):
+        block = pts[start:start + 1024]
+        d2 = ((block[:, None, :] - pts[None, :, :]) ** 2).sum(-1)
+        best = max(best, float(d2.max()))
+    return float(np.sqrt(best))
+
+
+def _appearance_bytes(mesh) -> list[bytes]:
+    visual = mesh.visual
+    out = []
+    if getattr(visual, "kind", None) == "texture":
+        uv = getattr(visual, "uv", None)
+        if uv is not None:
+            out.append(np.ascontiguousarray(uv, dtype=np.float64).tobytes())
+        image = getattr(getattr(visual, "material", None), "baseColorTexture", None)
+        if image is None:
+            image = getattr(getattr(visual, "material", None), "image", None)
+        if image is not None:
+            out.append(np.asarray(image).tobytes())
+    elif getattr(visual, "kind", None) in ("vertex", "face"):
+        out.append(np.ascontiguousarray(visual.vertex_colors).tobytes())
+    return out
+
+
+def load_mesh(path: str | Path, units: str):
+    """The mesh at ``path`` as one ``trimesh.Trimesh`` in metres (visuals kept)."""
+    import trimesh
+
+    path = Path(path)
+    if units not in UNIT_SCALE:
+        raise ModelError(path, f"expected units m, cm or mm, got {units!r}")
+    if not path.is_file():
+        raise ModelError(path, "mesh file not found")
+    try:
+        mesh = trimesh.load(str(path), force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many types for broken files
+        raise ModelError(path, f"cannot load the mesh ({type(exc).__name__}: {exc})") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(getattr(mesh, "faces", [])) == 0:
+        raise ModelError(path, "the file has no triangle faces (a point cloud or an empty scene?)")
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise ModelError(path, "the mesh has non-finite vertex coordinates")
+    scale = UNIT_SCALE[units]
+    if scale != 1.0:
+        mesh.apply_scale(scale)
+    return mesh
+
+
+def load_model(path: str | Path, units: str, obj_id: int = 1, name: str | None = None,
+               keypoint_count: int = 8, surface_samples: int = 20000, symmetric: bool = False) -> ObjectModel:
+    """Load a mesh and compute its :class:`ModelInfo`. Deterministic."""
+    path = Path(path)
+    mesh = load_mesh(path, units)
+    vertices = np.asarray(mesh.vertices, np.float64)
+    faces = np.asarray(mesh.faces, np.int64)
+    used = vertices[np.unique(faces)]
+    lo, hi = used.min(axis=0), used.max(axis=0)
+    center = 0.5 * (lo + hi)
+    try:
+        keypoints = surface_keypoints(used, _reindex(faces), center, keypoint_count, surface_samples)
+    except ValueError as exc:
+        raise ModelError(path, str(exc)) from None
+    info = ModelInfo(obj_id=obj_id, name=name or path.stem, diameter=exact_diameter(used),
+                     bbox_min=lo, bbox_size=hi - lo, corners_3d=bbox_corners(lo, hi), center_3d=center,
+                     keypoints_3d=keypoints, symmetric=symmetric)
+    h = hashlib.sha256()
+    for blob in [vertices.tobytes(), faces.tobytes(), *_appearance_bytes(mesh)]:
+        h.update(blob)
+    return ObjectModel(mesh=mesh, info=info, digest=h.hexdigest())
+
+
+def _reindex(faces: np.ndarray) -> np.ndarray:
+    """Faces renumbered onto ``vertices[np.unique(faces)]``."""
+    _, inverse = np.unique(faces, return_inverse=True)
+    return inverse.reshape(faces.shape)
+
+
+def write_ply(path: str | Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    """A binary PLY of the geometry (metres), as the data set's copy of a model."""
+    import trimesh
+
+    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+    Path(path).write_bytes(trimesh.exchange.ply.export_ply(mesh, encoding="binary"))

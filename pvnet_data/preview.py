@@ -1,0 +1,100 @@
+"""Pictures of a data set: a contact sheet with each instance's visible mask
+outline, its keypoints and its 3D bounding box projected from the pose."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .geometry import BBOX_EDGES, project_points
+
+#: Per-instance colours (RGB), cycled.
+PALETTE = [(255, 64, 64), (64, 160, 255), (255, 200, 0), (200, 64, 255), (0, 220, 160), (255, 128, 0)]
+
+
+def draw_sample(sample: dict, objects: dict, box_color=(0, 255, 0)) -> np.ndarray:
+    """The sample's RGB image with, per instance, its visible mask tinted and
+    outlined, the 3D box of (R, t, K) in ``box_color`` and the keypoints
+    (the centre as a ring)."""
+    import cv2
+
+    img = sample["rgb"].copy()
+    mask = sample["mask"]
+    for i, inst in enumerate(sample["instances"]):
+        color = PALETTE[i % len(PALETTE)]
+        visible = (mask == i + 1).astype(np.uint8)
+        tint = img.astype(np.float32)
+        tint[visible > 0] = 0.7 * tint[visible > 0] + 0.3 * np.array(color, np.float32)
+        img = tint.astype(np.uint8)
+        contours, _ = cv2.findContours(visible, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        cv2.drawContours(img, contours, -1, color, 1, cv2.LINE_AA)
+        info = objects.get(inst["obj_id"])
+        if info is not None:
+            corners = project_points(info["corners_3d"], inst["K"], inst["R"], inst["t"])
+            for a, b in BBOX_EDGES:
+                pa, pb = corners[a], corners[b]
+                if np.all(np.isfinite([pa, pb])) and np.abs(np.concatenate([pa, pb])).max() < 1e5:
+                    cv2.line(img, _pt(pa), _pt(pb), box_color, 1, cv2.LINE_AA, shift=4)
+        kps = inst["keypoints_2d"]
+        for j, (u, v) in enumerate(kps):
+            if not (np.isfinite(u) and np.isfinite(v)) or abs(u) > 1e5 or abs(v) > 1e5:
+                continue
+            if j == len(kps) - 1:
+                cv2.circle(img, _pt((u, v)), 4 * 16, (255, 255, 255), 1, cv2.LINE_AA, shift=4)
+            else:
+                cv2.circle(img, _pt((u, v)), 3 * 16, color, -1, cv2.LINE_AA, shift=4)
+                cv2.circle(img, _pt((u, v)), 3 * 16, (0, 0, 0), 1, cv2.LINE_AA, shift=4)
+    return img
+
+
+def _pt(p) -> tuple[int, int]:
+    """OpenCV drawing point with 4 fractional bits; pixel centres at integers."""
+    return int(round(p[0] * 16)), int(round(p[1] * 16))
+
+
+def contact_sheet(tiles: list[np.ndarray], labels: list[str], columns: int, tile_width: int = 320) -> np.ndarray:
+    import cv2
+
+    rows = -(-len(tiles) // columns)
+    tile_height = max(int(round(t.shape[0] * tile_width / t.shape[1])) for t in tiles)
+    sheet = np.full((rows * (tile_height + 4) + 4, columns * (tile_width + 4) + 4, 3), 32, np.uint8)
+    for n, (tile, label) in enumerate(zip(tiles, labels)):
+        h = int(round(tile.shape[0] * tile_width / tile.shape[1]))
+        small = cv2.resize(tile, (tile_width, h), interpolation=cv2.INTER_AREA)
+        (tw, th), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.4, 1)
+        small[:th + 8, :tw + 8] = (0.4 * small[:th + 8, :tw + 8]).astype(np.uint8)
+        cv2.putText(small, label, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
+        r, c = divmod(n, columns)
+        y, x = 4 + r * (tile_height + 4), 4 + c * (tile_width + 4)
+        sheet[y:y + h, x:x + tile_width] = small
+    return sheet
+
+
+def write_preview(dataset_path, out: str | Path, count: int = 16, columns: int = 4, seed: int = 0) -> Path:
+    """Draw ``count`` samples (chosen at random with ``seed``) into a PNG contact sheet."""
+    import cv2
+
+    from .dataset import open_dataset
+
+    ds = open_dataset(dataset_path)
+    if len(ds) == 0:
+        from .errors import DatasetError
+
+        raise DatasetError(dataset_path, "has no samples to preview")
+    rng = np.random.default_rng(seed)
+    picks = np.sort(rng.choice(len(ds), size=min(count, len(ds)), replace=False))
+    tiles, labels = [], []
+    for i in picks:
+        s = ds[int(i)]
+        tiles.append(draw_sample(s, ds.objects))
+        vis = ", ".join(f"{x['visib_fract']:.2f}" for x in s["instances"])
+        labels.append(f"{s['id']} {s['kind']} visib {vis}")
+    sheet = contact_sheet(tiles, labels, max(1, min(columns, len(tiles))))
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(out), sheet[..., ::-1]):
+        from .errors import PvnetDataError
+
+        raise PvnetDataError(f"{out}: cannot write the preview image (expected a .png path in a writable folder)")
+    return out

@@ -1,0 +1,45 @@
+"""The interface between the library and an offscreen renderer.
+
+The library never imports OpenGL: generators receive a *factory* (a picklable
+callable returning a :class:`Renderer`) from the composition root (``cli.py``)
+and call it inside each worker process. The pyrender implementation lives in
+``renderers/`` at the top of the repository.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Optional, Protocol
+
+import numpy as np
+
+from .lighting import Lighting
+
+
+@dataclass
+class RenderResult:
+    rgb: Optional[np.ndarray]  #: (H, W, 3) uint8, or None for a depth-only pass
+    depth: np.ndarray  #: (H, W) float32, metres along the optical axis, 0 where no surface
+
+    @property
+    def mask(self) -> np.ndarray:
+        return self.depth > 0
+
+
+class Renderer(Protocol):
+    """Renders one object at a time; each pixel (u, v) is sampled at its centre,
+    exactly where ``K @ (R x + t)`` puts it (OpenCV convention)."""
+
+    def add_object(self, obj_id: int, mesh) -> None:
+        """Upload a mesh (a ``trimesh.Trimesh`` in metres) once, for all later renders."""
+
+    def render(self, obj_id: int, R: np.ndarray, t: np.ndarray, K: np.ndarray, width: int, height: int,
+               lighting: Optional[Lighting]) -> RenderResult:
+        """Colour and depth of object ``obj_id`` at pose (R, t) under intrinsics K;
+        ``lighting=None`` renders depth only (cheaper)."""
+
+    def close(self) -> None:
+        """Free the OpenGL context."""
+
+
+RendererFactory = Callable[[], Renderer]

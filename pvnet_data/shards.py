@@ -1,0 +1,183 @@
+"""HDF5 shards: the unit of storage, of work and of verification.
+
+One shard holds consecutive samples of one part of a data set (``renders``,
+later ``composites``, ...). It is written under a temporary name and renamed
+when complete, so a shard file that exists is whole. The layout is in
+``docs/format.md``; this module is its only writer and reader.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .errors import DatasetError
+
+SHARD_FORMAT = "pvnet-data/shard"
+SHARD_FORMAT_VERSION = 1
+INSTANCE_FIELDS = {  # name: (dtype, trailing shape or None for per-keypoint)
+    "obj_id": ("i4", ()), "R": ("f8", (3, 3)), "t": ("f8", (3,)), "K": ("f8", (3, 3)),
+    "keypoints_2d": ("f8", None), "visib_fract": ("f8", ()), "px_count_all": ("i8", ()),
+    "px_count_visib": ("i8", ()), "bbox_obj": ("i4", (4,)), "bbox_visib": ("i4", (4,)),
+}
+
+
+def shard_name(index: int) -> str:
+    return f"shard-{index:05d}.h5"
+
+
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def encode_image(image: np.ndarray, fmt: str, jpeg_quality: int = 95) -> np.ndarray:
+    """Encoded bytes (as a uint8 array) of an RGB or single-channel image."""
+    import cv2
+
+    if image.ndim == 3:
+        image = image[..., ::-1]  # OpenCV writes BGR
+    params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if fmt == "jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 3]
+    ok, buf = cv2.imencode("." + fmt, np.ascontiguousarray(image), params)
+    if not ok:
+        raise ValueError(f"cannot encode an image of shape {image.shape} as {fmt}")
+    return buf.reshape(-1)
+
+
+def decode_image(data: np.ndarray, color: bool) -> np.ndarray:
+    import cv2
+
+    flags = cv2.IMREAD_COLOR if color else cv2.IMREAD_UNCHANGED
+    image = cv2.imdecode(np.asarray(data, np.uint8), flags)
+    if image is None:
+        raise ValueError("undecodable image bytes")
+    return np.ascontiguousarray(image[..., ::-1]) if color else image
+
+
+def write_shard(path: Path, samples: list[dict], attrs: dict, image_format: str = "jpg",
+                jpeg_quality: int = 95) -> str:
+    """Write ``samples`` (dicts as :func:`pvnet_data.open_dataset` returns them)
+    to ``path`` atomically; returns the file's sha256. The bytes depend only on
+    the samples and ``attrs`` (no timestamps), so a shard is reproducible."""
+    import h5py
+
+    path = Path(path)
+    tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
+    n = len(samples)
+    n_kp = int(attrs["num_keypoints"])
+    try:
+        with h5py.File(tmp, "w", libver=("earliest", "v110"), track_order=False) as f:
+            for key, value in {"format": SHARD_FORMAT, "format_version": SHARD_FORMAT_VERSION,
+                               "count": n, **attrs}.items():
+                f.attrs[key] = value
+            opts = dict(track_times=False)
+            f.create_dataset("index", data=np.array([s["index"] for s in samples], np.int64), **opts)
+            f.create_dataset("kind", data=np.array([s["kind"] for s in samples], dtype=h5py.string_dtype()), **opts)
+            f.create_dataset("K", data=np.array([s["K"] for s in samples], np.float64).reshape(n, 3, 3), **opts)
+            f.create_dataset("size", data=np.array([s["rgb"].shape[:2] for s in samples], np.int32).reshape(n, 2), **opts)
+            params = [json.dumps(s.get("params", {}), sort_keys=True) for s in samples]
+            f.create_dataset("params", data=np.array(params, dtype=h5py.string_dtype()), **opts)
+            vlen = h5py.vlen_dtype(np.uint8)
+            rgb = f.create_dataset("rgb", (n,), dtype=vlen, **opts)
+            rgb.attrs["format"] = image_format
+            masks = f.create_dataset("mask", (n,), dtype=vlen, **opts)
+            depth = f.create_group("depth", track_order=False)
+            for i, s in enumerate(samples):
+                rgb[i] = encode_image(s["rgb"], image_format, jpeg_quality)
+                mask = s["mask"]
+                mask = mask.astype(np.uint8) if mask.max(initial=0) < 256 else mask.astype(np.uint16)
+                masks[i] = encode_image(mask, "png")
+                if s.get("depth") is not None:
+                    depth.create_dataset(f"{i:06d}", data=np.asarray(s["depth"], np.float32),
+                                         compression="gzip", compression_opts=4, shuffle=True,
+                                         chunks=s["depth"].shape, **opts)
+            inst = [(i, x) for i, s in enumerate(samples) for x in s["instances"]]
+            g = f.create_group("instances", track_order=False)
+            g.create_dataset("sample", data=np.array([i for i, _ in inst], np.int32), **opts)
+            for name, (dtype, shape) in INSTANCE_FIELDS.items():
+                shape = (n_kp, 2) if shape is None else shape
+                values = np.array([x[name] for _, x in inst], dtype=dtype).reshape((len(inst),) + shape)
+                g.create_dataset(name, data=values, **opts)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return file_sha256(path)
+
+
+class ShardReader:
+    """Random access to the samples of one shard file; opens it lazily and
+    reopens it after a fork (DataLoader workers)."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self._file = None
+        self._pid = None
+        self._instances = None
+
+    def _open(self):
+        import h5py
+
+        if self._file is None or self._pid != os.getpid():
+            try:
+                self._file = h5py.File(self.path, "r")
+            except (OSError, FileNotFoundError) as exc:
+                raise DatasetError(self.path, f"cannot open this shard ({exc})") from None
+            self._pid = os.getpid()
+            self._instances = None
+        return self._file
+
+    @property
+    def attrs(self) -> dict:
+        return dict(self._open().attrs)
+
+    def __len__(self) -> int:
+        return int(self._open().attrs["count"])
+
+    def _instance_table(self) -> dict:
+        if self._instances is None:
+            g = self._open()["instances"]
+            self._instances = {k: g[k][()] for k in g.keys()}
+        return self._instances
+
+    def instances(self, i: int) -> list[dict]:
+        table = self._instance_table()
+        rows = np.nonzero(table["sample"] == i)[0]
+        out = []
+        for r in rows:
+            d = {name: table[name][r] for name in INSTANCE_FIELDS}
+            d["obj_id"] = int(d["obj_id"])
+            for k in ("px_count_all", "px_count_visib"):
+                d[k] = int(d[k])
+            d["visib_fract"] = float(d["visib_fract"])
+            out.append(d)
+        return out
+
+    def read(self, i: int, prefix: str) -> dict:
+        f = self._open()
+        try:
+            rgb = decode_image(f["rgb"][i], color=True)
+            mask = decode_image(f["mask"][i], color=False).astype(np.uint16)
+        except ValueError as exc:
+            raise DatasetError(self.path, f"sample {i}: {exc}") from None
+        key = f"{i:06d}"
+        depth = f["depth"][key][()] if key in f["depth"] else None
+        index = int(f["index"][i])
+        return {
+            "id": f"{prefix}/{index:06d}", "index": index,
+            "kind": f["kind"][i].decode() if isinstance(f["kind"][i], bytes) else str(f["kind"][i]),
+            "rgb": rgb, "depth": depth, "mask": mask, "K": f["K"][i],
+            "instances": self.instances(i), "params": json.loads(f["params"][i]),
+        }
+
+    def close(self):
+        if self._file is not None:
+            self._file.close()
+            self._file = None

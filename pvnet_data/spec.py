@@ -1,0 +1,273 @@
+"""Dataset spec files: YAML loaded once into frozen, typed objects.
+
+``load_spec(path, overrides)`` reads a recipe, applies ``--set a.b=value``
+overrides, validates everything (unknown keys, types, ranges, files) and
+returns a :class:`DatasetSpec`. Every problem becomes a :class:`SpecError`
+naming the file, the field path and what was expected. The fields are
+documented in ``docs/spec.md``.
+
+Input paths (meshes, background folders) are relative to the spec file; the
+output folder is relative to the working directory, as on the command line.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Annotated, Any, Literal, Optional
+
+import yaml
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .errors import SpecError
+
+SCHEMA_VERSION = 1
+
+
+def _range(lo_bound: float | None = None, hi_bound: float | None = None, integer: bool = False):
+    """A ``[lo, hi]`` pair with ``lo <= hi`` inside optional bounds."""
+
+    def check(v):
+        lo, hi = v
+        if lo > hi:
+            raise ValueError(f"expected two numbers lo <= hi, got [{lo}, {hi}]")
+        if lo_bound is not None and lo < lo_bound:
+            raise ValueError(f"expected values >= {lo_bound}, got [{lo}, {hi}]")
+        if hi_bound is not None and hi > hi_bound:
+            raise ValueError(f"expected values <= {hi_bound}, got [{lo}, {hi}]")
+        return v
+
+    kind = tuple[int, int] if integer else tuple[float, float]
+    return Annotated[kind, AfterValidator(check)]
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+class ObjectSpec(_Frozen):
+    id: int = Field(ge=1, le=65535, description="object id, as BOP's obj_id")
+    name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
+    mesh: Path
+    units: Literal["m", "cm", "mm"]
+    symmetric: bool = False
+
+
+class KeypointSpec(_Frozen):
+    count: int = Field(8, ge=1, le=64)
+    surface_samples: int = Field(20000, ge=100, le=2_000_000)
+
+
+class CameraSpec(_Frozen):
+    width: int = Field(ge=8, le=16384)
+    height: int = Field(ge=8, le=16384)
+    K: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
+
+    @field_validator("K")
+    @classmethod
+    def _check_K(cls, K):
+        if K[2] != (0.0, 0.0, 1.0) or K[1][0] != 0.0:
+            raise ValueError("expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]]")
+        if K[0][0] <= 0 or K[1][1] <= 0:
+            raise ValueError("expected positive focal lengths fx and fy")
+        return K
+
+
+class BackgroundSpec(_Frozen):
+    dir: Optional[Path] = None
+
+
+class ViewpointSpec(_Frozen):
+    elevation_deg: _range(-90, 90) = (-90.0, 90.0)
+    azimuth_deg: _range(-360, 720) = (0.0, 360.0)
+    inplane_deg: _range(-180, 180) = (-180.0, 180.0)
+    distance_m: _range(1e-3, 1e4) = (0.5, 1.2)
+    center_jitter_px: float = Field(0.0, ge=0.0)
+
+    @model_validator(mode="after")
+    def _azimuth_span(self):
+        if self.azimuth_deg[1] - self.azimuth_deg[0] > 360:
+            raise ValueError("azimuth_deg: expected a span of at most 360 degrees")
+        return self
+
+
+class LightingSpec(_Frozen):
+    count: _range(0, 8, integer=True) = (1, 2)
+    intensity: _range(0, 1e3) = (2.0, 6.0)
+    angle_from_camera_deg: _range(0, 180) = (0.0, 70.0)
+    distance_m: _range(1e-3, 1e4) = (1.0, 2.0)
+    ambient: _range(0, 1) = (0.15, 0.45)
+    color_jitter: float = Field(0.1, ge=0.0, le=1.0)
+
+
+class RenderSpec(_Frozen):
+    count: int = Field(ge=0, le=10_000_000, description="renders per object")
+    viewpoints: ViewpointSpec = ViewpointSpec()
+    lighting: LightingSpec = LightingSpec()
+
+
+class OutputSpec(_Frozen):
+    dir: Path
+    shard_size: int = Field(256, ge=1, le=100_000)
+    image_format: Literal["jpg", "png"] = "jpg"
+    jpeg_quality: int = Field(95, ge=1, le=100)
+
+
+class DatasetSpec(_Frozen):
+    schema_version: Literal[1] = Field(alias="schema")
+    name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
+    seed: int = Field(0, ge=0, lt=2**63)
+    objects: tuple[ObjectSpec, ...] = Field(min_length=1)
+    keypoints: KeypointSpec = KeypointSpec()
+    camera: CameraSpec
+    backgrounds: BackgroundSpec = BackgroundSpec()
+    renders: RenderSpec
+    output: OutputSpec
+
+    #: The spec file this was loaded from (not a YAML field).
+    source: Optional[Path] = Field(None, exclude=True)
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+    @field_validator("objects")
+    @classmethod
+    def _unique(cls, objects):
+        for key in ("id", "name"):
+            values = [getattr(o, key) for o in objects]
+            dup = sorted({v for v in values if values.count(v) > 1})
+            if dup:
+                raise ValueError(f"expected unique object {key}s, got {dup[0]!r} twice")
+        return objects
+
+    @property
+    def base_dir(self) -> Path:
+        return self.source.parent if self.source is not None else Path.cwd()
+
+    def resolve(self, path: Path) -> Path:
+        """An input path of this spec, made absolute against the spec file's folder."""
+        return path if path.is_absolute() else (self.base_dir / path).resolve()
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved spec as plain data (paths as written), as saved with the output."""
+        return self.model_dump(mode="json", by_alias=True)
+
+
+def _format_loc(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in ("function-after", "tuple", "constrained-str"):
+            continue
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _format_message(err: dict) -> str:
+    msg = err["msg"]
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
+    kind = err["type"]
+    if kind == "extra_forbidden":
+        return "unknown key (check its spelling; docs/spec.md lists the fields)"
+    if kind == "missing":
+        return "missing required field"
+    got = err.get("input")
+    if kind not in ("value_error",) and got is not None and not isinstance(got, (dict, list)):
+        msg += f", got {got!r}"
+    return msg[0].lower() + msg[1:] if msg and not msg.startswith("expected") else msg
+
+
+def apply_overrides(data: dict, overrides: list[str], file: Path | None = None) -> dict:
+    """Apply ``a.b=value`` overrides (value parsed as YAML) to nested spec data."""
+    for item in overrides:
+        if "=" not in item:
+            raise SpecError(file, item, "expected an override of the form key.path=value")
+        key, _, raw = item.partition("=")
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError as exc:
+            raise SpecError(file, key, f"override value {raw!r} is not valid YAML ({exc.problem})") from None
+        parts = key.strip().split(".")
+        node: Any = data
+        for i, part in enumerate(parts):
+            last = i == len(parts) - 1
+            if isinstance(node, list):
+                if not part.isdigit() or int(part) >= len(node):
+                    raise SpecError(file, key, f"expected a list index below {len(node)} at {part!r}")
+                part = int(part)
+            elif not isinstance(node, dict):
+                raise SpecError(file, key, f"cannot set a field inside a {type(node).__name__}")
+            if last:
+                node[part] = value
+            else:
+                if isinstance(node, dict) and (part not in node or node[part] is None):
+                    node[part] = {}
+                node = node[part]
+    return data
+
+
+def parse_spec(data: Any, file: Path | None = None) -> DatasetSpec:
+    """Validate spec data (already loaded from YAML) into a :class:`DatasetSpec`."""
+    if not isinstance(data, dict):
+        raise SpecError(file, "", f"expected a mapping of spec fields at the top level, got {type(data).__name__}")
+    if "schema" not in data:
+        raise SpecError(file, "schema", f"missing; expected 'schema: {SCHEMA_VERSION}' as the first line")
+    if data["schema"] != SCHEMA_VERSION:
+        raise SpecError(file, "schema", f"expected schema version {SCHEMA_VERSION}, got {data['schema']!r}"
+                        " (this pvnet-data reads schema 1 only)")
+    try:
+        spec = DatasetSpec.model_validate({**data, "source": file.resolve() if file else None})
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise SpecError(file, _format_loc(err["loc"]), _format_message(err)) from None
+    _check_files(spec, file)
+    return spec
+
+
+def _check_files(spec: DatasetSpec, file: Path | None) -> None:
+    for i, obj in enumerate(spec.objects):
+        path = spec.resolve(obj.mesh)
+        if not path.is_file():
+            raise SpecError(file, f"objects[{i}].mesh", f"expected a mesh file, {path} does not exist")
+        if path.suffix.lower() not in (".ply", ".obj", ".glb", ".gltf", ".off", ".stl"):
+            raise SpecError(file, f"objects[{i}].mesh", f"expected a .ply, .obj, .glb or .gltf file, got {path.name}")
+    if spec.backgrounds.dir is not None:
+        path = spec.resolve(spec.backgrounds.dir)
+        if not path.is_dir():
+            raise SpecError(file, "backgrounds.dir", f"expected a folder of photos, {path} is not a folder")
+
+
+def load_spec(path: str | Path, overrides: list[str] | None = None) -> DatasetSpec:
+    """Read, override and validate the spec file at ``path``."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise SpecError(path, "", "spec file not found") from None
+    except OSError as exc:
+        raise SpecError(path, "", f"cannot read the spec file ({exc.strerror})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
+        raise SpecError(path, "", f"{where}not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    if isinstance(data, dict):
+        data = apply_overrides(data, list(overrides or []), path)
+    return parse_spec(data, path)
+
+
+def canonical_json(data: Any) -> str:
+    return json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+
+
+def spec_hash(spec: DatasetSpec, asset_digests: dict[str, str]) -> str:
+    """Hash of everything that decides the samples: the spec (without the output
+    folder, which only says where they go) and the digests of its assets."""
+    content = spec.to_dict()
+    content["output"] = {k: v for k, v in content["output"].items() if k != "dir"}
+    blob = canonical_json({"spec": content, "assets": asset_digests})
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]

@@ -1,0 +1,30 @@
+# The embedded default recipe: a small textured object made by pvnet-data
+# itself (recipes/assets/demo_object.obj, written by pvnet_data.synthetic) over
+# built-in procedural backgrounds. Runs on a fresh machine with no download.
+schema: 1
+name: demo
+seed: 0
+objects:
+  - {id: 1, name: demo_duck, mesh: assets/demo_object.obj, units: m, symmetric: false}
+keypoints: {count: 8}
+camera:
+  width: 640
+  height: 480
+  K: [[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]]   # LINEMOD's
+backgrounds: {dir: null}            # null: built-in procedural backgrounds
+renders:
+  count: 600                        # per object (the paper: 10,000)
+  viewpoints:
+    elevation_deg: [-90, 90]
+    azimuth_deg: [0, 360]
+    inplane_deg: [-180, 180]
+    distance_m: [0.4, 0.9]
+    center_jitter_px: 40
+  lighting:
+    count: [1, 2]
+    intensity: [2.0, 6.0]
+    angle_from_camera_deg: [0, 70]
+    distance_m: [1.0, 2.0]
+    ambient: [0.15, 0.45]
+    color_jitter: 0.1
+output: {dir: out/demo, shard_size: 128, image_format: jpg}

@@ -1,0 +1,134 @@
+"""pyrender offscreen rendering on OSMesa (CPU) or EGL (GPU).
+
+Imported only after ``renderers._prepare_environment`` has set
+``PYOPENGL_PLATFORM``. Exactness notes:
+
+* pyrender's ``IntrinsicsCamera`` maps ``u = fx x/z + cx`` to *window*
+  coordinates, where pixel column i spans [i, i+1] and is sampled at i + 0.5.
+  OpenCV puts pixel i's centre at u = i, so the principal point handed to
+  pyrender is (cx + 0.5, cy + 0.5); rows are flipped by pyrender on read-out.
+* pyrender's framebuffer path (EGL) renders into a 4x multisampled buffer and
+  resolves depth from one sample, which is not at the pixel centre. We render
+  single-sampled instead (OSMesa renders single-sampled anyway), so that
+  colour, depth and mask are all sampled at pixel centres, identically on
+  both platforms.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+import pyrender
+import pyrender.renderer as _pyrender_renderer
+from OpenGL import GL
+
+from pvnet_data.geometry import T_GL_FROM_CV, camera_pose_gl_in_obj, make_T
+from pvnet_data.renderer import RenderResult
+
+
+def _single_sample_storage(target, samples, internalformat, width, height):
+    GL.glRenderbufferStorageMultisample(target, 0, internalformat, width, height)
+
+
+_pyrender_renderer.glRenderbufferStorageMultisample = _single_sample_storage
+
+#: Contexts kept beside the main one, for odd-sized renders (e.g. a silhouette
+#: on a canvas larger than the image).
+_EXTRA_CONTEXTS = 1
+
+
+class _Context:
+    """One OpenGL context of a fixed viewport size, with its own scene."""
+
+    def __init__(self, width: int, height: int, meshes: dict):
+        self.size = (width, height)
+        self.offscreen = pyrender.OffscreenRenderer(width, height)
+        self.scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[0.0, 0.0, 0.0])
+        self.camera = pyrender.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0, znear=0.01, zfar=10.0)
+        self.camera_node = self.scene.add(self.camera, pose=np.eye(4))
+        self.nodes: dict[int, pyrender.Node] = {}
+        self.light_nodes: list[pyrender.Node] = []
+        for obj_id, mesh in meshes.items():
+            self.add(obj_id, mesh)
+
+    def add(self, obj_id: int, mesh) -> None:
+        node = self.scene.add(pyrender.Mesh.from_trimesh(mesh, smooth=True), name=f"obj_{obj_id}")
+        node.mesh.is_visible = False
+        self.nodes[obj_id] = node
+
+    def delete(self) -> None:
+        self.offscreen.delete()
+
+
+class PyrenderRenderer:
+    """A :class:`pvnet_data.renderer.Renderer` on pyrender."""
+
+    def __init__(self, gl: str):
+        self.gl = gl
+        self._meshes: dict = {}
+        self._radius: dict[int, float] = {}
+        self._contexts: "OrderedDict[tuple[int, int], _Context]" = OrderedDict()
+        self._main_size: tuple[int, int] | None = None
+
+    def add_object(self, obj_id: int, mesh) -> None:
+        self._meshes[obj_id] = mesh
+        bounds = np.asarray(mesh.bounds)
+        center = bounds.mean(axis=0)
+        self._radius[obj_id] = float(np.linalg.norm(np.asarray(mesh.vertices) - center, axis=1).max())
+        for ctx in self._contexts.values():
+            ctx.add(obj_id, mesh)
+
+    def _context(self, width: int, height: int) -> _Context:
+        size = (int(width), int(height))
+        if self._main_size is None:
+            self._main_size = size
+        ctx = self._contexts.get(size)
+        if ctx is None:
+            extras = [s for s in self._contexts if s != self._main_size]
+            while len(extras) >= _EXTRA_CONTEXTS and size != self._main_size:
+                self._contexts.pop(extras.pop(0)).delete()
+            ctx = self._contexts[size] = _Context(size[0], size[1], self._meshes)
+        return ctx
+
+    def render(self, obj_id, R, t, K, width, height, lighting):
+        ctx = self._context(width, height)
+        R = np.asarray(R, np.float64)
+        t = np.asarray(t, np.float64).reshape(3)
+        K = np.asarray(K, np.float64)
+        cam = ctx.camera
+        cam.fx, cam.fy = float(K[0, 0]), float(K[1, 1])
+        cam.cx, cam.cy = float(K[0, 2]) + 0.5, float(K[1, 2]) + 0.5
+        if abs(K[0, 1]) > 1e-9:
+            raise ValueError("pyrender's IntrinsicsCamera has no skew; K[0, 1] must be 0")
+        center = self._meshes[obj_id].bounds.mean(axis=0)
+        z = float((R @ center + t)[2])
+        radius = self._radius[obj_id]
+        cam.znear = max(1e-3, z - 1.5 * radius)
+        cam.zfar = z + 1.5 * radius + 1e-3
+        ctx.scene.set_pose(ctx.camera_node, camera_pose_gl_in_obj(R, t))
+        for oid, node in ctx.nodes.items():
+            node.mesh.is_visible = oid == obj_id
+
+        for node in ctx.light_nodes:
+            ctx.scene.remove_node(node)
+        ctx.light_nodes = []
+        if lighting is None:
+            depth = ctx.offscreen.render(ctx.scene, flags=pyrender.RenderFlags.DEPTH_ONLY)
+            return RenderResult(None, np.ascontiguousarray(depth, dtype=np.float32))
+        ctx.scene.ambient_light = np.asarray(lighting.ambient, np.float64)
+        for light in lighting.lights:
+            position_obj = R.T @ (np.asarray(light.position_cam) - t)
+            node = ctx.scene.add(pyrender.PointLight(color=np.asarray(light.color), intensity=light.intensity),
+                                 pose=make_T(np.eye(3), position_obj))
+            ctx.light_nodes.append(node)
+        color, depth = ctx.offscreen.render(ctx.scene, flags=pyrender.RenderFlags.NONE)
+        return RenderResult(np.ascontiguousarray(color[..., :3]), np.ascontiguousarray(depth, dtype=np.float32))
+
+    def close(self) -> None:
+        for ctx in self._contexts.values():
+            ctx.delete()
+        self._contexts.clear()
+
+
+__all__ = ["PyrenderRenderer", "T_GL_FROM_CV"]
