@@ -123,8 +123,9 @@ def shift_K(K: np.ndarray, dx: float, dy: float) -> np.ndarray:
 
 def bbox_xywh(mask: np.ndarray) -> list[int]:
     """BOP-style ``[x, y, w, h]`` of the true pixels of ``mask``; ``[-1, -1, -1, -1]`` if none."""
-    ys, xs = np.nonzero(mask)
-    if len(xs) == 0:
+    rows, cols = np.any(mask, axis=1), np.any(mask, axis=0)
+    if not rows.any():
         return [-1, -1, -1, -1]
-    x0, y0 = int(xs.min()), int(ys.min())
-    return [x0, y0, int(xs.max()) - x0 + 1, int(ys.max()) - y0 + 1]
+    y0, y1 = int(np.argmax(rows)), len(rows) - int(np.argmax(rows[::-1]))
+    x0, x1 = int(np.argmax(cols)), len(cols) - int(np.argmax(cols[::-1]))
+    return [x0, y0, x1 - x0, y1 - y0]

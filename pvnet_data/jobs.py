@@ -69,16 +69,35 @@ class PartPlan:
 _WORKER: dict = {}
 
 
-def _init_worker(spec, plan_name, make_context, renderer_factory, progress_queue):
+def _init_worker(spec, renderer_factory, progress_queue, warm: tuple = ()):
+    """Set up a worker: ``warm`` lists ``(part, make_context)`` to build at once,
+    so that start-up overlaps the main process's own preparation."""
     _WORKER.clear()
-    _WORKER.update(context=make_context(spec, renderer_factory), spec=spec, queue=progress_queue)
+    _WORKER.update(spec=spec, factory=renderer_factory, queue=progress_queue, contexts={}, errors={})
     if mp.parent_process() is not None:  # a pool worker: free OpenGL before the interpreter shuts down
         mp.util.Finalize(None, _close_worker, exitpriority=10)
+    for part, make_context in warm:
+        try:
+            _context(part, make_context)
+        except Exception as exc:  # a pool respawns workers whose initializer raises: report it from a task
+            if mp.parent_process() is None:
+                raise
+            _WORKER["errors"][part] = exc
 
 
-def _make_shard(args) -> tuple[int, str, int]:
-    k, part, first, stop, attrs, root = args
-    spec, context, q = _WORKER["spec"], _WORKER["context"], _WORKER["queue"]
+def _context(part: str, make_context):
+    if part in _WORKER["errors"]:
+        raise _WORKER["errors"][part]
+    ctx = _WORKER["contexts"].get(part)
+    if ctx is None:
+        ctx = _WORKER["contexts"][part] = make_context(_WORKER["spec"], _WORKER["factory"])
+    return ctx
+
+
+def _make_shard(args) -> tuple[str, int, str, int]:
+    part, make_context, k, first, stop, attrs, root = args
+    spec, q = _WORKER["spec"], _WORKER["queue"]
+    context = _context(part, make_context)
     samples = []
     for index in range(first, stop):
         samples.append(context.make_sample(index))
@@ -87,7 +106,69 @@ def _make_shard(args) -> tuple[int, str, int]:
     path = Path(root) / part / shard_name(k)
     sha = write_shard(path, samples, {**attrs, "shard_index": k, "first_index": first},
                       spec.output.image_format, spec.output.jpeg_quality)
-    return k, sha, len(samples)
+    return part, k, sha, len(samples)
+
+
+def _close_worker():
+    for context in _WORKER.get("contexts", {}).values():
+        renderer = getattr(context, "renderer", None)
+        if renderer is not None:
+            renderer.close()
+    _WORKER.clear()
+
+
+class _Executor:
+    """Runs shard jobs in this process (``workers == 1``) or in a pool of spawned
+    processes, reporting per-sample progress to a callback."""
+
+    def __init__(self, spec, renderer_factory, workers: int, warm: tuple):
+        self.workers = workers
+        self._tick = None
+        if workers == 1:
+            class _Tick:
+                def put(inner, n):
+                    if self._tick is not None:
+                        self._tick(n)
+
+            _init_worker(spec, renderer_factory, _Tick())
+            self.pool = None
+        else:
+            ctx = mp.get_context("spawn")  # a fresh interpreter per worker: OpenGL must not cross a fork
+            self.queue = ctx.Queue()
+            self.pool = ctx.Pool(workers, initializer=_init_worker,
+                                 initargs=(spec, renderer_factory, self.queue, warm))
+
+    def run(self, jobs, tick, record) -> None:
+        if self.pool is None:
+            self._tick = tick
+            for job in jobs:
+                record(*_make_shard(job)[1:])
+            return
+        pending = {self.pool.apply_async(_make_shard, (job,)) for job in jobs}
+        while pending:
+            try:
+                tick(self.queue.get(timeout=0.2))
+                continue
+            except queue.Empty:
+                pass
+            for res in [r for r in pending if r.ready()]:
+                pending.discard(res)
+                record(*res.get()[1:])  # re-raises a worker's exception here
+        while True:
+            try:
+                tick(self.queue.get_nowait())
+            except queue.Empty:
+                break
+
+    def close(self, failed: bool) -> None:
+        if self.pool is None:
+            _close_worker()
+            return
+        if failed:
+            self.pool.terminate()
+        else:
+            self.pool.close()
+        self.pool.join()
 
 
 # --- main side -------------------------------------------------------------------
@@ -171,9 +252,22 @@ def run_parts(spec: DatasetSpec, plans: list[PartPlan], renderer_factory, worker
               root: Path | None = None) -> Path:
     """Make every missing shard of ``plans`` into the spec's output folder and
     record them in its manifest; returns the folder."""
+    root = Path(root if root is not None else spec.output.dir)
+    # Start the workers first: their start-up overlaps the checks and the model loading here.
+    workers = max(1, min(int(workers), sum(p.num_shards for p in plans)))
+    executor = _Executor(spec, renderer_factory, workers, tuple((p.name, p.make_context) for p in plans[:1]))
+    failed = True
+    try:
+        root = _run_parts(spec, plans, executor, progress, overwrite, gl, root)
+        failed = False
+    finally:
+        executor.close(failed)
+    return root
+
+
+def _run_parts(spec, plans, executor, progress, overwrite, gl, root) -> Path:
     from tqdm import tqdm
 
-    root = Path(root if root is not None else spec.output.dir)
     models = load_spec_models(spec)
     backgrounds = spec_backgrounds(spec)
     assets = {f"obj_{m.info.obj_id}": m.digest for m in models}
@@ -207,8 +301,8 @@ def run_parts(spec: DatasetSpec, plans: list[PartPlan], renderer_factory, worker
         write_manifest(root, manifest)
         todo = [k for k in range(plan.num_shards) if k not in done]
         attrs = {"part": plan.name, "spec_hash": digest, "num_keypoints": spec.keypoints.count + 1}
-        jobs = [(k, plan.name, plan.shard_range(k).start, plan.shard_range(k).stop, attrs, str(root))
-                for k in todo]
+        jobs = [(plan.name, plan.make_context, k, plan.shard_range(k).start, plan.shard_range(k).stop, attrs,
+                 str(root)) for k in todo]
         already = sum(s["count"] for s in done.values())
         bar = tqdm(total=plan.total, initial=already, unit="img", desc=f"{spec.name}/{plan.name}",
                    disable=not progress, smoothing=0.05, dynamic_ncols=True)
@@ -219,7 +313,7 @@ def run_parts(spec: DatasetSpec, plans: list[PartPlan], renderer_factory, worker
             write_manifest(root, manifest)
 
         try:
-            _execute(spec, plan, renderer_factory, jobs, workers, bar, record)
+            executor.run(jobs, bar.update, record)
         except KeyboardInterrupt:
             bar.close()
             raise DatasetError(root, f"interrupted; {len(done)} of {plan.num_shards} shards of {plan.name} "
@@ -229,58 +323,6 @@ def run_parts(spec: DatasetSpec, plans: list[PartPlan], renderer_factory, worker
         entry["shards"] = sorted(done.values(), key=lambda s: s["shard_index"])
         write_manifest(root, manifest)
     return root
-
-
-def _execute(spec, plan, renderer_factory, jobs, workers, bar, record) -> None:
-    if not jobs:
-        return
-    workers = max(1, min(int(workers), len(jobs)))
-    if workers == 1:
-        class _Tick:
-            def put(self, n):
-                bar.update(n)
-
-        _init_worker(spec, plan.name, plan.make_context, renderer_factory, _Tick())
-        try:
-            for job in jobs:
-                record(*_make_shard(job))
-        finally:
-            _close_worker()
-        return
-    ctx = mp.get_context("spawn")  # a fresh interpreter per worker: OpenGL must not cross a fork
-    q = ctx.Queue()
-    pool = ctx.Pool(workers, initializer=_init_worker,
-                    initargs=(spec, plan.name, plan.make_context, renderer_factory, q))
-    try:
-        pending = {pool.apply_async(_make_shard, (job,)) for job in jobs}
-        while pending:
-            try:
-                bar.update(q.get(timeout=0.2))
-                continue
-            except queue.Empty:
-                pass
-            for res in [r for r in pending if r.ready()]:
-                pending.discard(res)
-                record(*res.get())  # re-raises a worker's exception here
-        while True:
-            try:
-                bar.update(q.get_nowait())
-            except queue.Empty:
-                break
-        pool.close()
-    except BaseException:
-        pool.terminate()
-        raise
-    finally:
-        pool.join()
-
-
-def _close_worker():
-    context = _WORKER.get("context")
-    renderer = getattr(context, "renderer", None)
-    if renderer is not None:
-        renderer.close()
-    _WORKER.clear()
 
 
 def render_context(spec, renderer_factory):

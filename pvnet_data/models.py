@@ -63,6 +63,7 @@ class ObjectModel:
     mesh: object
     info: ModelInfo
     digest: str  #: hash of the geometry and appearance as loaded
+    hull_vertices: np.ndarray  #: (N, 3) vertices of the convex hull: their projection bounds the mesh's
 
     @property
     def vertices(self) -> np.ndarray:
@@ -73,18 +74,26 @@ class ObjectModel:
         return np.asarray(self.mesh.faces, dtype=np.int64)
 
 
-def exact_diameter(vertices: np.ndarray) -> float:
-    """Largest distance between two of ``vertices`` (N, 3); exact (the pair lies
-    on the convex hull, searched exhaustively)."""
+def hull_points(vertices: np.ndarray) -> np.ndarray:
+    """The vertices of the convex hull of ``vertices`` (N, 3); all unique
+    vertices when the hull is degenerate (a flat model)."""
     from scipy.spatial import ConvexHull, QhullError
 
     pts = np.unique(np.asarray(vertices, np.float64), axis=0)
+    if len(pts) < 5:
+        return pts
+    try:
+        return pts[ConvexHull(pts).vertices]
+    except (QhullError, ValueError):
+        return pts
+
+
+def exact_diameter(vertices: np.ndarray) -> float:
+    """Largest distance between two of ``vertices`` (N, 3); exact (the pair lies
+    on the convex hull, searched exhaustively)."""
+    pts = hull_points(vertices)
     if len(pts) < 2:
         return 0.0
-    try:
-        pts = pts[ConvexHull(pts).vertices]
-    except (QhullError, ValueError):  # flat or degenerate: every point may matter
-        pass
     best = 0.0
     for start in range(0, len(pts), 1024):
         block = pts[start:start + 1024]
@@ -147,13 +156,14 @@ def load_model(path: str | Path, units: str, obj_id: int = 1, name: str | None =
         keypoints = surface_keypoints(used, _reindex(faces), center, keypoint_count, surface_samples)
     except ValueError as exc:
         raise ModelError(path, str(exc)) from None
-    info = ModelInfo(obj_id=obj_id, name=name or path.stem, diameter=exact_diameter(used),
+    hull = hull_points(used)
+    info = ModelInfo(obj_id=obj_id, name=name or path.stem, diameter=exact_diameter(hull),
                      bbox_min=lo, bbox_size=hi - lo, corners_3d=bbox_corners(lo, hi), center_3d=center,
                      keypoints_3d=keypoints, symmetric=symmetric)
     h = hashlib.sha256()
     for blob in [vertices.tobytes(), faces.tobytes(), *_appearance_bytes(mesh)]:
         h.update(blob)
-    return ObjectModel(mesh=mesh, info=info, digest=h.hexdigest())
+    return ObjectModel(mesh=mesh, info=info, digest=h.hexdigest(), hull_vertices=hull)
 
 
 def _reindex(faces: np.ndarray) -> np.ndarray:

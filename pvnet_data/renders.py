@@ -3,6 +3,13 @@
 Each sample's random draws come from its own generator, seeded from the spec's
 root seed and the sample's index alone (``sample_rng``), so a sample is the
 same whatever the shard size, the number of workers or the order of work.
+
+Only the window that holds the object's projection is rendered (a square
+tile of a few fixed sizes, so that the renderer reuses its contexts), with
+the principal point shifted by the window's integer offset: the pixels are
+exactly those of a full-frame render, and the tile, which may reach beyond
+the image, gives the object's whole silhouette (BOP's ``px_count_all``) in
+the same pass.
 """
 
 from __future__ import annotations
@@ -11,17 +18,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .annotations import instance_annotation, silhouette_window
+from .annotations import instance_annotation, projected_window
 from .backgrounds import Backgrounds
 from .geometry import bbox_xywh, shift_K
 from .lighting import sample_lighting
 from .models import ObjectModel
+from .shards import Boxed
 from .viewpoints import sample_view
 
 #: Keys of the parts in the per-sample seed; never renumber them.
 PART_KEYS = {"renders": 1, "composites": 2, "truncated": 3}
-_CANVAS_STEP = 64
-_CANVAS_MAX = 8192
+#: Square tile sizes for window rendering; a larger window renders the full image.
+TILE_SIZES = (64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048)
 
 
 def sample_rng(seed: int, part: str, index: int) -> np.random.Generator:
@@ -29,21 +37,59 @@ def sample_rng(seed: int, part: str, index: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(PART_KEYS[part], index)))
 
 
-def whole_silhouette(renderer, model: ObjectModel, R, t, K, width, height, visible) -> tuple[int, list[int]]:
-    """Pixel count and ``[x, y, w, h]`` box of the object's whole silhouette, also
-    the part outside the image: rendered on a larger canvas when the mesh's
-    projection leaves the image, else the visible mask (nothing occludes a
-    lone render)."""
-    window = silhouette_window(model.vertices, K, R, t, width, height)
-    if window is None:
-        return int(np.count_nonzero(visible)), bbox_xywh(visible)
-    x0, y0, w, h = window
-    w = min(_CANVAS_MAX, -(-w // _CANVAS_STEP) * _CANVAS_STEP)
-    h = min(_CANVAS_MAX, -(-h // _CANVAS_STEP) * _CANVAS_STEP)
-    full = renderer.render(model.info.obj_id, R, t, shift_K(K, x0, y0), w, h, None).mask
-    x, y, bw, bh = bbox_xywh(full)
-    box = [x + x0, y + y0, bw, bh] if bw > 0 else [-1, -1, -1, -1]
-    return int(np.count_nonzero(full)), box
+@dataclass
+class ObjectRender:
+    """An object rendered alone, as the part of the image that holds it (a box
+    at (x, y) of the full image; zero outside it), with its whole silhouette."""
+
+    rgb: np.ndarray  # (h, w, 3) uint8, zeros off the object
+    depth: np.ndarray  # (h, w) float32, metres, 0 off the object
+    x: int
+    y: int
+    shape: tuple  # (H, W) of the full image
+    px_count_all: int
+    bbox_obj: list  # [x, y, w, h] of the whole silhouette in the image, not clipped
+
+    @property
+    def visible(self) -> np.ndarray:
+        """(h, w) bool: the silhouette inside the image."""
+        return self.depth > 0
+
+    def paste(self, image: np.ndarray) -> None:
+        """Draw the object's pixels over ``image`` (H, W, 3) in place."""
+        region = image[self.y:self.y + self.rgb.shape[0], self.x:self.x + self.rgb.shape[1]]
+        m = self.visible
+        region[m] = self.rgb[m]
+
+
+def render_object(renderer, model: ObjectModel, R, t, K, width: int, height: int, lighting) -> ObjectRender:
+    """Render ``model`` at (R, t) under K into a ``width`` x ``height`` image,
+    by window when the projection is bounded (see the module docstring)."""
+    K = np.asarray(K, np.float64)
+    obj_id = model.info.obj_id
+    window = projected_window(model.hull_vertices, K, R, t)
+    tile = None
+    if window is not None:
+        tile = next((s for s in TILE_SIZES if s >= max(window[2], window[3])), None)
+    if tile is None:  # unbounded or huge projection: full frame, whole silhouette as far as it is seen
+        out = renderer.render(obj_id, R, t, K, width, height, lighting)
+        visible = out.mask
+        rgb = out.rgb if out.rgb is not None else np.zeros((height, width, 3), np.uint8)
+        return ObjectRender(rgb, out.depth, 0, 0, (height, width), int(np.count_nonzero(visible)),
+                            bbox_xywh(visible))
+    x0 = window[0] - (tile - window[2]) // 2
+    y0 = window[1] - (tile - window[3]) // 2
+    out = renderer.render(obj_id, R, t, shift_K(K, x0, y0), tile, tile, lighting)
+    tile_mask = out.mask
+    bx, by, bw, bh = bbox_xywh(tile_mask)
+    bbox_obj = [bx + x0, by + y0, bw, bh] if bw > 0 else [-1, -1, -1, -1]
+    # Keep the part of the tile that lies inside the image.
+    ix0, iy0 = min(max(0, x0), width), min(max(0, y0), height)
+    ix1, iy1 = max(min(width, x0 + tile), ix0), max(min(height, y0 + tile), iy0)
+    src = (slice(iy0 - y0, iy1 - y0), slice(ix0 - x0, ix1 - x0))
+    rgb = out.rgb[src] if out.rgb is not None else np.zeros((iy1 - iy0, ix1 - ix0, 3), np.uint8)
+    return ObjectRender(rgb, out.depth[src], ix0, iy0, (height, width), int(np.count_nonzero(tile_mask)),
+                        bbox_obj)
 
 
 @dataclass
@@ -57,8 +103,7 @@ class RenderContext:
 
     def make_sample(self, index: int) -> dict:
         spec = self.spec
-        per_object = spec.renders.count
-        model = self.models[index // per_object]
+        model = self.models[index // spec.renders.count]
         info = model.info
         W, H = spec.camera.width, spec.camera.height
         K = np.asarray(spec.camera.K, np.float64)
@@ -69,14 +114,15 @@ class RenderContext:
         lighting = sample_lighting(rng, spec.renders.lighting, R @ info.center_3d + t)
         background, background_name = self.backgrounds.sample(rng, W, H)
 
-        out = self.renderer.render(info.obj_id, R, t, K, W, H, lighting)
-        visible = out.mask
-        rgb = np.where(visible[..., None], out.rgb, background)
-        px_all, bbox_obj = whole_silhouette(self.renderer, model, R, t, K, W, H, visible)
-        inst = instance_annotation(info.obj_id, R, t, K, info.keypoints_3d, visible, px_all, bbox_obj)
+        obj = render_object(self.renderer, model, R, t, K, W, H, lighting)
+        rgb = background
+        obj.paste(rgb)
+        visible = obj.visible
+        inst = instance_annotation(info.obj_id, R, t, K, info.keypoints_3d, visible, obj.px_count_all,
+                                   obj.bbox_obj, offset=(obj.x, obj.y))
         return {
-            "index": index, "kind": "render", "rgb": rgb, "depth": out.depth,
-            "mask": visible.astype(np.uint16), "K": K, "instances": [inst],
+            "index": index, "kind": "render", "rgb": rgb, "depth": Boxed(obj.depth, obj.x, obj.y, (H, W)),
+            "mask": Boxed(visible.astype(np.uint16), obj.x, obj.y, (H, W)), "K": K, "instances": [inst],
             "params": {"view": view.params(), "lighting": lighting.params(), "background": background_name,
                        "obj_id": info.obj_id},
         }

@@ -11,11 +11,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .errors import DatasetError
+from .geometry import bbox_xywh
 
 SHARD_FORMAT = "pvnet-data/shard"
 SHARD_FORMAT_VERSION = 1
@@ -24,6 +26,34 @@ INSTANCE_FIELDS = {  # name: (dtype, trailing shape or None for per-keypoint)
     "keypoints_2d": ("f8", None), "visib_fract": ("f8", ()), "px_count_all": ("i8", ()),
     "px_count_visib": ("i8", ()), "bbox_obj": ("i4", (4,)), "bbox_visib": ("i4", (4,)),
 }
+
+
+@dataclass(frozen=True)
+class Boxed:
+    """An image that is zero outside a box: ``crop`` placed at (x, y) in a
+    ``shape`` image. Generators hand masks and depth to the writer this way,
+    so that no full-size array is made only to be cropped again."""
+
+    crop: np.ndarray
+    x: int
+    y: int
+    shape: tuple
+
+    def full(self) -> np.ndarray:
+        out = np.zeros(self.shape, self.crop.dtype)
+        out[self.y:self.y + self.crop.shape[0], self.x:self.x + self.crop.shape[1]] = self.crop
+        return out
+
+
+def _boxed(image) -> Boxed:
+    """``image`` as a :class:`Boxed` tight around its non-zero pixels (at least 1x1)."""
+    if isinstance(image, Boxed):
+        return image
+    image = np.asarray(image)
+    x, y, w, h = bbox_xywh(image != 0)
+    if w <= 0:
+        x, y, w, h = 0, 0, 1, 1
+    return Boxed(image[y:y + h, x:x + w], x, y, image.shape)
 
 
 def shard_name(index: int) -> str:
@@ -63,8 +93,9 @@ def decode_image(data: np.ndarray, color: bool) -> np.ndarray:
 
 def write_shard(path: Path, samples: list[dict], attrs: dict, image_format: str = "jpg",
                 jpeg_quality: int = 95) -> str:
-    """Write ``samples`` (dicts as :func:`pvnet_data.open_dataset` returns them)
-    to ``path`` atomically; returns the file's sha256. The bytes depend only on
+    """Write ``samples`` (dicts as :func:`pvnet_data.open_dataset` returns them;
+    ``mask`` and ``depth`` may also be :class:`Boxed`) to ``path`` atomically;
+    returns the file's sha256. The bytes depend only on
     the samples and ``attrs`` (no timestamps), so a shard is reproducible."""
     import h5py
 
@@ -88,16 +119,21 @@ def write_shard(path: Path, samples: list[dict], attrs: dict, image_format: str 
             rgb = f.create_dataset("rgb", (n,), dtype=vlen, **opts)
             rgb.attrs["format"] = image_format
             masks = f.create_dataset("mask", (n,), dtype=vlen, **opts)
+            mask_origin = np.zeros((n, 2), np.int32)
             depth = f.create_group("depth", track_order=False)
             for i, s in enumerate(samples):
                 rgb[i] = encode_image(s["rgb"], image_format, jpeg_quality)
-                mask = s["mask"]
-                mask = mask.astype(np.uint8) if mask.max(initial=0) < 256 else mask.astype(np.uint16)
-                masks[i] = encode_image(mask, "png")
+                # Mask and depth are stored as a box holding their non-zero pixels.
+                mask = _boxed(s["mask"])
+                crop = mask.crop.astype(np.uint8) if mask.crop.max(initial=0) < 256 else mask.crop.astype(np.uint16)
+                masks[i] = encode_image(crop, "png")
+                mask_origin[i] = (mask.x, mask.y)
                 if s.get("depth") is not None:
-                    depth.create_dataset(f"{i:06d}", data=np.asarray(s["depth"], np.float32),
-                                         compression="gzip", compression_opts=4, shuffle=True,
-                                         chunks=s["depth"].shape, **opts)
+                    d = _boxed(s["depth"])
+                    ds = depth.create_dataset(f"{i:06d}", data=np.asarray(d.crop, np.float32), compression="gzip",
+                                              compression_opts=1, shuffle=True, **opts)
+                    ds.attrs["origin_xy"] = np.array([d.x, d.y], np.int32)
+            f.create_dataset("mask_origin", data=mask_origin, **opts)
             inst = [(i, x) for i, s in enumerate(samples) for x in s["instances"]]
             g = f.create_group("instances", track_order=False)
             g.create_dataset("sample", data=np.array([i for i, _ in inst], np.int32), **opts)
@@ -164,11 +200,19 @@ class ShardReader:
         f = self._open()
         try:
             rgb = decode_image(f["rgb"][i], color=True)
-            mask = decode_image(f["mask"][i], color=False).astype(np.uint16)
+            crop = decode_image(f["mask"][i], color=False)
         except ValueError as exc:
             raise DatasetError(self.path, f"sample {i}: {exc}") from None
+        mask = np.zeros(rgb.shape[:2], np.uint16)
+        x, y = (int(v) for v in f["mask_origin"][i])
+        mask[y:y + crop.shape[0], x:x + crop.shape[1]] = crop
         key = f"{i:06d}"
-        depth = f["depth"][key][()] if key in f["depth"] else None
+        depth = None
+        if key in f["depth"]:
+            crop = f["depth"][key]
+            x, y = (int(v) for v in crop.attrs["origin_xy"])
+            depth = np.zeros(rgb.shape[:2], np.float32)
+            depth[y:y + crop.shape[0], x:x + crop.shape[1]] = crop[()]
         index = int(f["index"][i])
         return {
             "id": f"{prefix}/{index:06d}", "index": index,

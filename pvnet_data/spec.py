@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Optional
 
 import yaml
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import SpecError
 
@@ -38,8 +38,13 @@ def _range(lo_bound: float | None = None, hi_bound: float | None = None, integer
             raise ValueError(f"expected values <= {hi_bound}, got [{lo}, {hi}]")
         return v
 
+    def shape(v):
+        if not isinstance(v, (list, tuple)) or len(v) != 2:
+            raise ValueError(f"expected two numbers [lo, hi], got {v!r}")
+        return v
+
     kind = tuple[int, int] if integer else tuple[float, float]
-    return Annotated[kind, AfterValidator(check)]
+    return Annotated[kind, BeforeValidator(shape), AfterValidator(check)]
 
 
 class _Frozen(BaseModel):

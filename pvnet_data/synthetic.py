@@ -102,35 +102,40 @@ def write_demo_object(folder: str | Path) -> Path:
 def procedural_background(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
     """A random cluttered background (height, width, 3) uint8, drawn from ``rng``.
 
-    Smooth colour gradients, random rectangles, ellipses and lines, and noise:
-    enough texture and colour variety that a network cannot learn the object
-    from a plain backdrop. Used when a spec gives no background folder.
+    A grainy colour gradient with random rectangles, ellipses and lines: enough
+    texture and colour variety that a network cannot learn the object from a
+    plain backdrop. Used when a spec gives no background folder. Drawn at half
+    the size and scaled up (which also softens it), about a millisecond at
+    640x480.
     """
     import cv2
 
-    yy, xx = np.mgrid[0:height, 0:width].astype(np.float32)
+    sw, sh = max(2, (width + 1) // 2), max(2, (height + 1) // 2)
+    gw, gh = max(2, sw // 8), max(2, sh // 8)  # a linear gradient scales up exactly
+    xx = np.arange(gw, dtype=np.float32)[None, :] / gw
+    yy = np.arange(gh, dtype=np.float32)[:, None] / gh
     c0, c1 = rng.uniform(0, 255, size=(2, 3)).astype(np.float32)
     angle = rng.uniform(0, 2 * np.pi)
-    ramp = (np.cos(angle) * xx / width + np.sin(angle) * yy / height)
+    ramp = np.float32(np.cos(angle)) * xx + np.float32(np.sin(angle)) * yy
     ramp = (ramp - ramp.min()) / max(float(np.ptp(ramp)), 1e-6)
-    img = c0 + (c1 - c0) * ramp[..., None]
-    img = np.ascontiguousarray(img.astype(np.uint8))
+    gradient = cv2.resize(c0 + (c1 - c0) * ramp[..., None], (sw, sh), interpolation=cv2.INTER_LINEAR)
+    grain = rng.standard_normal((max(1, sh // 2), max(1, sw // 2), 3), dtype=np.float32)
+    grain = cv2.resize(grain * np.float32(rng.uniform(2, 12)), (sw, sh), interpolation=cv2.INTER_NEAREST)
+    img = np.clip(gradient + grain, 0, 255).astype(np.uint8)
     for _ in range(int(rng.integers(8, 25))):
         color = tuple(int(c) for c in rng.integers(0, 256, size=3))
         kind = int(rng.integers(0, 3))
-        x0, y0 = int(rng.integers(-width // 4, width)), int(rng.integers(-height // 4, height))
+        x0, y0 = int(rng.integers(-sw // 4, sw)), int(rng.integers(-sh // 4, sh))
         if kind == 0:
-            w, h = int(rng.integers(10, width // 2)), int(rng.integers(10, height // 2))
+            w, h = int(rng.integers(5, max(6, sw // 2))), int(rng.integers(5, max(6, sh // 2)))
             cv2.rectangle(img, (x0, y0), (x0 + w, y0 + h), color, -1)
         elif kind == 1:
-            axes = (int(rng.integers(5, width // 4)), int(rng.integers(5, height // 4)))
+            axes = (int(rng.integers(3, max(4, sw // 4))), int(rng.integers(3, max(4, sh // 4))))
             cv2.ellipse(img, (x0, y0), axes, float(rng.uniform(0, 180)), 0, 360, color, -1)
         else:
-            x1, y1 = int(rng.integers(0, width)), int(rng.integers(0, height))
-            cv2.line(img, (x0, y0), (x1, y1), color, int(rng.integers(1, 8)))
-    noise = rng.normal(0.0, rng.uniform(2, 12), size=img.shape)
-    img = np.clip(img.astype(np.float32) + noise, 0, 255).astype(np.uint8)
-    return cv2.GaussianBlur(img, (0, 0), float(rng.uniform(0.5, 2.0)))
+            x1, y1 = int(rng.integers(0, sw)), int(rng.integers(0, sh))
+            cv2.line(img, (x0, y0), (x1, y1), color, int(rng.integers(1, 5)))
+    return cv2.resize(img, (width, height), interpolation=cv2.INTER_LINEAR)
 
 
 if __name__ == "__main__":

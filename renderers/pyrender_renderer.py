@@ -12,19 +12,34 @@ Imported only after ``renderers._prepare_environment`` has set
   single-sampled instead (OSMesa renders single-sampled anyway), so that
   colour, depth and mask are all sampled at pixel centres, identically on
   both platforms.
+
+Speed note: pyrender keys its shader cache by the current context object,
+but on OSMesa PyOpenGL hands out a new pointer object per call, so the key
+never matches: every frame recompiled its shaders and the cache grew without
+bound. Each context here gets its own cache keyed by shaders and defines only.
 """
 
 from __future__ import annotations
 
+import os
 from collections import OrderedDict
 
 import numpy as np
 import pyrender
 import pyrender.renderer as _pyrender_renderer
+from pyrender.shader_program import ShaderProgram, ShaderProgramCache
 from OpenGL import GL
 
 from pvnet_data.geometry import T_GL_FROM_CV, camera_pose_gl_in_obj, make_T
+from pvnet_data.errors import PvnetDataError
 from pvnet_data.renderer import RenderResult
+
+_INSTALL_HINT = {
+    "osmesa": "OSMesa needs Mesa's software renderer: apt-get install libosmesa6 libgl1-mesa-dri, "
+              "and PyOpenGL>=3.1.5.",
+    "egl": "EGL needs libEGL and a driver: an NVIDIA driver for a GPU, or apt-get install libegl1 "
+           "libegl-mesa0 libgl1-mesa-dri for Mesa; EGL_DEVICE_ID picks the GPU.",
+}
 
 
 def _single_sample_storage(target, samples, internalformat, width, height):
@@ -33,9 +48,24 @@ def _single_sample_storage(target, samples, internalformat, width, height):
 
 _pyrender_renderer.glRenderbufferStorageMultisample = _single_sample_storage
 
-#: Contexts kept beside the main one, for odd-sized renders (e.g. a silhouette
-#: on a canvas larger than the image).
-_EXTRA_CONTEXTS = 1
+
+class _ProgramCache(ShaderProgramCache):
+    """A shader cache for one context, keyed by shader files and defines."""
+
+    def get_program(self, vertex_shader, fragment_shader, geometry_shader=None, defines=None):
+        defines = dict(defines or {})
+        key = (vertex_shader, fragment_shader, geometry_shader, tuple(sorted(defines.items())))
+        program = self._program_cache.get(key)
+        if program is None:
+            path = lambda name: os.path.join(self.shader_dir, name) if name else None  # noqa: E731
+            program = ShaderProgram(vertex_shader=path(vertex_shader), fragment_shader=path(fragment_shader),
+                                    geometry_shader=path(geometry_shader), defines=defines)
+            self._program_cache[key] = program
+        return program
+
+#: OpenGL contexts kept, one per viewport size, least recently used dropped
+#: (OSMesa cannot resize a context; callers use a few fixed sizes).
+_MAX_CONTEXTS = 6
 
 
 class _Context:
@@ -44,6 +74,7 @@ class _Context:
     def __init__(self, width: int, height: int, meshes: dict):
         self.size = (width, height)
         self.offscreen = pyrender.OffscreenRenderer(width, height)
+        self.offscreen._renderer._program_cache = _ProgramCache()
         self.scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[0.0, 0.0, 0.0])
         self.camera = pyrender.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0, znear=0.01, zfar=10.0)
         self.camera_node = self.scene.add(self.camera, pose=np.eye(4))
@@ -69,7 +100,6 @@ class PyrenderRenderer:
         self._meshes: dict = {}
         self._radius: dict[int, float] = {}
         self._contexts: "OrderedDict[tuple[int, int], _Context]" = OrderedDict()
-        self._main_size: tuple[int, int] | None = None
 
     def add_object(self, obj_id: int, mesh) -> None:
         self._meshes[obj_id] = mesh
@@ -81,14 +111,19 @@ class PyrenderRenderer:
 
     def _context(self, width: int, height: int) -> _Context:
         size = (int(width), int(height))
-        if self._main_size is None:
-            self._main_size = size
         ctx = self._contexts.get(size)
-        if ctx is None:
-            extras = [s for s in self._contexts if s != self._main_size]
-            while len(extras) >= _EXTRA_CONTEXTS and size != self._main_size:
-                self._contexts.pop(extras.pop(0)).delete()
-            ctx = self._contexts[size] = _Context(size[0], size[1], self._meshes)
+        if ctx is not None:
+            self._contexts.move_to_end(size)
+        else:
+            while len(self._contexts) >= _MAX_CONTEXTS:
+                self._contexts.popitem(last=False)[1].delete()
+            try:
+                ctx = _Context(size[0], size[1], self._meshes)
+            except Exception as exc:  # missing libraries or no device: say what to install
+                raise PvnetDataError(
+                    f"--gl {self.gl}: cannot create an OpenGL context ({type(exc).__name__}: {exc}). "
+                    + _INSTALL_HINT[self.gl]) from None
+            self._contexts[size] = ctx
         return ctx
 
     def render(self, obj_id, R, t, K, width, height, lighting):

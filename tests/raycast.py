@@ -1,0 +1,25 @@
+"""Ground truth by ray casting (Embree through trimesh), independent of OpenGL."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def raycast(mesh, R, t, K, width, height, x0=0, y0=0):
+    """Hit mask and depth (z in the camera frame) at the centre of every pixel
+    of the window [x0, x0 + width) x [y0, y0 + height), OpenCV convention."""
+    from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+    vv, uu = np.mgrid[y0:y0 + height, x0:x0 + width].astype(np.float64)
+    pix = np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)], axis=1)
+    rays_cam = pix @ np.linalg.inv(K).T
+    dirs = rays_cam @ np.asarray(R)  # rows: R^T @ ray
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    origin = -np.asarray(R).T @ np.asarray(t)
+    locs, ray_idx, _ = RayMeshIntersector(mesh).intersects_location(
+        np.repeat(origin[None], len(dirs), 0), dirs, multiple_hits=False)
+    hit = np.zeros(len(dirs), bool)
+    hit[ray_idx] = True
+    z = np.zeros(len(dirs))
+    z[ray_idx] = (locs @ np.asarray(R).T + np.asarray(t))[:, 2]
+    return hit.reshape(height, width), z.reshape(height, width)

@@ -1,0 +1,91 @@
+"""The pvnet-data command as a user runs it, and the library's import boundary."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+from conftest import DEMO_MESH, REPO
+
+
+def run(*args, cwd=None):
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    return subprocess.run([sys.executable, str(REPO / "cli.py"), *map(str, args)], capture_output=True,
+                          text=True, cwd=cwd, env=env, timeout=600)
+
+
+def test_render_inspect_preview_keypoints(write_spec, tmp_path):
+    spec = write_spec(**{"renders.count": 5})
+    r = run("render", spec, "--workers", "2", "--gl", "osmesa")
+    assert r.returncode == 0, r.stderr
+    assert "5/5" in r.stderr  # the progress bar
+    out = tmp_path / "out"
+    r = run("inspect", out, "--verify")
+    assert r.returncode == 0, r.stderr
+    assert "5 samples in 2 shards" in r.stdout and "spec hash" in r.stdout and "every shard matches" in r.stdout
+    r = run("preview", out / "renders", "--out", tmp_path / "grid.png", "--count", "4")
+    assert r.returncode == 0, r.stderr
+    import cv2
+
+    grid = cv2.imread(str(tmp_path / "grid.png"))
+    assert grid is not None and grid.shape[1] > 600
+    # Rerunning the finished job makes nothing and keeps everything.
+    r = run("render", spec, "--workers", "1")
+    assert r.returncode == 0 and "5/5" in r.stderr
+
+
+def test_keypoints_command():
+    r = run("keypoints", DEMO_MESH, "--count", "4", "--units", "m")
+    assert r.returncode == 0, r.stderr
+    assert "4 FPS keypoints" in r.stdout and "(centre)" in r.stdout and "diameter 0.1063" in r.stdout
+    r = run("keypoints", DEMO_MESH, "--json")
+    import json
+
+    info = json.loads(r.stdout)
+    assert np.asarray(info["keypoints_3d"]).shape == (9, 3)
+    r = run("keypoints", REPO / "nope.ply")
+    assert r.returncode == 2 and "nope.ply: mesh file not found" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_dataset_errors_are_one_line(tmp_path):
+    r = run("inspect", tmp_path)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert f"{tmp_path}: expected a pvnet-data data set folder" in r.stderr
+
+
+def test_library_imports_without_opengl_or_torch():
+    code = ("import sys, pkgutil, importlib, pvnet_data\n"
+            "for m in pkgutil.iter_modules(pvnet_data.__path__): importlib.import_module('pvnet_data.' + m.name)\n"
+            "bad = [m for m in ('OpenGL', 'pyrender', 'torch', 'renderers') if m in sys.modules]\n"
+            "print(bad); sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_egl_and_osmesa_render_the_same_pixels(tmp_path):
+    """Both platforms sample pixel centres single-sampled: identical masks and depth."""
+    code = r'''
+import sys, numpy as np
+sys.path.insert(0, sys.argv[2])
+from renderers import create_renderer
+from pvnet_data.models import load_model
+from pvnet_data.viewpoints import pose_from_view
+m = load_model(sys.argv[3], "m")
+r = create_renderer(sys.argv[1], 1)
+r.add_object(1, m.mesh)
+K = np.array([[300.0, 0, 160.3], [0, 301.0, 120.7], [0, 0, 1]])
+R, t = pose_from_view(np.array([0.3, -0.5, 0.6]), 20, 0.35, m.info.center_3d, K)
+out = r.render(1, R, t, K, 320, 240, None)
+np.save(sys.argv[4], out.depth)
+'''
+    for gl in ("osmesa", "egl"):
+        r = subprocess.run([sys.executable, "-c", code, gl, str(REPO), str(DEMO_MESH), str(tmp_path / f"{gl}.npy")],
+                           capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+    a, b = np.load(tmp_path / "osmesa.npy"), np.load(tmp_path / "egl.npy")
+    assert (a > 0).sum() > 1000
+    np.testing.assert_array_equal(a > 0, b > 0)
+    np.testing.assert_allclose(a, b, atol=1e-6)

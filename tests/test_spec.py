@@ -1,0 +1,118 @@
+"""Spec files: the shipped recipes load; every kind of bad input names file, field and expectation."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from pvnet_data.errors import SpecError
+from pvnet_data.spec import load_spec, spec_hash
+
+from conftest import REPO
+
+
+def test_demo_recipe_loads_frozen():
+    spec = load_spec(REPO / "recipes" / "demo.yaml")
+    assert spec.name == "demo" and spec.camera.width == 640
+    assert spec.resolve(spec.objects[0].mesh).is_file()
+    with pytest.raises(Exception):
+        spec.seed = 3  # frozen
+
+
+def test_linemod_recipe_parses_but_needs_the_users_files():
+    with pytest.raises(SpecError) as e:
+        load_spec(REPO / "recipes" / "linemod.yaml")
+    assert "objects[0].mesh" in str(e.value) and "does not exist" in str(e.value)
+
+
+@pytest.mark.parametrize("override, field, words", [
+    ("renders.bogus=1", "renders.bogus", "unknown key"),
+    ("camera.width=abc", "camera.width", "integer"),
+    ("camera.width=3", "camera.width", "greater than or equal to 8"),
+    ("renders.viewpoints.distance_m=[2, 1]", "renders.viewpoints.distance_m", "lo <= hi"),
+    ("renders.viewpoints.elevation_deg=[-100, 90]", "renders.viewpoints.elevation_deg", ">= -90"),
+    ("renders.viewpoints.distance_m=[1]", "renders.viewpoints.distance_m", "expected two numbers [lo, hi]"),
+    ("objects.0.units=inch", "objects[0].units", "'m', 'cm' or 'mm'"),
+    ("objects.0.mesh=missing.ply", "objects[0].mesh", "does not exist"),
+    ("camera.K=[[1, 0, 0], [0, 1, 0], [0, 0, 2]]", "camera.K", "[0, 0, 1]"),
+    ("output.image_format=bmp", "output.image_format", "'jpg' or 'png'"),
+    ("schema=2", "schema", "schema version 1"),
+    ("backgrounds.dir=/nonexistent/folder", "backgrounds.dir", "not a folder"),
+    ("objects.0.id=0", "objects[0].id", "greater than or equal to 1"),
+])
+def test_bad_fields_are_named(write_spec, override, field, words):
+    path = write_spec()
+    with pytest.raises(SpecError) as e:
+        load_spec(path, [override])
+    msg = str(e.value)
+    assert msg.startswith(f"{path}: {field}: "), msg
+    assert words in msg, msg
+
+
+def test_duplicate_object_ids(write_spec, tmp_path):
+    from conftest import DEMO_MESH
+
+    objs = [{"id": 1, "name": "a", "mesh": str(DEMO_MESH), "units": "m"},
+            {"id": 1, "name": "b", "mesh": str(DEMO_MESH), "units": "m"}]
+    path = write_spec(objects=objs)
+    with pytest.raises(SpecError, match=r"objects: expected unique object ids"):
+        load_spec(path)
+
+
+def test_missing_required_and_bad_yaml(tmp_path):
+    p = tmp_path / "s.yaml"
+    p.write_text("schema: 1\nname: x\n")
+    with pytest.raises(SpecError, match=r"s.yaml: objects: missing required field"):
+        load_spec(p)
+    p.write_text("schema: 1\nname: [unclosed\n")
+    with pytest.raises(SpecError, match=r"line \d+, column \d+: not valid YAML"):
+        load_spec(p)
+    with pytest.raises(SpecError, match="spec file not found"):
+        load_spec(tmp_path / "none.yaml")
+
+
+def test_override_errors(write_spec):
+    path = write_spec()
+    with pytest.raises(SpecError, match="key.path=value"):
+        load_spec(path, ["renders.count"])
+    with pytest.raises(SpecError, match="list index below 1"):
+        load_spec(path, ["objects.5.units=mm"])
+    assert load_spec(path, ["renders.count=3", "seed=11"]).renders.count == 3
+
+
+def test_relative_mesh_paths_resolve_against_the_spec_file(tmp_path):
+    import shutil
+
+    from conftest import DEMO_MESH
+
+    (tmp_path / "assets").mkdir()
+    for f in DEMO_MESH.parent.iterdir():
+        shutil.copy(f, tmp_path / "assets" / f.name)
+    (tmp_path / "s.yaml").write_text(
+        "schema: 1\nname: rel\nobjects: [{id: 3, name: d, mesh: assets/demo_object.obj, units: m}]\n"
+        "camera: {width: 64, height: 48, K: [[50, 0, 32], [0, 50, 24], [0, 0, 1]]}\n"
+        "renders: {count: 1}\noutput: {dir: out}\n")
+    spec = load_spec(tmp_path / "s.yaml")
+    assert spec.resolve(spec.objects[0].mesh) == (tmp_path / "assets" / "demo_object.obj").resolve()
+
+
+def test_hash_ignores_output_dir_but_not_content(write_spec):
+    path = write_spec()
+    a = load_spec(path)
+    b = load_spec(path, ["output.dir=/elsewhere"])
+    c = load_spec(path, ["seed=8"])
+    assets = {"obj_1": "x"}
+    assert spec_hash(a, assets) == spec_hash(b, assets)
+    assert spec_hash(a, assets) != spec_hash(c, assets)
+    assert spec_hash(a, assets) != spec_hash(a, {"obj_1": "y"})
+
+
+def test_cli_reports_spec_errors_without_traceback(write_spec):
+    path = write_spec()
+    r = subprocess.run([sys.executable, str(REPO / "cli.py"), "render", str(path), "--set", "renders.count=-1"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    assert f"{path}: renders.count: " in r.stderr and "greater than or equal to 0" in r.stderr
