@@ -84,3 +84,13 @@ def test_textured_obj_keeps_its_texture():
     m = load_model(DEMO_MESH, "m")
     assert m.mesh.visual.kind == "texture"
     assert len(m.faces) == 12096
+
+
+def test_glb_loads_with_its_texture(tmp_path):
+    m = load_model(DEMO_MESH, "m")
+    path = tmp_path / "demo.glb"
+    m.mesh.export(path)
+    g = load_model(path, "m")
+    assert g.mesh.visual.kind == "texture" and len(g.faces) == len(m.faces)
+    assert g.info.diameter == pytest.approx(m.info.diameter, rel=1e-6)
+    np.testing.assert_allclose(g.info.keypoints_3d[-1], m.info.center_3d, atol=1e-6)

@@ -1,0 +1,75 @@
+"""Background photos: recursive folders, aspect-kept random crops, determinism, bad files."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from pvnet_data.backgrounds import Backgrounds
+from pvnet_data.errors import SpecError
+
+
+def make_photos(root):
+    (root / "a" / "b").mkdir(parents=True)
+    # A horizontal ramp: the crop's colours tell where it came from.
+    ramp = np.repeat(np.linspace(0, 255, 400)[None, :], 100, 0).astype(np.uint8)
+    cv2.imwrite(str(root / "a" / "ramp.png"), np.dstack([ramp] * 3))
+    cv2.imwrite(str(root / "a" / "b" / "red.jpg"), np.full((300, 500, 3), (0, 0, 255), np.uint8))
+    (root / "notes.txt").write_text("not a photo")
+
+
+def test_folder_is_searched_recursively_and_crops_keep_aspect(tmp_path):
+    make_photos(tmp_path)
+    bg = Backgrounds(tmp_path)
+    assert [p.name for p in bg.files] == ["red.jpg", "ramp.png"]
+    names = set()
+    for seed in range(20):
+        img, name = bg.sample(np.random.default_rng(seed), 160, 120)
+        assert img.shape == (120, 160, 3) and img.dtype == np.uint8
+        names.add(name)
+        if name.endswith("red.jpg"):
+            assert np.abs(img.astype(int) - [255, 0, 0]).max() <= 3  # RGB order
+        else:
+            # The 400x100 ramp is scaled by >= 1.2 (to cover 120 rows) in both axes
+            # alike, so the crop's columns rise at <= 255 / (400 * 1.2) per pixel.
+            row = img[60, :, 0].astype(float)
+            slope = np.polyfit(np.arange(160), row, 1)[0]
+            assert 0 < slope <= 255 / (400 * 1.2) + 0.02
+    assert names == {"a/b/red.jpg", "a/ramp.png"}
+    a = bg.sample(np.random.default_rng(3), 160, 120)[0]
+    b = bg.sample(np.random.default_rng(3), 160, 120)[0]
+    np.testing.assert_array_equal(a, b)
+
+
+def test_empty_folder_and_broken_photo(tmp_path, caplog):
+    with pytest.raises(SpecError, match="backgrounds.dir: expected jpg or png photos"):
+        Backgrounds(tmp_path)
+    (tmp_path / "broken.jpg").write_bytes(b"not a jpeg")
+    img, name = Backgrounds(tmp_path).sample(np.random.default_rng(0), 64, 48)
+    assert img.shape == (48, 64, 3) and name == "procedural"
+    assert "cannot decode this background photo" in caplog.text
+
+
+def test_procedural_backgrounds_vary():
+    bg = Backgrounds(None)
+    imgs = [bg.sample(np.random.default_rng(s), 64, 48)[0] for s in range(5)]
+    assert all(i.std() > 10 for i in imgs)
+    assert len({i.tobytes() for i in imgs}) == 5
+
+
+def test_renders_use_the_folder(write_spec, tmp_path):
+    from pvnet_data import open_dataset
+    from pvnet_data.jobs import render_dataset
+    from pvnet_data.spec import load_spec
+    from renderers import RendererFactory
+
+    photos = tmp_path / "photos"
+    make_photos(photos)
+    spec = load_spec(write_spec(**{"backgrounds.dir": str(photos), "renders.count": 4}))
+    ds = open_dataset(render_dataset(spec, RendererFactory("osmesa", 1), workers=1, progress=False))
+    assert {s["params"]["background"] for s in ds} <= {"a/b/red.jpg", "a/ramp.png"}
+    red = [s for s in ds if s["params"]["background"] == "a/b/red.jpg"]
+    for s in red:
+        off = s["rgb"][s["mask"] == 0].astype(int)
+        assert np.abs(off - [255, 0, 0]).max() <= 3
