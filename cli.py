@@ -61,7 +61,8 @@ def _inspect(args) -> int:
 def _preview(args) -> int:
     from pvnet_data.preview import write_preview
 
-    out = write_preview(args.dataset, args.out, count=args.count, columns=args.columns, seed=args.seed)
+    out = write_preview(args.dataset, args.out, count=args.count, columns=args.columns, seed=args.seed,
+                        zoom=args.zoom)
     print(f"wrote {out}")
     return 0
 
@@ -101,6 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--count", type=int, default=16, help="samples to show")
     v.add_argument("--columns", type=int, default=4)
     v.add_argument("--seed", type=int, default=0, help="which samples (random but reproducible)")
+    v.add_argument("--zoom", action="store_true", help="cut each tile to the window around its instances")
     v.set_defaults(func=_preview)
     return p
 

@@ -48,6 +48,25 @@ def draw_sample(sample: dict, objects: dict, box_color=(0, 255, 0)) -> np.ndarra
     return img
 
 
+def zoom_window(sample: dict, margin: float = 0.4, minimum: int = 96) -> tuple[int, int, int, int]:
+    """A window (x0, y0, x1, y1) around the sample's instances (their visible
+    boxes, grown by ``margin``), inside the image, with the image's aspect ratio."""
+    H, W = sample["mask"].shape
+    boxes = [i["bbox_visib"] for i in sample["instances"] if i["bbox_visib"][2] > 0]
+    if not boxes:
+        return 0, 0, W, H
+    b = np.array(boxes)
+    x0, y0 = b[:, 0].min(), b[:, 1].min()
+    x1, y1 = (b[:, 0] + b[:, 2]).max(), (b[:, 1] + b[:, 3]).max()
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    w = max((x1 - x0) * (1 + 2 * margin), (y1 - y0) * (1 + 2 * margin) * W / H, minimum)
+    w = min(w, W)
+    h = w * H / W
+    x0 = int(round(min(max(cx - w / 2, 0), W - w)))
+    y0 = int(round(min(max(cy - h / 2, 0), H - h)))
+    return x0, y0, x0 + int(round(w)), y0 + int(round(h))
+
+
 def _pt(p) -> tuple[int, int]:
     """OpenCV drawing point with 4 fractional bits; pixel centres at integers."""
     return int(round(p[0] * 16)), int(round(p[1] * 16))
@@ -71,8 +90,10 @@ def contact_sheet(tiles: list[np.ndarray], labels: list[str], columns: int, tile
     return sheet
 
 
-def write_preview(dataset_path, out: str | Path, count: int = 16, columns: int = 4, seed: int = 0) -> Path:
-    """Draw ``count`` samples (chosen at random with ``seed``) into a PNG contact sheet."""
+def write_preview(dataset_path, out: str | Path, count: int = 16, columns: int = 4, seed: int = 0,
+                  zoom: bool = False) -> Path:
+    """Draw ``count`` samples (chosen at random with ``seed``) into a PNG contact
+    sheet; with ``zoom`` each tile is cut to the window around its instances."""
     import cv2
 
     from .dataset import open_dataset
@@ -87,7 +108,11 @@ def write_preview(dataset_path, out: str | Path, count: int = 16, columns: int =
     tiles, labels = [], []
     for i in picks:
         s = ds[int(i)]
-        tiles.append(draw_sample(s, ds.objects))
+        tile = draw_sample(s, ds.objects)
+        if zoom:
+            x0, y0, x1, y1 = zoom_window(s)
+            tile = tile[y0:y1, x0:x1]
+        tiles.append(tile)
         vis = ", ".join(f"{x['visib_fract']:.2f}" for x in s["instances"])
         labels.append(f"{s['id']} {s['kind']} visib {vis}")
     sheet = contact_sheet(tiles, labels, max(1, min(columns, len(tiles))))

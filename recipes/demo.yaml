@@ -13,7 +13,7 @@ camera:
   K: [[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]]   # LINEMOD's
 backgrounds: {dir: null}            # null: built-in procedural backgrounds
 renders:
-  count: 600                        # per object (the paper: 10,000)
+  count: 2000                       # per object (the paper: 10,000)
   viewpoints:
     elevation_deg: [-90, 90]
     azimuth_deg: [0, 360]

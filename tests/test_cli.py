@@ -26,7 +26,7 @@ def test_render_inspect_preview_keypoints(write_spec, tmp_path):
     r = run("inspect", out, "--verify")
     assert r.returncode == 0, r.stderr
     assert "5 samples in 2 shards" in r.stdout and "spec hash" in r.stdout and "every shard matches" in r.stdout
-    r = run("preview", out / "renders", "--out", tmp_path / "grid.png", "--count", "4")
+    r = run("preview", out / "renders", "--out", tmp_path / "grid.png", "--count", "4", "--zoom")
     assert r.returncode == 0, r.stderr
     import cv2
 
