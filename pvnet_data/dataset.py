@@ -107,6 +107,19 @@ class Dataset(Sequence):
         part, reader = self._readers[k]
         return reader.read(i - self._starts[k], part)
 
+    def instance_index(self) -> list[tuple[int, int, int, float]]:
+        """``(sample, instance, obj_id, visib_fract)`` for every instance, read from
+        the shards' annotation tables without decoding any image."""
+        out = []
+        for start, (_, reader) in zip(self._starts, self._readers):
+            table = reader._instance_table()
+            seen: dict[int, int] = {}
+            for j, obj_id, visib in zip(table["sample"], table["obj_id"], table["visib_fract"]):
+                k = seen.get(int(j), 0)
+                seen[int(j)] = k + 1
+                out.append((start + int(j), k, int(obj_id), float(visib)))
+        return out
+
     @property
     def spec(self) -> dict:
         return self.manifest["spec"]

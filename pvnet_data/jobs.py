@@ -47,14 +47,16 @@ def spec_backgrounds(spec: DatasetSpec) -> Backgrounds:
 
 @dataclass
 class PartPlan:
-    """The shards of one part: ``name`` (folder), ``kind``, sample count, shard size."""
+    """The shards of one part: ``name`` (folder), ``kind``, planned sample count
+    (samples may be skipped when ``exact_counts`` is False), shard size."""
 
     name: str
     kind: str
     total: int
     shard_size: int
-    make_context: Callable  # (spec, renderer_factory) -> object with make_sample(index)
+    make_context: Callable  # (payload, renderer_factory) -> object with make_sample(index) -> dict | None
     meta: dict = field(default_factory=dict)
+    exact_counts: bool = True
 
     @property
     def num_shards(self) -> int:
@@ -64,16 +66,29 @@ class PartPlan:
         return range(k * self.shard_size, min(self.total, (k + 1) * self.shard_size))
 
 
+@dataclass
+class Job:
+    """Everything the main process needs to make and record a data set."""
+
+    root: Path
+    digest: str  #: decides resumption: the same digest means the same samples
+    manifest: dict  #: the manifest's fixed fields (name, spec or source, ...)
+    objects: list  #: (ObjectModel, extra manifest fields) per object
+    plans: list
+    image_format: str = "jpg"
+    jpeg_quality: int = 95
+
+
 # --- worker side ---------------------------------------------------------------
 
 _WORKER: dict = {}
 
 
-def _init_worker(spec, renderer_factory, progress_queue, warm: tuple = ()):
+def _init_worker(payload, renderer_factory, progress_queue, warm: tuple = ()):
     """Set up a worker: ``warm`` lists ``(part, make_context)`` to build at once,
     so that start-up overlaps the main process's own preparation."""
     _WORKER.clear()
-    _WORKER.update(spec=spec, factory=renderer_factory, queue=progress_queue, contexts={}, errors={})
+    _WORKER.update(payload=payload, factory=renderer_factory, queue=progress_queue, contexts={}, errors={})
     if mp.parent_process() is not None:  # a pool worker: free OpenGL before the interpreter shuts down
         mp.util.Finalize(None, _close_worker, exitpriority=10)
     for part, make_context in warm:
@@ -90,23 +105,27 @@ def _context(part: str, make_context):
         raise _WORKER["errors"][part]
     ctx = _WORKER["contexts"].get(part)
     if ctx is None:
-        ctx = _WORKER["contexts"][part] = make_context(_WORKER["spec"], _WORKER["factory"])
+        ctx = _WORKER["contexts"][part] = make_context(_WORKER["payload"], _WORKER["factory"])
     return ctx
 
 
-def _make_shard(args) -> tuple[str, int, str, int]:
-    part, make_context, k, first, stop, attrs, root = args
-    spec, q = _WORKER["spec"], _WORKER["queue"]
+def _make_shard(args) -> tuple:
+    part, make_context, k, first, stop, attrs, root, image_format, jpeg_quality = args
+    q = _WORKER["queue"]
     context = _context(part, make_context)
-    samples = []
+    samples, skipped = [], 0
     for index in range(first, stop):
-        samples.append(context.make_sample(index))
+        sample = context.make_sample(index)
+        if sample is None:
+            skipped += 1
+        else:
+            samples.append(sample)
         if q is not None:
             q.put(1)
     path = Path(root) / part / shard_name(k)
-    sha = write_shard(path, samples, {**attrs, "shard_index": k, "first_index": first},
-                      spec.output.image_format, spec.output.jpeg_quality)
-    return part, k, sha, len(samples)
+    sha = write_shard(path, samples, {**attrs, "shard_index": k, "first_index": first, "skipped": skipped},
+                      image_format, jpeg_quality)
+    return part, k, sha, len(samples), skipped
 
 
 def _close_worker():
@@ -121,7 +140,7 @@ class _Executor:
     """Runs shard jobs in this process (``workers == 1``) or in a pool of spawned
     processes, reporting per-sample progress to a callback."""
 
-    def __init__(self, spec, renderer_factory, workers: int, warm: tuple):
+    def __init__(self, payload, renderer_factory, workers: int, warm: tuple):
         self.workers = workers
         self._tick = None
         if workers == 1:
@@ -130,13 +149,13 @@ class _Executor:
                     if self._tick is not None:
                         self._tick(n)
 
-            _init_worker(spec, renderer_factory, _Tick())
+            _init_worker(payload, renderer_factory, _Tick())
             self.pool = None
         else:
             ctx = mp.get_context("spawn")  # a fresh interpreter per worker: OpenGL must not cross a fork
             self.queue = ctx.Queue()
             self.pool = ctx.Pool(workers, initializer=_init_worker,
-                                 initargs=(spec, renderer_factory, self.queue, warm))
+                                 initargs=(payload, renderer_factory, self.queue, warm))
 
     def run(self, jobs, tick, record) -> None:
         if self.pool is None:
@@ -221,17 +240,21 @@ def _verified_shards(root: Path, plan: PartPlan, entry: dict | None, digest: str
             continue
         expected = len(plan.shard_range(k))
         rec = listed.get(k)
-        if rec is not None and rec["count"] == expected and file_sha256(path) == rec["sha256"]:
+        if rec is not None and (rec["count"] == expected or not plan.exact_counts) \
+                and file_sha256(path) == rec["sha256"]:
             done[k] = rec
             continue
         try:
             with h5py.File(path, "r") as f:
-                ok = (f.attrs.get("spec_hash") == digest and int(f.attrs.get("count", -1)) == expected
-                      and int(f.attrs.get("shard_index", -1)) == k and f.attrs.get("part") == plan.name)
+                count = int(f.attrs.get("count", -1))
+                ok = (f.attrs.get("spec_hash") == digest and int(f.attrs.get("shard_index", -1)) == k
+                      and f.attrs.get("part") == plan.name
+                      and (count == expected or (not plan.exact_counts and "skipped" in f.attrs)))
+                skipped = int(f.attrs.get("skipped", 0))
         except OSError:
             ok = False
         if ok and rec is None:
-            done[k] = _shard_record(plan, k, file_sha256(path), expected)
+            done[k] = _shard_record(plan, k, file_sha256(path), count, skipped)
         else:
             log.warning("%s: damaged or foreign shard, making it again", path)
             path.unlink()
@@ -242,75 +265,77 @@ def _verified_shards(root: Path, plan: PartPlan, entry: dict | None, digest: str
     return done
 
 
-def _shard_record(plan: PartPlan, k: int, sha: str, count: int) -> dict:
-    return {"file": f"{plan.name}/{shard_name(k)}", "shard_index": k, "first_index": k * plan.shard_size,
-            "count": count, "sha256": sha}
+def _shard_record(plan: PartPlan, k: int, sha: str, count: int, skipped: int = 0) -> dict:
+    rec = {"file": f"{plan.name}/{shard_name(k)}", "shard_index": k, "first_index": k * plan.shard_size,
+           "count": count, "sha256": sha}
+    if not plan.exact_counts:
+        rec["skipped"] = skipped
+    return rec
 
 
-def run_parts(spec: DatasetSpec, plans: list[PartPlan], renderer_factory, workers: int = 1,
-              progress: bool = True, overwrite: bool = False, gl: str | None = None,
-              root: Path | None = None) -> Path:
-    """Make every missing shard of ``plans`` into the spec's output folder and
-    record them in its manifest; returns the folder."""
-    root = Path(root if root is not None else spec.output.dir)
-    # Start the workers first: their start-up overlaps the checks and the model loading here.
-    workers = max(1, min(int(workers), sum(p.num_shards for p in plans)))
-    executor = _Executor(spec, renderer_factory, workers, tuple((p.name, p.make_context) for p in plans[:1]))
+def run_job(payload, warm: tuple, build: Callable[[], Job], renderer_factory, workers: int = 1,
+            progress: bool = True, overwrite: bool = False, gl: str | None = None) -> Path:
+    """Make every missing shard of the job that ``build`` describes and record
+    them in its manifest; returns the data set folder.
+
+    Workers start first, with ``payload`` (what their ``make_context`` gets) and
+    the ``warm`` ``(part, make_context)`` pairs, so that their start-up overlaps
+    ``build`` (model loading, checks) in this process."""
+    executor = _Executor(payload, renderer_factory, max(1, int(workers)), warm)
     failed = True
     try:
-        root = _run_parts(spec, plans, executor, progress, overwrite, gl, root)
+        root = _run(build(), executor, progress, overwrite, gl)
         failed = False
     finally:
         executor.close(failed)
     return root
 
 
-def _run_parts(spec, plans, executor, progress, overwrite, gl, root) -> Path:
+def _run(job: Job, executor: "_Executor", progress: bool, overwrite: bool, gl) -> Path:
     from tqdm import tqdm
 
-    models = load_spec_models(spec)
-    backgrounds = spec_backgrounds(spec)
-    assets = {f"obj_{m.info.obj_id}": m.digest for m in models}
-    assets["backgrounds"] = backgrounds.digest()
-    digest = spec_hash(spec, assets)
-    manifest = _check_existing(root, digest, overwrite)
+    root = job.root
+    manifest = _check_existing(root, job.digest, overwrite)
     root.mkdir(parents=True, exist_ok=True)
     if manifest is None:
-        manifest = {"format": MANIFEST_FORMAT, "format_version": MANIFEST_FORMAT_VERSION, "name": spec.name,
-                    "spec_hash": digest, "spec_file": str(spec.source) if spec.source else None,
-                    "spec": spec.to_dict(), "pvnet_data_version": __version__, "assets": assets,
-                    "objects": [], "parts": {}}
+        manifest = {"format": MANIFEST_FORMAT, "format_version": MANIFEST_FORMAT_VERSION, **job.manifest,
+                    "spec_hash": job.digest, "pvnet_data_version": __version__, "objects": [], "parts": {}}
     manifest["environment"] = _environment(gl)
     (root / "models").mkdir(exist_ok=True)
     manifest["objects"] = []
-    for m in models:
-        model_file = f"models/obj_{m.info.obj_id:06d}.ply"
-        write_ply(root / model_file, m.vertices, m.faces)
-        mesh_file = spec.objects[[o.id for o in spec.objects].index(m.info.obj_id)].mesh
-        manifest["objects"].append({**m.info.to_json(), "model_file": model_file, "mesh": str(mesh_file),
-                                    "units": "m", "num_keypoints": spec.keypoints.count})
+    for model, extra in job.objects:
+        model_file = f"models/obj_{model.info.obj_id:06d}.ply"
+        write_ply(root / model_file, model.vertices, model.faces)
+        manifest["objects"].append({**model.info.to_json(), "model_file": model_file, "units": "m", **extra})
     write_manifest(root, manifest)
 
-    for plan in plans:
+    for plan in job.plans:
         entry = manifest["parts"].get(plan.name)
-        done = _verified_shards(root, plan, entry, digest)
-        entry = manifest["parts"][plan.name] = {"kind": plan.kind, "count": plan.total,
-                                                "shard_size": plan.shard_size, **plan.meta,
-                                                "complete": False, "shards": sorted(done.values(),
-                                                key=lambda s: s["shard_index"])}
-        write_manifest(root, manifest)
+        done = _verified_shards(root, plan, entry, job.digest)
+        entry = manifest["parts"][plan.name] = {"kind": plan.kind, "planned": plan.total,
+                                                "shard_size": plan.shard_size, **plan.meta, "complete": False}
+
+        def update(final: bool = False):
+            entry["shards"] = sorted(done.values(), key=lambda s: s["shard_index"])
+            entry["count"] = sum(s["count"] for s in entry["shards"])
+            if not plan.exact_counts:
+                entry["skipped"] = sum(s.get("skipped", 0) for s in entry["shards"])
+            entry["complete"] = final and len(done) == plan.num_shards
+            write_manifest(root, manifest)
+
+        update()
         todo = [k for k in range(plan.num_shards) if k not in done]
-        attrs = {"part": plan.name, "spec_hash": digest, "num_keypoints": spec.keypoints.count + 1}
+        num_kp = {len(m.info.keypoints_3d) for m, _ in job.objects}
+        attrs = {"part": plan.name, "spec_hash": job.digest, "num_keypoints": max(num_kp) if num_kp else 0}
         jobs = [(plan.name, plan.make_context, k, plan.shard_range(k).start, plan.shard_range(k).stop, attrs,
-                 str(root)) for k in todo]
-        already = sum(s["count"] for s in done.values())
-        bar = tqdm(total=plan.total, initial=already, unit="img", desc=f"{spec.name}/{plan.name}",
+                 str(root), job.image_format, job.jpeg_quality) for k in todo]
+        already = sum(len(plan.shard_range(k)) for k in done)
+        bar = tqdm(total=plan.total, initial=already, unit="img", desc=f"{root.name}/{plan.name}",
                    disable=not progress, smoothing=0.05, dynamic_ncols=True)
 
-        def record(k, sha, count):
-            done[k] = _shard_record(plan, k, sha, count)
-            entry["shards"] = sorted(done.values(), key=lambda s: s["shard_index"])
-            write_manifest(root, manifest)
+        def record(k, sha, count, skipped):
+            done[k] = _shard_record(plan, k, sha, count, skipped)
+            update()
 
         try:
             executor.run(jobs, bar.update, record)
@@ -319,9 +344,7 @@ def _run_parts(spec, plans, executor, progress, overwrite, gl, root) -> Path:
             raise DatasetError(root, f"interrupted; {len(done)} of {plan.num_shards} shards of {plan.name} "
                                      "are complete and kept; rerun the same command to make the rest") from None
         bar.close()
-        entry["complete"] = len(done) == plan.num_shards
-        entry["shards"] = sorted(done.values(), key=lambda s: s["shard_index"])
-        write_manifest(root, manifest)
+        update(final=True)
     return root
 
 
@@ -336,20 +359,53 @@ def render_context(spec, renderer_factory):
     return RenderContext(spec, models, renderer, spec_backgrounds(spec))
 
 
-def render_plans(spec: DatasetSpec) -> list[PartPlan]:
+def composite_context(spec, renderer_factory):
+    """Worker-side context for the ``composites`` part."""
+    from .composites import CompositeContext
+
+    return CompositeContext.create(spec, renderer_factory)
+
+
+def spec_plans(spec: DatasetSpec) -> list[PartPlan]:
     """The parts that ``pvnet-data render`` makes for a spec."""
-    total = spec.renders.count * len(spec.objects)
     plans = []
+    total = spec.renders.count * len(spec.objects)
     if total > 0:
         plans.append(PartPlan("renders", "render", total, spec.output.shard_size, render_context,
                               {"per_object": spec.renders.count}))
+    if spec.composites is not None and spec.composites.count > 0:
+        plans.append(PartPlan("composites", "composite", spec.composites.count * len(spec.objects),
+                              spec.output.shard_size, composite_context,
+                              {"per_object": spec.composites.count, "source": spec.composites.source}))
     return plans
+
+
+def spec_job(spec: DatasetSpec) -> Job:
+    """The job of ``pvnet-data render``: models and assets loaded, digest computed."""
+    models = load_spec_models(spec)
+    assets = {f"obj_{m.info.obj_id}": m.digest for m in models}
+    assets["backgrounds"] = spec_backgrounds(spec).digest()
+    if spec.composites is not None:
+        from .composites import distractor_digests, source_digest
+
+        assets.update(distractor_digests(spec))
+        if spec.composites.source != "render":
+            assets["composites_source"] = source_digest(spec)
+    objects = [(m, {"mesh": str(o.mesh), "num_keypoints": spec.keypoints.count}) for m, o in zip(models, spec.objects)]
+    return Job(root=Path(spec.output.dir), digest=spec_hash(spec, assets),
+               manifest={"name": spec.name, "spec_file": str(spec.source) if spec.source else None,
+                         "spec": spec.to_dict(), "assets": assets},
+               objects=objects, plans=spec_plans(spec), image_format=spec.output.image_format,
+               jpeg_quality=spec.output.jpeg_quality)
 
 
 def render_dataset(spec: DatasetSpec, renderer_factory, workers: int = 1, progress: bool = True,
                    overwrite: bool = False, gl: str | None = None) -> Path:
     """``pvnet-data render``: every part the spec asks for, into ``spec.output.dir``."""
     start = time.perf_counter()
-    root = run_parts(spec, render_plans(spec), renderer_factory, workers, progress, overwrite, gl)
+    plans = spec_plans(spec)
+    workers = max(1, min(int(workers), sum(p.num_shards for p in plans)))
+    warm = tuple((p.name, p.make_context) for p in plans[:1])
+    root = run_job(spec, warm, lambda: spec_job(spec), renderer_factory, workers, progress, overwrite, gl)
     log.info("done in %.1f s", time.perf_counter() - start)
     return root

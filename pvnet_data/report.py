@@ -39,7 +39,10 @@ def inspect_dataset(path: str | Path, verify: bool = False) -> str:
         files = [ds.root / s["file"] for s in entry["shards"]]
         made = sum(s["count"] for s in entry["shards"])
         nbytes = sum(f.stat().st_size for f in files if f.exists())
-        state = "complete" if entry.get("complete") else f"INCOMPLETE ({made} of {entry['count']} made)"
+        planned = entry.get("planned", entry["count"])
+        state = "complete" if entry.get("complete") else f"INCOMPLETE ({len(files)} of {-(-planned // entry['shard_size'])} shards made)"
+        if entry.get("skipped"):
+            state += f", {entry['skipped']} of {planned} planned samples skipped"
         per_obj: dict[int, int] = {}
         sizes = set()
         visib = []

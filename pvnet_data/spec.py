@@ -112,6 +112,38 @@ class RenderSpec(_Frozen):
     lighting: LightingSpec = LightingSpec()
 
 
+BLEND_MODES = ("none", "gaussian", "box", "motion", "poisson")
+
+
+class DistractorSpec(_Frozen):
+    dir: Optional[Path] = None
+    units: Literal["m", "cm", "mm"] = "m"
+    count: _range(0, 16, integer=True) = (0, 2)
+
+
+class CompositeSpec(_Frozen):
+    count: int = Field(ge=0, le=10_000_000, description="composites per object")
+    instances: _range(1, 32, integer=True) = (1, 4)
+    distractors: DistractorSpec = DistractorSpec()
+    source: str = "render"
+    source_min_visib_fract: float = Field(0.9, ge=0.0, le=1.0)
+    scale: _range(0.05, 20) = (0.8, 1.2)
+    inplane_deg: _range(-180, 180) = (-30.0, 30.0)
+    blending: tuple[Literal["none", "gaussian", "box", "motion", "poisson"], ...] = BLEND_MODES
+    min_visib_fract: float = Field(0.1, ge=0.0, le=1.0)
+    below_min: Literal["redraw", "drop"] = "redraw"
+    max_redraws: int = Field(20, ge=0, le=1000)
+    viewpoints: Optional[ViewpointSpec] = None
+    lighting: Optional[LightingSpec] = None
+
+    @field_validator("blending")
+    @classmethod
+    def _some_blending(cls, modes):
+        if not modes:
+            raise ValueError(f"expected at least one of {', '.join(BLEND_MODES)}")
+        return modes
+
+
 class OutputSpec(_Frozen):
     dir: Path
     shard_size: int = Field(256, ge=1, le=100_000)
@@ -128,6 +160,7 @@ class DatasetSpec(_Frozen):
     camera: CameraSpec
     backgrounds: BackgroundSpec = BackgroundSpec()
     renders: RenderSpec
+    composites: Optional[CompositeSpec] = None
     output: OutputSpec
 
     #: The spec file this was loaded from (not a YAML field).
@@ -243,6 +276,17 @@ def _check_files(spec: DatasetSpec, file: Path | None) -> None:
         path = spec.resolve(spec.backgrounds.dir)
         if not path.is_dir():
             raise SpecError(file, "backgrounds.dir", f"expected a folder of photos, {path} is not a folder")
+    comp = spec.composites
+    if comp is not None:
+        if comp.distractors.dir is not None:
+            path = spec.resolve(comp.distractors.dir)
+            if not path.is_dir():
+                raise SpecError(file, "composites.distractors.dir", f"expected a folder of meshes, {path} is not a folder")
+        if comp.source != "render":
+            path = spec.resolve(Path(comp.source))
+            if not (path / "dataset.json").is_file() and not (path.parent / "dataset.json").is_file():
+                raise SpecError(file, "composites.source", "expected 'render' or a pvnet-data data set folder "
+                                f"(or one of its parts) to cut instances from; {path} is neither")
 
 
 def load_spec(path: str | Path, overrides: list[str] | None = None) -> DatasetSpec:

@@ -27,4 +27,14 @@ renders:
     distance_m: [1.0, 2.0]
     ambient: [0.15, 0.45]
     color_jitter: 0.1
+composites:                         # Cut-and-Paste composites (Dwibedi et al. 2017)
+  count: 1000                       # per object (the paper: 10,000)
+  instances: [1, 4]                 # annotated instances per image
+  distractors: {dir: null, count: [0, 2]}
+  source: render                    # fresh renders at random poses
+  scale: [0.8, 1.2]
+  inplane_deg: [-30, 30]
+  blending: [none, gaussian, box, motion, poisson]
+  min_visib_fract: 0.1
+  below_min: redraw
 output: {dir: out/demo, shard_size: 128, image_format: jpg}

@@ -42,7 +42,7 @@ def test_layout_and_manifest(reference):
         "shard-00000.h5", "shard-00001.h5", "shard-00002.h5"]
     m = json.loads((root / "dataset.json").read_text())
     part = m["parts"]["renders"]
-    assert part["complete"] and part["count"] == 10 and [s["count"] for s in part["shards"]] == [4, 4, 2]
+    assert part["complete"] and part["count"] == part["planned"] == 10 and [s["count"] for s in part["shards"]] == [4, 4, 2]
     for s in part["shards"]:
         assert file_sha256(root / s["file"]) == s["sha256"]
     assert m["spec"]["seed"] == 7 and len(m["spec_hash"]) == 16 and m["pvnet_data_version"]

@@ -1,0 +1,98 @@
+"""Pasting an object's pixels onto an image, with the blending modes of
+Cut, Paste and Learn (Dwibedi et al., ICCV 2017): none (binary), gaussian and
+box (soft alpha edges), motion (linear motion blur) and poisson (OpenCV's
+seamless cloning). Pure functions on numpy arrays; the stored masks stay the
+objects' true silhouettes whatever the blending."""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Pixels of context kept around a pasted object, for blur kernels to spread into.
+PAD = 8
+
+
+def motion_kernel(length: int, angle_deg: float) -> np.ndarray:
+    """A normalized (length, length) kernel: a line through the centre at ``angle_deg``."""
+    import cv2
+
+    k = np.zeros((length, length), np.float32)
+    c = (length - 1) / 2.0
+    dx, dy = np.cos(np.radians(angle_deg)) * c, np.sin(np.radians(angle_deg)) * c
+    cv2.line(k, (int(round(16 * (c - dx))), int(round(16 * (c - dy)))),
+             (int(round(16 * (c + dx))), int(round(16 * (c + dy)))), 1.0, 1, cv2.LINE_AA, shift=4)
+    return k / k.sum()
+
+
+def paste(canvas: np.ndarray, rgb: np.ndarray, silhouette: np.ndarray, x: int, y: int, mode: str,
+          rng: np.random.Generator) -> dict:
+    """Paste ``rgb`` (h, w, 3) uint8 where ``silhouette`` (h, w) bool is set onto
+    ``canvas`` (H, W, 3) uint8, in place, with its top-left pixel at (x, y) (the
+    patch lies inside the canvas). Returns the mode's drawn parameters."""
+    import cv2
+
+    h, w = silhouette.shape
+    H, W = canvas.shape[:2]
+    if not silhouette.any():
+        return {"mode": mode}
+    if mode == "poisson":
+        return _poisson(canvas, rgb, silhouette, x, y)
+    # Work on the patch grown by PAD pixels of context, inside the canvas.
+    x0, y0 = max(0, x - PAD), max(0, y - PAD)
+    x1, y1 = min(W, x + w + PAD), min(H, y + h + PAD)
+    region = canvas[y0:y1, x0:x1].astype(np.float32)
+    obj = np.zeros_like(region)
+    sil = np.zeros(region.shape[:2], np.float32)
+    sy, sx = slice(y - y0, y - y0 + h), slice(x - x0, x - x0 + w)
+    sil[sy, sx] = silhouette
+    obj[sy, sx] = rgb * silhouette[..., None]
+    params: dict = {"mode": mode}
+    if mode == "none":
+        alpha = sil
+    elif mode == "gaussian":
+        alpha = cv2.GaussianBlur(sil, (5, 5), 2.0)
+        obj = cv2.GaussianBlur(obj, (5, 5), 2.0)
+    elif mode == "box":
+        alpha = cv2.blur(sil, (3, 3))
+        obj = cv2.blur(obj, (3, 3))
+    elif mode == "motion":
+        length = int(rng.choice([3, 5, 7, 9]))
+        angle = float(rng.uniform(0.0, 180.0))
+        kernel = motion_kernel(length, angle)
+        alpha = cv2.filter2D(sil, -1, kernel, borderType=cv2.BORDER_CONSTANT)
+        obj = cv2.filter2D(obj, -1, kernel, borderType=cv2.BORDER_CONSTANT)
+        params.update(length=length, angle_deg=angle)
+    else:
+        raise ValueError(f"unknown blending mode {mode!r}")
+    if mode != "none":
+        # Blurred premultiplied colour over the background: soft edges without dark halos.
+        out = obj + (1.0 - alpha[..., None]) * region
+    else:
+        out = np.where(sil[..., None] > 0, obj, region)
+    canvas[y0:y1, x0:x1] = np.clip(out + 0.5, 0, 255).astype(np.uint8)
+    return params
+
+
+def _poisson(canvas, rgb, silhouette, x, y) -> dict:
+    """Seamless cloning, placed exactly: OpenCV centres the bounding box of the
+    mask (less its one-pixel border) on the given point, so the point is chosen
+    for the box to land where the silhouette belongs; the canvas is padded so
+    that objects at its border clone too."""
+    import cv2
+
+    h, w = silhouette.shape
+    border = PAD + 2
+    src = np.zeros((h + 2 * border, w + 2 * border, 3), np.uint8)
+    src[border:border + h, border:border + w] = rgb
+    mask = np.zeros(src.shape[:2], np.uint8)
+    mask[border:border + h, border:border + w] = silhouette.astype(np.uint8) * 255
+    mask = cv2.dilate(mask, np.ones((3, 3), np.uint8))  # a pixel of context for the gradients
+    bx, by, bw, bh = cv2.boundingRect(mask)
+    pad = max(h, w) + 2 * border
+    dst = cv2.copyMakeBorder(canvas, pad, pad, pad, pad, cv2.BORDER_REFLECT)
+    # Destination of the box's top-left: where the silhouette's crop sits, in the padded canvas.
+    X, Y = x - border + bx + pad, y - border + by + pad
+    center = (X + bw // 2, Y + bh // 2)
+    out = cv2.seamlessClone(src, dst, mask, center, cv2.NORMAL_CLONE)
+    canvas[:] = out[pad:pad + canvas.shape[0], pad:pad + canvas.shape[1]]
+    return {"mode": "poisson"}

@@ -1,0 +1,293 @@
+"""Cut-and-Paste composites (Dwibedi et al., 2017): several object instances
+pasted onto a background photo, occluding each other in random depth order.
+
+Every instance keeps an exact pose. Instances come from one of two sources:
+
+* ``render``: a fresh render at a random pose, placed in the image by the pose
+  itself (the camera turns about its centre until the object lands on the
+  drawn pixel; scale divides the distance; the in-plane angle rolls the
+  camera), so its intrinsics are the image's K.
+* a data set: an instance cut by its mask from a sample of another data set
+  (for example imported real images) and warped by the affine map
+  ``M = A K Rz K^-1``: ``K Rz K^-1`` is exactly what rolling the camera by the
+  in-plane angle about its optical axis does to the image (for any fx, fy), and
+  ``A`` scales by s and shifts. The instance's pose becomes ``(Rz R, Rz t)`` and
+  its intrinsics ``A K``, so that projecting its model lands on its pixels;
+  depth is unchanged by either.
+
+The stored mask is each instance's *visible* pixels; ``px_count_all`` is its
+whole silhouette rendered from the mesh (also the parts outside the image or
+hidden); instances below ``min_visib_fract`` make the layout be drawn again
+(``below_min: redraw``, up to ``max_redraws`` times) or are dropped from the
+annotations (``drop``, or when the redraws run out).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .annotations import instance_annotation
+from .backgrounds import Backgrounds
+from .blending import paste
+from .errors import DatasetError
+from .geometry import rotation_about_axis
+from .lighting import sample_lighting
+from .models import ObjectModel, load_model
+from .renders import render_object, sample_rng
+from .viewpoints import pose_from_view, sample_directions
+
+#: Renderer ids of distractor meshes start here, clear of any object id.
+DISTRACTOR_ID_BASE = 1_000_000
+MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf", ".stl", ".off")
+
+
+@dataclass
+class Layer:
+    """One pasted thing: its pixels (a box at (x, y) of the image), silhouette,
+    depth, pose and how it was made."""
+
+    rgb: np.ndarray  # (h, w, 3) uint8
+    silhouette: np.ndarray  # (h, w) bool, inside the image
+    depth: np.ndarray | None  # (h, w) float32
+    x: int
+    y: int
+    obj_id: int | None  # None for a distractor
+    R: np.ndarray
+    t: np.ndarray
+    K: np.ndarray
+    px_count_all: int
+    bbox_obj: list
+    params: dict = field(default_factory=dict)
+    visible: np.ndarray | None = None  # silhouette less what the layers above cover
+
+
+def distractor_files(folder: Path) -> list[Path]:
+    return sorted(p for p in Path(folder).rglob("*") if p.suffix.lower() in MESH_SUFFIXES and p.is_file())
+
+
+def distractor_digests(spec) -> dict:
+    comp = spec.composites
+    if comp is None or comp.distractors.dir is None:
+        return {}
+    h = hashlib.sha256()
+    folder = spec.resolve(comp.distractors.dir)
+    for p in distractor_files(folder):
+        h.update(f"{p.relative_to(folder)}:{p.stat().st_size}\n".encode())
+    return {"distractors": h.hexdigest()}
+
+
+def source_digest(spec) -> str:
+    from .dataset import open_dataset
+
+    ds = open_dataset(spec.resolve(Path(spec.composites.source)))
+    h = hashlib.sha256(ds.manifest["spec_hash"].encode())
+    for part in ds.parts:
+        for s in ds.manifest["parts"][part]["shards"]:
+            h.update(s["sha256"].encode())
+    return h.hexdigest()
+
+
+class CompositeContext:
+    """What a worker holds to make composites."""
+
+    def __init__(self, spec, models: list[ObjectModel], distractors: list[ObjectModel], renderer,
+                 backgrounds: Backgrounds, source=None, eligible=None):
+        self.spec, self.comp = spec, spec.composites
+        self.models = models
+        self.by_id = {m.info.obj_id: m for m in models}
+        self.distractors = distractors
+        self.renderer = renderer
+        self.backgrounds = backgrounds
+        self.source = source
+        self.eligible = eligible
+
+    @classmethod
+    def create(cls, spec, renderer_factory) -> "CompositeContext":
+        from .jobs import load_spec_models, spec_backgrounds
+
+        comp = spec.composites
+        models = load_spec_models(spec)
+        distractors = []
+        if comp.distractors.dir is not None:
+            for k, path in enumerate(distractor_files(spec.resolve(comp.distractors.dir))):
+                distractors.append(load_model(path, comp.distractors.units, DISTRACTOR_ID_BASE + k, path.stem,
+                                              keypoint_count=1, surface_samples=100))
+        renderer = renderer_factory()
+        for m in models + distractors:
+            renderer.add_object(m.info.obj_id, m.mesh)
+        source = eligible = None
+        if comp.source != "render":
+            source, eligible = open_source(spec, models)
+        return cls(spec, models, distractors, renderer, spec_backgrounds(spec), source, eligible)
+
+    # -- layers ------------------------------------------------------------------
+
+    def _render_layer(self, rng, model: ObjectModel, annotated: bool) -> Layer:
+        spec, comp = self.spec, self.comp
+        W, H = spec.camera.width, spec.camera.height
+        K = np.asarray(spec.camera.K, np.float64)
+        vp = comp.viewpoints or spec.renders.viewpoints
+        d, el, az = sample_directions(rng, 1, vp.elevation_deg, vp.azimuth_deg)
+        inplane = float(rng.uniform(*vp.inplane_deg) + rng.uniform(*comp.inplane_deg))
+        scale = float(rng.uniform(*comp.scale))
+        distance = float(rng.uniform(*vp.distance_m)) / scale
+        center_px = rng.uniform([0.0, 0.0], [W, H])
+        R, t = pose_from_view(d[0], inplane, distance, model.info.center_3d, K, center_px)
+        lighting = sample_lighting(rng, comp.lighting or spec.renders.lighting, R @ model.info.center_3d + t)
+        obj = render_object(self.renderer, model, R, t, K, W, H, lighting)
+        return Layer(obj.rgb, obj.visible, obj.depth, obj.x, obj.y, model.info.obj_id if annotated else None,
+                     R, t, K, obj.px_count_all, obj.bbox_obj,
+                     {"source": "render", "elevation_deg": float(el[0]), "azimuth_deg": float(az[0]),
+                      "inplane_deg": inplane, "distance_m": distance, "center_px": center_px.tolist()})
+
+    def _cut_layer(self, rng) -> Layer:
+        """An instance cut from the source data set, warped exactly (module docstring)."""
+        import cv2
+
+        spec, comp = self.spec, self.comp
+        W, H = spec.camera.width, spec.camera.height
+        si, ii = self.eligible[int(rng.integers(len(self.eligible)))]
+        sample = self.source[si]
+        inst = sample["instances"][ii]
+        model = self.by_id[inst["obj_id"]]
+        x, y, w, h = (int(v) for v in inst["bbox_visib"])
+        sil = sample["mask"][y:y + h, x:x + w] == ii + 1
+        rgb = sample["rgb"][y:y + h, x:x + w]
+        depth = sample["depth"][y:y + h, x:x + w] if sample["depth"] is not None else None
+        theta = float(rng.uniform(*comp.inplane_deg))
+        s = float(rng.uniform(*comp.scale))
+        K = np.asarray(inst["K"], np.float64)
+        Rz = rotation_about_axis([0.0, 0.0, 1.0], np.radians(theta))
+        roll = K @ Rz @ np.linalg.inv(K)  # image of rolling the camera about its optical axis
+        lin = np.diag([s, s, 1.0]) @ roll
+        ys, xs = np.nonzero(sil)
+        centroid = np.array([xs.mean() + x, ys.mean() + y, 1.0])
+        target = rng.uniform([0.0, 0.0], [W, H])
+        A = np.diag([s, s, 1.0])
+        A[:2, 2] = target - (lin @ centroid)[:2]
+        M = A @ roll  # source pixel -> composite pixel
+        corners = np.array([[x, y, 1], [x + w, y, 1], [x, y + h, 1], [x + w, y + h, 1]], np.float64) - [0.5, 0.5, 0]
+        warped = (M @ corners.T).T[:, :2]
+        lo = np.floor(warped.min(axis=0)).astype(int) - 1
+        hi = np.ceil(warped.max(axis=0)).astype(int) + 1
+        lo = np.maximum(lo, 0)
+        hi = np.minimum(hi, [W - 1, H - 1])
+        R2, t2 = Rz @ inst["R"], Rz @ inst["t"]
+        K2 = A @ K
+        if np.any(hi < lo):  # lands outside the image entirely
+            return Layer(np.zeros((0, 0, 3), np.uint8), np.zeros((0, 0), bool), None, 0, 0, inst["obj_id"],
+                         R2, t2, K2, 1, [-1, -1, -1, -1], {"source": "cut"})
+        tw, th = int(hi[0] - lo[0] + 1), int(hi[1] - lo[1] + 1)
+        # Map from the crop's own pixel grid to the tile's.
+        T_crop = np.array([[1, 0, x], [0, 1, y], [0, 0, 1]], np.float64)
+        T_tile = np.array([[1, 0, -lo[0]], [0, 1, -lo[1]], [0, 0, 1]], np.float64)
+        M_tile = (T_tile @ M @ T_crop)[:2]
+        out_rgb = cv2.warpAffine(np.ascontiguousarray(rgb), M_tile, (tw, th), flags=cv2.INTER_LINEAR,
+                                 borderMode=cv2.BORDER_CONSTANT)
+        out_sil = cv2.warpAffine(sil.astype(np.uint8), M_tile, (tw, th), flags=cv2.INTER_NEAREST) > 0
+        out_depth = None
+        if depth is not None:
+            out_depth = cv2.warpAffine(np.ascontiguousarray(depth, np.float32), M_tile, (tw, th),
+                                       flags=cv2.INTER_NEAREST) * out_sil
+        whole = render_object(self.renderer, model, R2, t2, K2, W, H, None)
+        px_all = max(whole.px_count_all, int(np.count_nonzero(out_sil)))
+        return Layer(out_rgb, out_sil, out_depth, int(lo[0]), int(lo[1]), inst["obj_id"], R2, t2, K2, px_all,
+                     whole.bbox_obj, {"source": "cut", "from": sample["id"], "instance": ii, "scale": s,
+                                      "inplane_deg": theta, "center_px": target.tolist()})
+
+    def _layout(self, rng, index: int) -> list[Layer]:
+        comp = self.comp
+        n = int(rng.integers(comp.instances[0], comp.instances[1] + 1))
+        first = self.models[index // comp.count]  # each object heads `count` composites
+        layers = []
+        for k in range(n):
+            if self.source is not None:
+                layers.append(self._cut_layer(rng))
+            else:
+                model = first if k == 0 else self.models[int(rng.integers(len(self.models)))]
+                layers.append(self._render_layer(rng, model, True))
+        if self.distractors:
+            for _ in range(int(rng.integers(comp.distractors.count[0], comp.distractors.count[1] + 1))):
+                layers.append(self._render_layer(rng, self.distractors[int(rng.integers(len(self.distractors)))],
+                                                 False))
+        order = rng.permutation(len(layers))  # random depth order: later layers are in front
+        layers = [layers[i] for i in order]
+        occupied = np.zeros((self.spec.camera.height, self.spec.camera.width), bool)
+        for layer in reversed(layers):
+            h, w = layer.silhouette.shape
+            region = occupied[layer.y:layer.y + h, layer.x:layer.x + w]
+            layer.visible = layer.silhouette & ~region
+            region |= layer.silhouette
+        return layers
+
+    def _too_hidden(self, layer: Layer) -> bool:
+        return layer.obj_id is not None and \
+            np.count_nonzero(layer.visible) < self.comp.min_visib_fract * layer.px_count_all
+
+    def make_sample(self, index: int) -> dict:
+        spec, comp = self.spec, self.comp
+        W, H = spec.camera.width, spec.camera.height
+        rng = sample_rng(spec.seed, "composites", index)
+        background, background_name = self.backgrounds.sample(rng, W, H)
+        redraws = 0
+        while True:
+            layers = self._layout(rng, index)
+            if comp.below_min == "drop" or redraws >= comp.max_redraws \
+                    or not any(self._too_hidden(layer) for layer in layers):
+                break
+            redraws += 1
+
+        image = background
+        depth = np.zeros((H, W), np.float32)
+        mask = np.zeros((H, W), np.uint16)
+        instances, layer_params = [], []
+        for layer in layers:
+            mode = comp.blending[int(rng.integers(len(comp.blending)))]
+            blend = paste(image, layer.rgb, layer.silhouette, layer.x, layer.y, mode, rng)
+            h, w = layer.silhouette.shape
+            if layer.depth is not None:
+                region = depth[layer.y:layer.y + h, layer.x:layer.x + w]
+                region[layer.silhouette] = layer.depth[layer.silhouette]
+            kept = layer.obj_id is not None and not self._too_hidden(layer)
+            if kept:
+                region = mask[layer.y:layer.y + h, layer.x:layer.x + w]
+                region[layer.visible] = len(instances) + 1
+                model = self.by_id[layer.obj_id]
+                instances.append(instance_annotation(layer.obj_id, layer.R, layer.t, layer.K,
+                                                     model.info.keypoints_3d, layer.visible, layer.px_count_all,
+                                                     layer.bbox_obj, offset=(layer.x, layer.y)))
+            layer_params.append({**layer.params, "obj_id": layer.obj_id, "annotated": kept,
+                                 "dropped": layer.obj_id is not None and not kept, "blend": blend})
+        return {"index": index, "kind": "composite", "rgb": image, "depth": depth, "mask": mask,
+                "K": np.asarray(spec.camera.K, np.float64), "instances": instances,
+                "params": {"background": background_name, "redraws": redraws, "layers": layer_params}}
+
+
+def open_source(spec, models: list[ObjectModel]):
+    """The source data set of cut instances, and its eligible (sample, instance)
+    pairs: visible enough, of an object the spec knows with the same keypoints."""
+    from .dataset import open_dataset
+
+    path = spec.resolve(Path(spec.composites.source))
+    ds = open_dataset(path)
+    by_id = {m.info.obj_id: m for m in models}
+    for obj_id, info in ds.objects.items():
+        m = by_id.get(obj_id)
+        if m is not None and (len(info["keypoints_3d"]) != len(m.info.keypoints_3d)
+                              or not np.allclose(info["keypoints_3d"], m.info.keypoints_3d, atol=1e-7)):
+            raise DatasetError(path, f"object {obj_id}: its keypoints differ from those of the spec's mesh "
+                                     f"{spec.objects[[o.id for o in spec.objects].index(obj_id)].mesh}; "
+                                     "cut instances must come from the same model")
+    eligible = []
+    for sample_index, inst_index, obj_id, visib in ds.instance_index():
+        if obj_id in by_id and visib >= spec.composites.source_min_visib_fract:
+            eligible.append((sample_index, inst_index))
+    if not eligible:
+        raise DatasetError(path, f"has no instance of the spec's objects with visib_fract >= "
+                                 f"{spec.composites.source_min_visib_fract} to cut")
+    return ds, eligible
+

@@ -1,0 +1,148 @@
+"""Cut-and-Paste composites: visible masks, whole silhouettes, keypoints and
+intrinsics checked against ray casting; every image distinct; exact cut-outs."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+import yaml
+
+from pvnet_data import open_dataset
+from pvnet_data.jobs import render_dataset
+from pvnet_data.models import load_model
+from pvnet_data.spec import load_spec
+from renderers import RendererFactory
+
+from conftest import DEMO_MESH, tiny_spec_dict
+from raycast import raycast
+
+FACTORY = RendererFactory("osmesa", 1)
+
+
+def composite_spec(tmp, out, **composites):
+    d = tiny_spec_dict(out)
+    d["camera"] = {"width": 200, "height": 150, "K": [[180.0, 0, 100.2], [0, 181.0, 74.6], [0, 0, 1]]}
+    d["renders"]["count"] = 0
+    d["composites"] = {"count": 12, "instances": [2, 4], "scale": [0.9, 1.1], "min_visib_fract": 0.0,
+                       "viewpoints": {"distance_m": [0.3, 0.5]}, **composites}
+    path = tmp / f"{out.name}.yaml"
+    path.write_text(yaml.safe_dump(d))
+    return load_spec(path)
+
+
+@pytest.fixture(scope="module")
+def composites(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("comp")
+    spec = composite_spec(tmp, tmp / "out")
+    return open_dataset(render_dataset(spec, FACTORY, workers=1, progress=False) / "composites"), tmp, spec
+
+
+def test_visible_masks_are_silhouettes_minus_what_is_in_front(composites):
+    ds, _, _ = composites
+    mesh = load_model(DEMO_MESH, "m").mesh
+    checked = 0
+    for s in ds:
+        H, W = s["mask"].shape
+        sils = [raycast(mesh, i["R"], i["t"], i["K"], W, H)[0] for i in s["instances"]]
+        assert len(sils) >= 2 and s["kind"] == "composite"
+        for k, inst in enumerate(s["instances"]):
+            front = np.zeros((H, W), bool)
+            for j in range(k + 1, len(sils)):
+                front |= sils[j]
+            expected = sils[k] & ~front
+            got = s["mask"] == k + 1
+            assert np.count_nonzero(expected ^ got) <= max(3, 0.01 * expected.sum()), (s["id"], k)
+            assert inst["px_count_visib"] == got.sum()
+            np.testing.assert_array_equal(inst["K"], s["K"])  # rendered in place: the image's K
+            checked += 1
+    assert checked >= 24
+
+
+def test_whole_silhouette_and_keypoints(composites):
+    import cv2
+
+    ds, _, _ = composites
+    mesh = load_model(DEMO_MESH, "m").mesh
+    partial = 0
+    for s in ds:
+        H, W = s["mask"].shape
+        for inst in s["instances"]:
+            hit, _ = raycast(mesh, inst["R"], inst["t"], inst["K"], 3 * W, 3 * H, -W, -H)
+            assert abs(inst["px_count_all"] - hit.sum()) <= max(3, 0.005 * hit.sum())
+            assert inst["visib_fract"] == pytest.approx(inst["px_count_visib"] / inst["px_count_all"])
+            partial += inst["visib_fract"] < 0.999
+            kp3 = ds.objects[inst["obj_id"]]["keypoints_3d"]
+            exp, _ = cv2.projectPoints(kp3, cv2.Rodrigues(inst["R"])[0], inst["t"], inst["K"], None)
+            np.testing.assert_allclose(inst["keypoints_2d"], exp.reshape(-1, 2), atol=1e-6)
+    assert partial > 0  # occluded or cut by the border: the test covers both
+
+
+def test_no_two_composites_are_the_same(composites):
+    ds, _, _ = composites
+    digests = [hashlib.sha256(s["rgb"].tobytes()).hexdigest() for s in ds]
+    assert len(set(digests)) == len(digests)
+    layouts = {tuple(np.round(np.concatenate([i["t"] for i in s["instances"]]), 9)) for s in ds}
+    assert len(layouts) == len(ds)
+
+
+def test_minimum_visible_fraction_is_held(tmp_path):
+    spec = composite_spec(tmp_path, tmp_path / "redraw", count=6, instances=[3, 4], min_visib_fract=0.5,
+                          max_redraws=50)
+    ds = open_dataset(render_dataset(spec, FACTORY, workers=1, progress=False) / "composites")
+    for s in ds:
+        assert all(i["visib_fract"] >= 0.5 for i in s["instances"])
+        assert not any(layer["dropped"] for layer in s["params"]["layers"])
+    spec = composite_spec(tmp_path, tmp_path / "drop", count=6, instances=[3, 4], min_visib_fract=0.9,
+                          below_min="drop")
+    ds = open_dataset(render_dataset(spec, FACTORY, workers=1, progress=False) / "composites")
+    dropped = 0
+    for s in ds:
+        assert all(i["visib_fract"] >= 0.9 for i in s["instances"])
+        dropped += sum(layer["dropped"] for layer in s["params"]["layers"])
+        assert s["mask"].max() == len(s["instances"])
+    assert dropped > 0
+
+
+def test_cut_from_a_data_set_keeps_exact_poses(tmp_path):
+    """Instances cut from renders, scaled, rolled and moved: (K', R', t') of each
+    projects the mesh onto its pixels."""
+    src_spec_dict = tiny_spec_dict(tmp_path / "src")
+    src_spec_dict["renders"] = {"count": 6, "viewpoints": {"distance_m": [0.3, 0.45]}}
+    (tmp_path / "src.yaml").write_text(yaml.safe_dump(src_spec_dict))
+    src = render_dataset(load_spec(tmp_path / "src.yaml"), FACTORY, workers=1, progress=False)
+    spec = composite_spec(tmp_path, tmp_path / "cut", count=8, instances=[1, 1], source=str(src / "renders"),
+                          scale=[0.7, 1.4], inplane_deg=[-60, 60])
+    ds = open_dataset(render_dataset(spec, FACTORY, workers=1, progress=False) / "composites")
+    mesh = load_model(DEMO_MESH, "m").mesh
+    ious, shifts = [], []
+    for s in ds:
+        inst = s["instances"][0]
+        H, W = s["mask"].shape
+        assert not np.allclose(inst["K"], s["K"])  # scaled and moved: its own intrinsics
+        hit, _ = raycast(mesh, inst["R"], inst["t"], inst["K"], W, H)
+        got = s["mask"] == 1
+        if hit.sum() < 100 or inst["visib_fract"] < 0.9:
+            continue
+        ious.append((hit & got).sum() / (hit | got).sum())
+        gy, gx = np.nonzero(hit)
+        my, mx = np.nonzero(got)
+        shifts.append([mx.mean() - gx.mean(), my.mean() - gy.mean()])
+        layer = s["params"]["layers"][0]
+        assert layer["source"] == "cut" and layer["from"].startswith("renders/")
+    assert len(ious) >= 4
+    assert min(ious) > 0.9  # resampled by nearest neighbour: boundary pixels differ
+    assert np.abs(np.array(shifts)).max() < 0.6  # but no shift: the pose is exact
+
+
+def test_same_composites_whatever_the_worker_count(tmp_path):
+    spec = composite_spec(tmp_path, tmp_path / "one", count=8)
+    one = render_dataset(spec, FACTORY, workers=1, progress=False)
+    spec2 = composite_spec(tmp_path, tmp_path / "two", count=8)
+    two = render_dataset(spec2, FACTORY, workers=2, progress=False)
+    from pvnet_data.shards import file_sha256
+
+    a = sorted(file_sha256(p) for p in (one / "composites").glob("*.h5"))
+    b = sorted(file_sha256(p) for p in (two / "composites").glob("*.h5"))
+    assert a == b and len(a) == 2
