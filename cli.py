@@ -25,8 +25,46 @@ def _render(args) -> int:
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     factory = RendererFactory(gl, llvmpipe_threads=1)
     root = render_dataset(spec, factory, workers=workers, progress=not args.quiet, overwrite=args.overwrite, gl=gl)
-    print(f"wrote {root} ({spec.renders.count * len(spec.objects)} renders); "
-          f"inspect it with `pvnet-data inspect {root}`")
+    made = f"{spec.renders.count * len(spec.objects)} renders"
+    if spec.composites is not None:
+        made += f", {spec.composites.count * len(spec.objects)} composites"
+    print(f"wrote {root} ({made}); inspect it with `pvnet-data inspect {root}`")
+    return 0
+
+
+def _size(text: str):
+    if text in ("source", "none"):
+        return None
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 256x256, or 'source', got {text!r}")
+    if w < 8 or h < 8:
+        raise argparse.ArgumentTypeError(f"expected a size of at least 8x8, got {text!r}")
+    return w, h
+
+
+def _truncate(args) -> int:
+    import json
+
+    from pvnet_data.dataset import read_manifest
+    from pvnet_data.errors import PvnetDataError
+    from pvnet_data.truncation import TruncateSettings, truncate_dataset
+    from renderers import RendererFactory, default_gl
+
+    lo, hi = args.visible
+    if not 0.0 < lo <= hi <= 1.0:
+        raise PvnetDataError(f"--visible: expected two fractions 0 < lo <= hi <= 1, got {lo} {hi}")
+    src = Path(args.source).resolve()
+    settings = TruncateSettings(source=src, out=Path(args.out), visible=(lo, hi), size=args.size, seed=args.seed,
+                                shard_size=args.shard_size, image_format=args.image_format)
+    gl = args.gl or default_gl()
+    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    root = truncate_dataset(settings, RendererFactory(gl, llvmpipe_threads=1), workers=workers,
+                            progress=not args.quiet, overwrite=args.overwrite, gl=gl)
+    part = read_manifest(root)["parts"]["truncated"]
+    print(f"wrote {root}: {part['count']} truncated samples from {part['planned']} instances of {src}; "
+          f"{part['skipped']} skipped (could not keep {lo:g} to {hi:g} of the object in a window)")
     return 0
 
 
@@ -82,6 +120,21 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--overwrite", action="store_true", help="replace an output made from another spec")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_render)
+
+    t = sub.add_parser("truncate", help="a Truncation LINEMOD-style set: crops keeping part of each object")
+    t.add_argument("source", help="data set folder or part to crop from (renders, composites, imported data)")
+    t.add_argument("--out", required=True, help="folder of the truncated data set")
+    t.add_argument("--visible", nargs=2, type=float, default=(0.4, 0.6), metavar=("LO", "HI"),
+                   help="fraction of the object's whole projected area kept in the crop (default 0.4 0.6)")
+    t.add_argument("--size", type=_size, default=(256, 256), help="crop size WIDTHxHEIGHT, or 'source' (default 256x256)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--shard-size", type=int, default=256)
+    t.add_argument("--image-format", choices=["jpg", "png"], default="jpg")
+    t.add_argument("--workers", type=int, default=None, help="worker processes (default: the CPU count)")
+    t.add_argument("--gl", choices=["osmesa", "egl"], default=None)
+    t.add_argument("--overwrite", action="store_true")
+    t.add_argument("--quiet", action="store_true")
+    t.set_defaults(func=_truncate)
 
     k = sub.add_parser("keypoints", help="model info and FPS keypoints of a mesh")
     k.add_argument("model", help="mesh file (.ply, .obj, .glb)")

@@ -178,3 +178,15 @@ def write_ply(path: str | Path, vertices: np.ndarray, faces: np.ndarray) -> None
 
     mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
     Path(path).write_bytes(trimesh.exchange.ply.export_ply(mesh, encoding="binary"))
+
+
+def model_from_dataset(info_json: dict, ply_path: str | Path) -> ObjectModel:
+    """An object of an existing data set: its saved geometry (``models/*.ply``,
+    metres) with the model info of its manifest, keypoints included (not
+    recomputed, so that they stay exactly those of the data set)."""
+    info = ModelInfo.from_json({k: v for k, v in info_json.items()
+                                if k not in ("model_file", "model_path", "mesh", "units", "num_keypoints")})
+    mesh = load_mesh(ply_path, "m")
+    used = np.asarray(mesh.vertices, np.float64)[np.unique(mesh.faces)]
+    h = hashlib.sha256(np.asarray(mesh.vertices).tobytes() + np.asarray(mesh.faces).tobytes())
+    return ObjectModel(mesh=mesh, info=info, digest=h.hexdigest(), hull_vertices=hull_points(used))

@@ -62,25 +62,37 @@ class ObjectRender:
         region[m] = self.rgb[m]
 
 
+def render_tile(renderer, model: ObjectModel, R, t, K, lighting):
+    """Render ``model`` into the square tile that holds its whole projection:
+    ``(RenderResult, x0, y0)`` with the tile's top-left pixel at (x0, y0) of the
+    image of K (possibly outside it); None when the projection is unbounded
+    (a point at or behind the camera) or larger than the largest tile."""
+    K = np.asarray(K, np.float64)
+    window = projected_window(model.hull_vertices, K, R, t)
+    if window is None:
+        return None
+    tile = next((s for s in TILE_SIZES if s >= max(window[2], window[3])), None)
+    if tile is None:
+        return None
+    x0 = window[0] - (tile - window[2]) // 2
+    y0 = window[1] - (tile - window[3]) // 2
+    return renderer.render(model.info.obj_id, R, t, shift_K(K, x0, y0), tile, tile, lighting), x0, y0
+
+
 def render_object(renderer, model: ObjectModel, R, t, K, width: int, height: int, lighting) -> ObjectRender:
     """Render ``model`` at (R, t) under K into a ``width`` x ``height`` image,
-    by window when the projection is bounded (see the module docstring)."""
+    by tile when the projection is bounded (see the module docstring)."""
     K = np.asarray(K, np.float64)
-    obj_id = model.info.obj_id
-    window = projected_window(model.hull_vertices, K, R, t)
-    tile = None
-    if window is not None:
-        tile = next((s for s in TILE_SIZES if s >= max(window[2], window[3])), None)
-    if tile is None:  # unbounded or huge projection: full frame, whole silhouette as far as it is seen
-        out = renderer.render(obj_id, R, t, K, width, height, lighting)
+    tiled = render_tile(renderer, model, R, t, K, lighting)
+    if tiled is None:  # unbounded or huge projection: full frame, whole silhouette as far as it is seen
+        out = renderer.render(model.info.obj_id, R, t, K, width, height, lighting)
         visible = out.mask
         rgb = out.rgb if out.rgb is not None else np.zeros((height, width, 3), np.uint8)
         return ObjectRender(rgb, out.depth, 0, 0, (height, width), int(np.count_nonzero(visible)),
                             bbox_xywh(visible))
-    x0 = window[0] - (tile - window[2]) // 2
-    y0 = window[1] - (tile - window[3]) // 2
-    out = renderer.render(obj_id, R, t, shift_K(K, x0, y0), tile, tile, lighting)
+    out, x0, y0 = tiled
     tile_mask = out.mask
+    tile = tile_mask.shape[0]
     bx, by, bw, bh = bbox_xywh(tile_mask)
     bbox_obj = [bx + x0, by + y0, bw, bh] if bw > 0 else [-1, -1, -1, -1]
     # Keep the part of the tile that lies inside the image.

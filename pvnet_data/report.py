@@ -27,7 +27,9 @@ def inspect_dataset(path: str | Path, verify: bool = False) -> str:
     ds = open_dataset(path, allow_incomplete=True)
     m = ds.manifest
     lines = [f"data set   {ds.root}  ({m['name']}, spec hash {m['spec_hash']}, pvnet-data {m['pvnet_data_version']})",
-             f"spec file  {m.get('spec_file')}  seed {m['spec']['seed']}",
+             (f"source     {m['source']['path']} ({m['source']['name']}, spec hash {m['source']['spec_hash']}), "
+              f"truncation {m['truncation']['visible']} in {m['truncation']['size']} windows, seed {m['truncation']['seed']}"
+              if "truncation" in m else f"spec file  {m.get('spec_file')}  seed {m['spec']['seed']}"),
              f"samples    {len(ds)} in parts {', '.join(ds.parts)}", "objects"]
     for obj_id, o in sorted(ds.objects.items()):
         sym = ", symmetric" if o.get("symmetric") else ""

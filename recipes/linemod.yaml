@@ -45,4 +45,14 @@ renders:
     distance_m: [1.0, 2.0]
     ambient: [0.15, 0.45]
     color_jitter: 0.1
+composites:                           # Cut-and-Paste, as in the paper: 10,000 per object
+  count: 10000
+  instances: [1, 4]
+  distractors: {dir: null, count: [0, 2]}
+  source: render
+  scale: [0.8, 1.2]
+  inplane_deg: [-30, 30]
+  blending: [none, gaussian, box, motion, poisson]
+  min_visib_fract: 0.1
+  below_min: redraw
 output: {dir: out/linemod, shard_size: 256, image_format: jpg}

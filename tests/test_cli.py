@@ -89,3 +89,18 @@ np.save(sys.argv[4], out.depth)
     assert (a > 0).sum() > 1000
     np.testing.assert_array_equal(a > 0, b > 0)
     np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def test_truncate_command(write_spec, tmp_path):
+    spec = write_spec(**{"renders.count": 3})
+    assert run("render", spec, "--workers", "1").returncode == 0
+    r = run("truncate", tmp_path / "out" / "renders", "--out", tmp_path / "trunc", "--size", "64x64",
+            "--visible", "0.4", "0.6", "--workers", "1", "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert "truncated samples from 3 instances" in r.stdout and "skipped" in r.stdout
+    r = run("inspect", tmp_path / "trunc")
+    assert r.returncode == 0 and "kind truncated" in r.stdout and "truncation [0.4, 0.6]" in r.stdout
+    r = run("truncate", tmp_path / "out", "--out", tmp_path / "t2", "--visible", "0.7", "0.2")
+    assert r.returncode == 2 and "--visible: expected two fractions" in r.stderr
+    r = run("truncate", tmp_path / "out", "--out", tmp_path / "t3", "--size", "big")
+    assert r.returncode == 2 and "WIDTHxHEIGHT" in r.stderr

@@ -1,0 +1,207 @@
+"""Truncation LINEMOD (PVNet, Sec. 5): crops in which only a fraction of an
+object's area stays in the image.
+
+For each source sample and instance, the object's *whole* silhouette is
+rendered from its mesh and pose (not read from the clipped or occluded mask),
+a target fraction is drawn uniformly from the range, and a crop window is
+chosen at random among the integer positions whose share of the silhouette is
+within ``TOLERANCE`` of the target (found exactly with a summed-area table over
+every position). Samples that cannot reach the range are skipped and counted,
+never kept. The window does not scale the image, so the intrinsics are only
+shifted; outside the source image it is zero-padded. The target instance is
+the crop's first instance; the other instances of the source that show in the
+crop are annotated after it (with their own whole silhouettes), so that no
+object in a crop goes unlabelled.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .annotations import instance_annotation
+from .geometry import bbox_xywh, shift_K
+from .renders import render_tile, sample_rng
+
+#: How close to the drawn target a window's in-window fraction must be.
+TOLERANCE = 0.005
+
+
+@dataclass(frozen=True)
+class TruncateSettings:
+    """What ``pvnet-data truncate`` was asked for (picklable: workers get it)."""
+
+    source: Path
+    out: Path
+    visible: tuple[float, float] = (0.4, 0.6)
+    size: tuple[int, int] | None = (256, 256)  # (width, height); None: the source's size
+    seed: int = 0
+    shard_size: int = 256
+    image_format: str = "jpg"
+    jpeg_quality: int = 95
+
+    def to_dict(self) -> dict:
+        return {"source": str(self.source), "visible": list(self.visible),
+                "size": list(self.size) if self.size else None, "seed": self.seed, "shard_size": self.shard_size,
+                "image_format": self.image_format, "jpeg_quality": self.jpeg_quality}
+
+
+def in_window_fractions(silhouette: np.ndarray, ox: int, oy: int, width: int, height: int):
+    """The share of ``silhouette`` (a tile whose top-left pixel is at (ox, oy))
+    inside a ``width`` x ``height`` window, for every top-left position (X, Y)
+    where the window meets it: returns ``(fractions (ny, nx), X0, Y0)`` with
+    ``fractions[j, i]`` for the window at (X0 + i, Y0 + j)."""
+    s = silhouette.astype(np.int64)
+    th, tw = s.shape
+    total = s.sum()
+    sat = np.zeros((th + 1, tw + 1), np.int64)
+    sat[1:, 1:] = s.cumsum(0).cumsum(1)
+    # Window [X, X + width) in tile coordinates [X - ox, X - ox + width), clipped to [0, tw].
+    xs = np.arange(-width + 1, tw)  # tile-relative left edges that overlap
+    ys = np.arange(-height + 1, th)
+    x0, x1 = np.clip(xs, 0, tw), np.clip(xs + width, 0, tw)
+    y0, y1 = np.clip(ys, 0, th), np.clip(ys + height, 0, th)
+    counts = (sat[y1][:, x1] - sat[y1][:, x0] - sat[y0][:, x1] + sat[y0][:, x0])
+    return counts / max(total, 1), int(ox + xs[0]), int(oy + ys[0])
+
+
+def choose_window(rng, silhouette, ox, oy, width, height, visible_range):
+    """A window (X, Y) whose in-window fraction is near a target drawn uniformly
+    from ``visible_range``; None when no position reaches the range."""
+    frac, X0, Y0 = in_window_fractions(silhouette, ox, oy, width, height)
+    lo, hi = visible_range
+    target = float(rng.uniform(lo, hi))
+    close = np.argwhere(np.abs(frac - target) <= TOLERANCE)
+    if len(close) == 0:
+        inside = (frac >= lo) & (frac <= hi)
+        if not inside.any():
+            return None
+        err = np.where(inside, np.abs(frac - target), np.inf)
+        close = np.argwhere(err == err.min())
+    j, i = close[int(rng.integers(len(close)))]
+    return X0 + int(i), Y0 + int(j), float(frac[j, i]), target
+
+
+class TruncateContext:
+    """What a worker holds to make truncated samples."""
+
+    def __init__(self, settings: TruncateSettings, renderer_factory):
+        from .dataset import open_dataset
+
+        self.settings = settings
+        self.source = open_dataset(settings.source)
+        self.models = source_models(self.source)
+        self.pairs = source_pairs(self.source)
+        self.renderer = renderer_factory()
+        for m in self.models.values():
+            self.renderer.add_object(m.info.obj_id, m.mesh)
+
+    def make_sample(self, index: int) -> dict | None:
+        st = self.settings
+        si, ii = self.pairs[index]
+        rng = sample_rng(st.seed, "truncated", index)
+        s = self.source[si]
+        inst = s["instances"][ii]
+        model = self.models[inst["obj_id"]]
+        H, W = s["mask"].shape
+        w, h = st.size if st.size else (W, H)
+        tiled = render_tile(self.renderer, model, inst["R"], inst["t"], inst["K"], None)
+        if tiled is None:
+            return None
+        whole, ox, oy = tiled
+        silhouette = whole.mask
+        if not silhouette.any():
+            return None
+        chosen = choose_window(rng, silhouette, ox, oy, w, h, st.visible)
+        if chosen is None:
+            return None
+        X, Y, in_window, target = chosen
+        rgb = np.zeros((h, w, 3), np.uint8)
+        src_mask = np.zeros((h, w), np.uint16)
+        depth = np.zeros((h, w), np.float32) if s["depth"] is not None else None
+        sx0, sy0, sx1, sy1 = max(0, X), max(0, Y), min(W, X + w), min(H, Y + h)
+        if sx1 > sx0 and sy1 > sy0:
+            dst = (slice(sy0 - Y, sy1 - Y), slice(sx0 - X, sx1 - X))
+            src = (slice(sy0, sy1), slice(sx0, sx1))
+            rgb[dst] = s["rgb"][src]
+            src_mask[dst] = s["mask"][src]
+            if depth is not None:
+                depth[dst] = s["depth"][src]
+        order = [ii] + [j for j in range(len(s["instances"])) if j != ii and np.any(src_mask == j + 1)]
+        mask = np.zeros((h, w), np.uint16)
+        instances = []
+        for k, j in enumerate(order):
+            other = s["instances"][j]
+            if j == ii:
+                sil, sx, sy = silhouette, ox, oy
+            else:
+                t2 = render_tile(self.renderer, self.models[other["obj_id"]], other["R"], other["t"], other["K"], None)
+                if t2 is None:
+                    continue
+                sil, sx, sy = t2[0].mask, t2[1], t2[2]
+            visible = src_mask == j + 1
+            mask[visible] = len(instances) + 1
+            bx, by, bw, bh = bbox_xywh(sil)
+            instances.append(instance_annotation(
+                other["obj_id"], other["R"], other["t"], shift_K(other["K"], X, Y),
+                self.models[other["obj_id"]].info.keypoints_3d, visible, int(sil.sum()),
+                [bx + sx - X, by + sy - Y, bw, bh]))
+        return {"index": index, "kind": "truncated", "rgb": rgb, "depth": depth, "mask": mask,
+                "K": shift_K(s["K"], X, Y), "instances": instances,
+                "params": {"source": s["id"], "instance": ii, "target_instance": 0, "window_xywh": [X, Y, w, h],
+                           "in_window_fract": in_window, "target_fract": target}}
+
+
+def source_models(ds) -> dict:
+    from .models import model_from_dataset
+
+    return {obj_id: model_from_dataset(info, info["model_path"]) for obj_id, info in ds.objects.items()}
+
+
+def source_pairs(ds) -> list[tuple[int, int]]:
+    """Every (sample, instance) of the source, in order: output sample k is pair k."""
+    return [(sample, inst) for sample, inst, _, _ in ds.instance_index()]
+
+
+def truncate_context(settings, renderer_factory):
+    return TruncateContext(settings, renderer_factory)
+
+
+def truncate_job(settings: TruncateSettings):
+    from .dataset import open_dataset
+    from .jobs import Job, PartPlan
+
+    src = open_dataset(settings.source)
+    pairs = source_pairs(src)
+    from .spec import canonical_json
+
+    decisive = {k: v for k, v in settings.to_dict().items() if k != "source"}  # where it lies decides nothing
+    h = hashlib.sha256(canonical_json(decisive).encode())
+    h.update(src.manifest["spec_hash"].encode())
+    for part in src.parts:
+        for shard in src.manifest["parts"][part]["shards"]:
+            h.update(shard["sha256"].encode())
+    plan = PartPlan("truncated", "truncated", len(pairs), settings.shard_size, truncate_context,
+                    {"visible": list(settings.visible), "size": list(settings.size) if settings.size else None},
+                    exact_counts=False)
+    models = source_models(src)
+    manifest = {"name": f"{src.manifest['name']}-truncated",
+                "source": {"path": str(settings.source), "name": src.manifest["name"],
+                           "spec_hash": src.manifest["spec_hash"], "parts": src.parts},
+                "truncation": settings.to_dict(), "spec": src.manifest.get("spec")}
+    objects = [(m, {"num_keypoints": len(m.info.keypoints_3d) - 1}) for m in models.values()]
+    return Job(root=Path(settings.out), digest=h.hexdigest()[:16], manifest=manifest, objects=objects,
+               plans=[plan], image_format=settings.image_format, jpeg_quality=settings.jpeg_quality)
+
+
+def truncate_dataset(settings: TruncateSettings, renderer_factory, workers: int = 1, progress: bool = True,
+                     overwrite: bool = False, gl: str | None = None) -> Path:
+    """``pvnet-data truncate``: a truncated data set from any data set in our format."""
+    from .jobs import run_job
+
+    workers = max(1, int(workers))
+    return run_job(settings, (("truncated", truncate_context),), lambda: truncate_job(settings), renderer_factory,
+                   workers, progress, overwrite, gl)
