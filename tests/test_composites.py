@@ -13,6 +13,7 @@ from pvnet_data import open_dataset
 from pvnet_data.jobs import render_dataset
 from pvnet_data.models import load_model
 from pvnet_data.spec import load_spec
+from pvnet_data.viewpoints import pose_from_view
 from renderers import RendererFactory
 
 from conftest import DEMO_MESH, tiny_spec_dict
@@ -146,3 +147,54 @@ def test_same_composites_whatever_the_worker_count(tmp_path):
     a = sorted(file_sha256(p) for p in (one / "composites").glob("*.h5"))
     b = sorted(file_sha256(p) for p in (two / "composites").glob("*.h5"))
     assert a == b and len(a) == 2
+
+
+def test_distractors_occlude_but_are_not_annotated(tmp_path):
+    import trimesh
+
+    folder = tmp_path / "distractors" / "sub"
+    folder.mkdir(parents=True)
+    trimesh.creation.box(extents=[60.0, 40.0, 30.0]).export(folder / "box.ply")  # millimetres
+    spec = composite_spec(tmp_path, tmp_path / "dis", count=6, instances=[1, 2],
+                          distractors={"dir": str(tmp_path / "distractors"), "units": "mm", "count": [2, 3]})
+    ds = open_dataset(render_dataset(spec, FACTORY, workers=1, progress=False) / "composites")
+    mesh = load_model(DEMO_MESH, "m").mesh
+    box = trimesh.creation.box(extents=[0.06, 0.04, 0.03])
+    n_distractors = 0
+    for s in ds:
+        layers = s["params"]["layers"]
+        distractors = [layer for layer in layers if layer["obj_id"] is None]
+        n_distractors += len(distractors)
+        assert all(not layer["annotated"] for layer in distractors)
+        assert len(s["instances"]) == sum(layer["annotated"] for layer in layers)
+        assert {i["obj_id"] for i in s["instances"]} <= {1}
+        # Every layer's silhouette, distractors included, from its stored pose.
+        H, W = s["mask"].shape
+        sils = []
+        for layer in layers:
+            if layer["obj_id"] is None:  # the box is centred: its centre is the origin
+                d = np.array([np.cos(np.radians(layer["elevation_deg"])) * np.cos(np.radians(layer["azimuth_deg"])),
+                              np.cos(np.radians(layer["elevation_deg"])) * np.sin(np.radians(layer["azimuth_deg"])),
+                              np.sin(np.radians(layer["elevation_deg"]))])
+                R, t = pose_from_view(d, layer["inplane_deg"], layer["distance_m"], np.zeros(3), s["K"],
+                                      np.array(layer["center_px"]))
+                sils.append(raycast(box, R, t, s["K"], W, H)[0])
+            else:
+                sils.append(None)
+        k = 0
+        for pos, layer in enumerate(layers):
+            if not layer["annotated"]:
+                continue
+            inst = s["instances"][k]
+            own = raycast(mesh, inst["R"], inst["t"], inst["K"], W, H)[0]
+            front = np.zeros((H, W), bool)
+            for j in range(pos + 1, len(layers)):
+                if sils[j] is not None:
+                    front |= sils[j]
+                elif layers[j]["annotated"]:
+                    nxt = s["instances"][sum(x["annotated"] for x in layers[:j])]
+                    front |= raycast(mesh, nxt["R"], nxt["t"], nxt["K"], W, H)[0]
+            expected = own & ~front
+            assert np.count_nonzero(expected ^ (s["mask"] == k + 1)) <= max(3, 0.01 * expected.sum())
+            k += 1
+    assert n_distractors >= 12
