@@ -68,6 +68,67 @@ def _truncate(args) -> int:
     return 0
 
 
+def _train(args) -> int:
+    import json
+
+    from pvnet_data.errors import PvnetDataError
+    from pvnet_data.spec import TrainSpec, apply_overrides, load_spec
+
+    try:
+        from pvnet_data.pvnet.train import train
+    except ImportError as exc:
+        raise PvnetDataError(f"training needs torch ({exc}); install it with `pip install -e '.[train]'` "
+                             "(on a CPU-only machine: pip install torch==2.13.0 first)") from None
+    out = Path(args.resume or args.out or "")
+    if args.resume:
+        saved = json.loads((out / "settings.json").read_text()) if (out / "settings.json").is_file() else None
+        if saved is None:
+            raise PvnetDataError(f"{out}: --resume: no settings.json here (not a pvnet-data run folder)")
+        data = saved["train"]
+        if args.epochs:
+            data["epochs"] = args.epochs
+        spec = TrainSpec.model_validate(data)
+        return 0 if train(spec, [Path(p) for p in saved["data"]], [Path(p) for p in saved["val"]], out,
+                          resume=True, device=args.device, progress=not args.quiet) else 1
+    if not args.out:
+        raise PvnetDataError("train: --out RUN is required (or --resume RUN)")
+    if args.spec:
+        ds_spec = load_spec(args.spec, args.set)
+        base = ds_spec.train.model_dump(mode="json")
+        root = Path(ds_spec.output.dir)
+
+        def where(name):
+            return root / name if "/" not in name and not name.startswith(".") else ds_spec.resolve(Path(name))
+
+        names = [n for n in ds_spec.train.data if not (n == "composites" and ds_spec.composites is None)]
+        data = [where(n) for n in names]
+        val = [where(n) for n in ds_spec.train.val]
+        missing = [str(p) for p in data + val if not p.exists()]
+        if missing:
+            raise PvnetDataError(f"{args.spec}: train.data: {missing[0]} does not exist; make it first with "
+                                 f"`pvnet-data render {args.spec}`")
+    else:
+        base = {}
+        data, val = [Path(p) for p in (args.data or [])], [Path(p) for p in (args.val or [])]
+        if not data:
+            raise PvnetDataError("train: give a spec file or --data DATASET...")
+    for key, value in (("epochs", args.epochs), ("batch_size", args.batch_size), ("workers", args.workers),
+                       ("backbone_weights", args.backbone_weights), ("steps_per_epoch", args.steps_per_epoch)):
+        if value is not None:
+            base[key] = value
+    if args.input_size:
+        base["input_size"] = list(args.input_size)[::-1]
+    if not args.spec:
+        base = apply_overrides(base, args.set)
+    try:
+        spec = TrainSpec.model_validate(base)
+    except Exception as exc:  # pydantic's message names the field
+        raise PvnetDataError(f"train settings: {exc}") from None
+    train(spec, data, val, out, device=args.device, progress=not args.quiet)
+    print(f"wrote {out} (model.pt, metrics.jsonl, loss.png)")
+    return 0
+
+
 def _keypoints(args) -> int:
     import json
 
@@ -135,6 +196,24 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--overwrite", action="store_true")
     t.add_argument("--quiet", action="store_true")
     t.set_defaults(func=_truncate)
+
+    tr = sub.add_parser("train", help="train the bundled PVNet on data sets (resumable)")
+    tr.add_argument("spec", nargs="?", help="spec file whose train: section and output to use")
+    tr.add_argument("--data", nargs="+", help="data set folders or parts to train on (instead of a spec)")
+    tr.add_argument("--val", nargs="+", help="held-out data sets to validate on")
+    tr.add_argument("--out", help="run folder")
+    tr.add_argument("--resume", metavar="RUN", help="continue the run in RUN after an interruption")
+    tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a spec field, e.g. --set train.epochs=10")
+    tr.add_argument("--epochs", type=int)
+    tr.add_argument("--batch-size", type=int)
+    tr.add_argument("--steps-per-epoch", type=int)
+    tr.add_argument("--input-size", type=_size, help="training crop WIDTHxHEIGHT (multiples of 8)")
+    tr.add_argument("--workers", type=int, help="DataLoader workers")
+    tr.add_argument("--backbone-weights", help="torchvision ResNet-18 weights (a local .pth file)")
+    tr.add_argument("--device", help="cpu, cuda, cuda:1 (default: cuda when there is one)")
+    tr.add_argument("--quiet", action="store_true")
+    tr.set_defaults(func=_train)
 
     k = sub.add_parser("keypoints", help="model info and FPS keypoints of a mesh")
     k.add_argument("model", help="mesh file (.ply, .obj, .glb)")

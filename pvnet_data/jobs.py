@@ -380,6 +380,22 @@ def spec_plans(spec: DatasetSpec) -> list[PartPlan]:
     return plans
 
 
+def symmetries_json(obj) -> dict:
+    """An object's symmetries as BOP's models_info.json writes them, but in metres."""
+    if obj.symmetries is None:
+        return {}
+    from .models import UNIT_SCALE
+
+    scale = UNIT_SCALE[obj.units]
+    discrete = []
+    for m in obj.symmetries.discrete:
+        T = np.asarray(m, np.float64).reshape(4, 4).copy()
+        T[:3, 3] *= scale
+        discrete.append(T.ravel().tolist())
+    continuous = [{"axis": list(c.axis), "offset": [v * scale for v in c.offset]} for c in obj.symmetries.continuous]
+    return {"symmetries_discrete": discrete, "symmetries_continuous": continuous}
+
+
 def spec_job(spec: DatasetSpec) -> Job:
     """The job of ``pvnet-data render``: models and assets loaded, digest computed."""
     models = load_spec_models(spec)
@@ -391,7 +407,8 @@ def spec_job(spec: DatasetSpec) -> Job:
         assets.update(distractor_digests(spec))
         if spec.composites.source != "render":
             assets["composites_source"] = source_digest(spec)
-    objects = [(m, {"mesh": str(o.mesh), "num_keypoints": spec.keypoints.count}) for m, o in zip(models, spec.objects)]
+    objects = [(m, {"mesh": str(o.mesh), "num_keypoints": spec.keypoints.count, **symmetries_json(o)})
+               for m, o in zip(models, spec.objects)]
     return Job(root=Path(spec.output.dir), digest=spec_hash(spec, assets),
                manifest={"name": spec.name, "spec_file": str(spec.source) if spec.source else None,
                          "spec": spec.to_dict(), "assets": assets},

@@ -51,12 +51,47 @@ class _Frozen(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
 
 
+class ContinuousSymmetry(_Frozen):
+    axis: tuple[float, float, float]
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @field_validator("axis")
+    @classmethod
+    def _unit(cls, axis):
+        n = sum(a * a for a in axis) ** 0.5
+        if n < 1e-9:
+            raise ValueError("expected a non-zero axis")
+        return tuple(a / n for a in axis)
+
+
+class SymmetrySpec(_Frozen):
+    """As BOP's models_info.json: 4x4 row-major transforms (translation in the
+    mesh's units), and axes of continuous symmetry."""
+
+    discrete: tuple[tuple[float, ...], ...] = ()
+    continuous: tuple[ContinuousSymmetry, ...] = ()
+
+    @field_validator("discrete")
+    @classmethod
+    def _rigid(cls, mats):
+        import numpy as np
+
+        for m in mats:
+            if len(m) != 16:
+                raise ValueError(f"expected 16 numbers (a 4x4 row-major transform), got {len(m)}")
+            T = np.asarray(m, float).reshape(4, 4)
+            if not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-4) or not np.allclose(T[3], [0, 0, 0, 1]):
+                raise ValueError("expected a rigid transform: an orthonormal rotation and a last row 0 0 0 1")
+        return mats
+
+
 class ObjectSpec(_Frozen):
     id: int = Field(ge=1, le=65535, description="object id, as BOP's obj_id")
     name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
     mesh: Path
     units: Literal["m", "cm", "mm"]
     symmetric: bool = False
+    symmetries: Optional[SymmetrySpec] = None
 
 
 class KeypointSpec(_Frozen):
@@ -144,6 +179,45 @@ class CompositeSpec(_Frozen):
         return modes
 
 
+class AugmentSpec(_Frozen):
+    crop_scale: _range(0.05, 20) = (0.8, 1.2)
+    rotate_deg: _range(-180, 180) = (-30.0, 30.0)
+    rotate_p: float = Field(0.5, ge=0.0, le=1.0)
+    color_jitter: tuple[float, float, float, float] = (0.1, 0.1, 0.05, 0.05)
+    color_p: float = Field(0.5, ge=0.0, le=1.0)
+    blur_sigma: _range(0, 20) = (0.5, 1.5)
+    blur_p: float = Field(0.3, ge=0.0, le=1.0)
+
+
+class TrainSpec(_Frozen):
+    data: tuple[str, ...] = ("renders", "composites")
+    val: tuple[str, ...] = ()
+    val_fraction: float = Field(0.0, ge=0.0, lt=1.0)
+    epochs: int = Field(200, ge=1, le=100000)
+    batch_size: int = Field(32, ge=1, le=4096)
+    lr: float = Field(1e-3, gt=0.0)
+    lr_step_epochs: int = Field(20, ge=1)
+    lr_gamma: float = Field(0.5, gt=0.0, le=1.0)
+    weight_decay: float = Field(0.0, ge=0.0)
+    input_size: tuple[int, int] = (256, 256)
+    steps_per_epoch: Optional[int] = Field(None, ge=1)
+    val_every: int = Field(1, ge=1)
+    val_samples: int = Field(200, ge=1)
+    log_every: int = Field(20, ge=1)
+    workers: int = Field(2, ge=0, le=64)
+    seed: int = Field(0, ge=0)
+    backbone_weights: Optional[Path] = None
+    amp: bool = True
+    augment: AugmentSpec = AugmentSpec()
+
+    @field_validator("input_size")
+    @classmethod
+    def _size(cls, hw):
+        if min(hw) < 32 or any(v % 8 for v in hw):
+            raise ValueError(f"expected [height, width], each a multiple of 8 and at least 32, got {list(hw)}")
+        return hw
+
+
 class OutputSpec(_Frozen):
     dir: Path
     shard_size: int = Field(256, ge=1, le=100_000)
@@ -161,6 +235,7 @@ class DatasetSpec(_Frozen):
     backgrounds: BackgroundSpec = BackgroundSpec()
     renders: RenderSpec
     composites: Optional[CompositeSpec] = None
+    train: TrainSpec = TrainSpec()
     output: OutputSpec
 
     #: The spec file this was loaded from (not a YAML field).
@@ -315,8 +390,10 @@ def canonical_json(data: Any) -> str:
 
 def spec_hash(spec: DatasetSpec, asset_digests: dict[str, str]) -> str:
     """Hash of everything that decides the samples: the spec (without the output
-    folder, which only says where they go) and the digests of its assets."""
+    folder, which only says where they go, and the training settings, which do
+    not touch the data) and the digests of its assets."""
     content = spec.to_dict()
     content["output"] = {k: v for k, v in content["output"].items() if k != "dir"}
+    content.pop("train", None)
     blob = canonical_json({"spec": content, "assets": asset_digests})
     return hashlib.sha256(blob.encode()).hexdigest()[:16]

@@ -37,4 +37,15 @@ composites:                         # Cut-and-Paste composites (Dwibedi et al. 2
   blending: [none, gaussian, box, motion, poisson]
   min_visib_fract: 0.1
   below_min: redraw
+train:                              # pvnet-data train recipes/demo.yaml --out runs/demo
+  data: [renders, composites]       # parts of output.dir (or paths to data sets)
+  val_fraction: 0.05                # held out from the data above, never trained on
+  epochs: 5                         # a CPU-sized run (the paper: 200, batch 32, halving every 20)
+  batch_size: 8
+  steps_per_epoch: 120
+  lr: 0.001
+  lr_step_epochs: 3
+  input_size: [128, 128]            # crops, height and width
+  val_samples: 100
+  workers: 2
 output: {dir: out/demo, shard_size: 128, image_format: jpg}

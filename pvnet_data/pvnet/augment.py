@@ -1,0 +1,99 @@
+"""Online augmentation, applied consistently to image, mask and keypoints.
+
+One affine map per sample does the geometry: an in-plane rotation about the
+focus instance's centre, a scale (crop-and-resize), and the crop to the
+training size, keeping the focus instance in view. The image is warped
+bilinearly, the mask by nearest neighbour, and the keypoints by the same map
+exactly. Colour jitter and blur change only the image. Pure numpy and OpenCV.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def crop_transform(rng: np.random.Generator, center: np.ndarray, box_size: float, out_hw: tuple[int, int],
+                   scale_range=(1.0, 1.0), rotate_deg=(0.0, 0.0), rotate_p: float = 0.0) -> np.ndarray:
+    """A (2, 3) affine map from source pixels to the ``out_hw`` crop: rotate about
+    ``center``, scale by a factor from ``scale_range``, and place ``center`` at a
+    random point that keeps a box of ``box_size`` (source pixels) around it in view
+    where the crop is large enough."""
+    H, W = out_hw
+    angle = float(rng.uniform(*rotate_deg)) if rng.random() < rotate_p else 0.0
+    s = float(rng.uniform(*scale_range))
+    a = np.radians(angle)
+    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]) * s
+    half = min(0.5 * box_size * s, 0.5 * min(H, W))
+    cx = rng.uniform(half, max(half, W - half)) if W > 2 * half else W / 2
+    cy = rng.uniform(half, max(half, H - half)) if H > 2 * half else H / 2
+    t = np.array([cx, cy]) - R @ np.asarray(center, np.float64)
+    return np.concatenate([R, t[:, None]], 1)
+
+
+def warp_points(M: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply the (2, 3) affine map to (N, 2) points."""
+    return np.asarray(points, np.float64) @ M[:, :2].T + M[:, 2]
+
+
+def warp_sample(M: np.ndarray, rgb: np.ndarray, mask: np.ndarray, out_hw: tuple[int, int]):
+    """Warp image (bilinear) and mask (nearest) by M into ``out_hw``; pixels from
+    outside the source are black and background."""
+    import cv2
+
+    H, W = out_hw
+    img = cv2.warpAffine(rgb, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+    m = cv2.warpAffine(mask.astype(np.uint16), M, (W, H), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT)
+    return img, m
+
+
+def color_jitter(rng: np.random.Generator, rgb: np.ndarray, brightness: float, contrast: float,
+                 saturation: float, hue: float) -> np.ndarray:
+    """Random brightness, contrast, saturation and hue changes (torchvision's
+    meaning: factors drawn from [1 - x, 1 + x], hue shift from [-hue, hue] turns)."""
+    import cv2
+
+    img = rgb.astype(np.float32)
+    if brightness > 0:
+        img *= rng.uniform(1 - brightness, 1 + brightness)
+    if contrast > 0:
+        mean = img.mean()
+        img = (img - mean) * rng.uniform(1 - contrast, 1 + contrast) + mean
+    img = np.clip(img, 0, 255)
+    if saturation > 0 or hue > 0:
+        hsv = cv2.cvtColor(img.astype(np.uint8), cv2.COLOR_RGB2HSV).astype(np.float32)
+        if saturation > 0:
+            hsv[..., 1] = np.clip(hsv[..., 1] * rng.uniform(1 - saturation, 1 + saturation), 0, 255)
+        if hue > 0:
+            hsv[..., 0] = (hsv[..., 0] + rng.uniform(-hue, hue) * 180.0) % 180.0
+        img = cv2.cvtColor(hsv.astype(np.uint8), cv2.COLOR_HSV2RGB).astype(np.float32)
+    return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+
+
+def augment(rng: np.random.Generator, sample: dict, keypoints: list[np.ndarray], out_hw, spec=None,
+            focus: int | None = None):
+    """Crop (and, with ``spec``, rotate, rescale, jitter, blur) a sample to
+    ``out_hw``. Returns ``(rgb, mask, keypoints, M)``: keypoints warped like the
+    pixels. Without ``spec`` the crop is deterministic in ``rng`` and unscaled."""
+    import cv2
+
+    rgb, mask = sample["rgb"], sample["mask"]
+    insts = sample["instances"]
+    if focus is None:
+        focus = int(rng.integers(len(insts))) if insts else 0
+    if insts and insts[focus]["bbox_visib"][2] > 0:
+        x, y, w, h = insts[focus]["bbox_visib"]
+        center, size = np.array([x + w / 2.0, y + h / 2.0]), float(max(w, h))
+    else:
+        center, size = np.array([rgb.shape[1] / 2.0, rgb.shape[0] / 2.0]), 0.0
+    if spec is None:
+        M = crop_transform(rng, center, size, out_hw)
+    else:
+        M = crop_transform(rng, center, size, out_hw, spec.crop_scale, spec.rotate_deg, spec.rotate_p)
+    img, m = warp_sample(M, rgb, mask, out_hw)
+    kps = [warp_points(M, k) for k in keypoints]
+    if spec is not None:
+        if rng.random() < spec.color_p:
+            img = color_jitter(rng, img, *spec.color_jitter)
+        if rng.random() < spec.blur_p:
+            img = cv2.GaussianBlur(img, (0, 0), float(rng.uniform(*spec.blur_sigma)))
+    return img, m, kps, M

@@ -1,0 +1,131 @@
+"""Training data: any list of data sets read through ``open_dataset``, turned into
+augmented crops with PVNet targets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..errors import DatasetError
+from .augment import augment
+from .symmetry import canonical_pose, symmetry_transforms
+from .targets import class_labels, vector_targets
+
+
+@dataclass(frozen=True)
+class ClassTable:
+    """The objects a model knows: class index i is ``obj_ids[i]``."""
+
+    obj_ids: tuple[int, ...]
+    keypoints_3d: tuple  # per class, (K+1, 3)
+    diameters: tuple
+    names: tuple
+
+    @property
+    def num_classes(self) -> int:
+        return len(self.obj_ids)
+
+    @property
+    def num_keypoints(self) -> int:
+        return len(self.keypoints_3d[0])
+
+    def index(self, obj_id: int) -> int:
+        return self.obj_ids.index(obj_id)
+
+    def to_json(self) -> dict:
+        return {"obj_ids": list(self.obj_ids), "keypoints_3d": [np.asarray(k).tolist() for k in self.keypoints_3d],
+                "diameters": list(self.diameters), "names": list(self.names)}
+
+    @classmethod
+    def from_json(cls, d) -> "ClassTable":
+        return cls(tuple(d["obj_ids"]), tuple(np.asarray(k) for k in d["keypoints_3d"]), tuple(d["diameters"]),
+                   tuple(d["names"]))
+
+
+def class_table(datasets) -> ClassTable:
+    """Every object of the data sets, sorted by id; their keypoints must agree."""
+    objs: dict[int, dict] = {}
+    for ds in datasets:
+        for obj_id, info in ds.objects.items():
+            if obj_id in objs and not np.allclose(objs[obj_id]["keypoints_3d"], info["keypoints_3d"], atol=1e-7):
+                raise DatasetError(ds.root, f"object {obj_id} has other keypoints than in another training data set")
+            objs.setdefault(obj_id, info)
+    if not objs:
+        raise DatasetError(datasets[0].root if datasets else ".", "no objects in the training data")
+    counts = {len(o["keypoints_3d"]) for o in objs.values()}
+    if len(counts) != 1:
+        raise DatasetError(datasets[0].root, f"objects have different keypoint counts {sorted(counts)}")
+    ids = tuple(sorted(objs))
+    return ClassTable(ids, tuple(objs[i]["keypoints_3d"] for i in ids), tuple(objs[i]["diameter"] for i in ids),
+                      tuple(objs[i]["name"] for i in ids))
+
+
+class PVNetData(torch.utils.data.Dataset):
+    """Crops of ``input_size`` with their targets. ``items``: (dataset index,
+    sample index) pairs; ``augment_spec`` None gives deterministic, unscaled,
+    unrotated crops around the first instance (validation)."""
+
+    def __init__(self, datasets, items, classes: ClassTable, input_size, augment_spec=None, seed: int = 0):
+        self.datasets, self.items, self.classes = datasets, list(items), classes
+        self.input_size, self.augment_spec, self.seed = tuple(input_size), augment_spec, seed
+        self.epoch = 0
+        self._symmetries = {}
+        for ds in datasets:
+            for obj_id, info in ds.objects.items():
+                disc = info.get("symmetries_discrete") or []
+                cont = info.get("symmetries_continuous") or []
+                if disc or cont:
+                    self._symmetries[obj_id] = symmetry_transforms(disc, cont)
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def keypoints(self, inst) -> np.ndarray:
+        """The instance's 2D keypoints, from its canonical pose when the object is symmetric."""
+        transforms = self._symmetries.get(inst["obj_id"])
+        if transforms is None:
+            return np.asarray(inst["keypoints_2d"], np.float64)
+        from ..geometry import project_points
+
+        R, t = canonical_pose(inst["R"], inst["t"], transforms)
+        kp3 = self.classes.keypoints_3d[self.classes.index(inst["obj_id"])]
+        return project_points(kp3, inst["K"], R, t)
+
+    def __getitem__(self, i):
+        d, j = self.items[i]
+        sample = self.datasets[d][j]
+        rng = np.random.default_rng([self.seed, self.epoch, i])
+        insts = [x for x in sample["instances"] if x["obj_id"] in self.classes.obj_ids]
+        kps = [self.keypoints(x) for x in sample["instances"]]
+        focus = None if self.augment_spec is not None else 0
+        img, mask, kps, M = augment(rng, sample, kps, self.input_size, self.augment_spec, focus=focus)
+        keep = [k for k, x in enumerate(sample["instances"]) if x["obj_id"] in self.classes.obj_ids]
+        # Instances of objects the model does not know become background.
+        remap = np.zeros(len(sample["instances"]) + 1, np.uint16)
+        for new, old in enumerate(keep):
+            remap[old + 1] = new + 1
+        mask = remap[mask]
+        kps = [kps[k] for k in keep]
+        classes = [self.classes.index(x["obj_id"]) for x in insts]
+        return {
+            "image": torch.from_numpy(np.ascontiguousarray(img)),
+            "label": torch.from_numpy(class_labels(mask, classes)),
+            "vertex": torch.from_numpy(vector_targets(mask, kps) if kps else
+                                       np.zeros((self.classes.num_keypoints, 2) + self.input_size, np.float32)),
+            "mask": torch.from_numpy(mask.astype(np.int64)),
+            "keypoints": torch.from_numpy(np.asarray(kps[0] if kps else np.full((self.classes.num_keypoints, 2), np.nan),
+                                                     np.float32)),
+            "class": torch.tensor(classes[0] if classes else -1),
+        }
+
+
+def split_items(datasets, val_fraction: float, seed: int):
+    """All (dataset, sample) pairs, and a held-out share of them drawn with ``seed``."""
+    items = [(d, j) for d, ds in enumerate(datasets) for j in range(len(ds))]
+    if val_fraction <= 0:
+        return items, []
+    rng = np.random.default_rng(seed)
+    held = set(rng.choice(len(items), size=max(1, int(round(val_fraction * len(items)))), replace=False).tolist())
+    return [x for k, x in enumerate(items) if k not in held], [x for k, x in enumerate(items) if k in held]

@@ -1,0 +1,157 @@
+"""RANSAC voting for keypoints from a unit-vector field (PVNet, Sec. 3.1), in torch.
+
+Batched over keypoints and hypotheses, the same code on CPU and GPU. Every
+round draws *fresh* pixel pairs (the reference implementation draws them once
+and re-tests the same hypotheses each round); rounds stop when the standard
+RANSAC bound says that, at the best inlier ratio seen, a sample of two inliers
+has been drawn with the wanted confidence. Hypotheses are scored on at most
+``max_vote_pixels`` object pixels drawn at random (the ranking of hypotheses
+needs no more), and the winner is refined by least squares over its inliers
+among all pixels.
+
+The keypoint distribution: the covariance is that of the hypotheses weighted
+by their votes (the paper's Eq. 4), over the hypotheses with at least half the
+winner's votes; it is centred on the refined winner, which is the returned
+mean. (The paper's vote-weighted mean of the hypotheses drifts along the line
+of sight for keypoints far outside the object, where many hypotheses gather
+similar votes; the covariance keeps that spread, and the winner does not drift.)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+
+@dataclass
+class VoteResult:
+    winner: torch.Tensor  # (N, 2) refined best hypothesis per keypoint
+    mean: torch.Tensor  # (N, 2) the distribution's mean: the refined winner
+    cov: torch.Tensor  # (N, 2, 2) vote-weighted covariance
+    inlier_ratio: torch.Tensor  # (N,) the winner's votes / object pixels
+    rounds: int
+
+
+def _as_tensor(x, dtype=None, device=None) -> torch.Tensor:
+    if isinstance(x, torch.Tensor):
+        return x.to(dtype=dtype or x.dtype, device=device or x.device)
+    return torch.as_tensor(np.asarray(x), dtype=dtype, device=device)
+
+
+def _intersections(p1, d1, p2, d2, eps=1e-6):
+    """Intersections of lines p1 + a d1 and p2 + b d2 (..., 2); and a validity mask
+    (lines not parallel)."""
+    det = d1[..., 0] * (-d2[..., 1]) - d1[..., 1] * (-d2[..., 0])
+    diff = p2 - p1
+    a = (diff[..., 0] * (-d2[..., 1]) - diff[..., 1] * (-d2[..., 0])) / torch.where(det.abs() < eps,
+                                                                                    torch.ones_like(det), det)
+    return p1 + a[..., None] * d1, det.abs() >= eps
+
+
+def _count_votes(hyp, coords, dirs, threshold, chunk=1 << 22):
+    """Votes (N, H) of each hypothesis (N, H, 2): pixels whose direction points at
+    it within the cosine threshold. coords (P, 2), dirs (N, P, 2) unit.
+
+    cos >= c (c > 0) is tested as dot >= 0 and dot^2 >= c^2 |h - p|^2: no roots."""
+    N, Hn, _ = hyp.shape
+    P = coords.shape[0]
+    votes = torch.zeros((N, Hn), dtype=torch.int64, device=hyp.device)
+    step = max(1, chunk // max(1, N * Hn))
+    c2 = float(threshold) ** 2
+    for s in range(0, P, step):
+        c = coords[s:s + step]  # (p, 2)
+        d = dirs[:, s:s + step]  # (N, p, 2)
+        dx = hyp[:, :, None, 0] - c[None, None, :, 0]  # (N, H, p)
+        dy = hyp[:, :, None, 1] - c[None, None, :, 1]
+        dot = dx * d[:, None, :, 0] + dy * d[:, None, :, 1]
+        votes += ((dot > 0) & (dot * dot >= c2 * (dx * dx + dy * dy))).sum(-1)
+    return votes
+
+
+def _refine(point, coords, dirs, threshold):
+    """Least-squares point nearest to the inlier lines of ``point`` (N, 2); the
+    point itself where the system is singular."""
+    to_h = point[:, None, :] - coords[None]
+    cos = (to_h * dirs).sum(-1) / to_h.norm(dim=-1).clamp_min(1e-9)
+    w = (cos >= threshold).to(coords.dtype)  # (N, P)
+    # Normal of each line: n = (-dy, dx); minimise sum (n . (x - p))^2.
+    n = torch.stack([-dirs[..., 1], dirs[..., 0]], -1)  # (N, P, 2)
+    A = torch.einsum("np,npi,npj->nij", w, n, n)
+    b = torch.einsum("np,npi,npj,pj->ni", w, n, n, coords)
+    det = torch.linalg.det(A)
+    ok = det.abs() > 1e-6 * (A.diagonal(dim1=-2, dim2=-1).sum(-1) ** 2 + 1e-12)
+    safe = torch.where(ok[:, None, None], A, torch.eye(2, dtype=A.dtype, device=A.device).expand_as(A))
+    x = torch.linalg.solve(safe, b[..., None])[..., 0]
+    return torch.where(ok[:, None], x, point)
+
+
+def ransac_vote(mask, field, num_hypotheses: int = 128, inlier_threshold: float = 0.99, seed: int = 0,
+                confidence: float = 0.99, max_rounds: int = 20, min_rounds: int = 2,
+                max_vote_pixels: int = 4096) -> VoteResult:
+    """Vote for N keypoints from ``field`` (N, 2, H, W) (x then y components of unit
+    vectors towards each keypoint) over the pixels of ``mask`` (H, W) bool.
+
+    Returns NaN keypoints (and covariances) when the mask has fewer than two
+    pixels: no answer rather than a made-up one."""
+    device = field.device if isinstance(field, torch.Tensor) else torch.device("cpu")
+    field = _as_tensor(field, torch.float32, device)
+    mask = _as_tensor(mask, torch.bool, device)
+    N = field.shape[0]
+    ys, xs = torch.nonzero(mask, as_tuple=True)
+    P = xs.numel()
+    nan = torch.full((N, 2), float("nan"), device=device)
+    if P < 2:
+        return VoteResult(nan, nan, torch.full((N, 2, 2), float("nan"), device=device),
+                          torch.zeros(N, device=device), 0)
+    coords = torch.stack([xs, ys], -1).to(torch.float32)  # (P, 2) pixel centres
+    dirs = field[:, :, ys, xs].permute(0, 2, 1)  # (N, P, 2)
+    dirs = dirs / dirs.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    gen = torch.Generator(device=device)
+    gen.manual_seed(int(seed))
+    if P > max_vote_pixels:
+        sub = torch.randperm(P, generator=gen, device=device)[:max_vote_pixels]
+        vote_coords, vote_dirs = coords[sub], dirs[:, sub]
+    else:
+        vote_coords, vote_dirs = coords, dirs
+    best_votes = torch.full((N,), -1, dtype=torch.int64, device=device)
+    best = torch.zeros((N, 2), device=device)
+    all_h, all_v = [], []
+    rounds = 0
+    while rounds < max_rounds:
+        rounds += 1
+        i = torch.randint(0, P, (N, num_hypotheses), generator=gen, device=device)
+        j = torch.randint(0, P, (N, num_hypotheses), generator=gen, device=device)
+        ar = torch.arange(N, device=device)[:, None]
+        hyp, valid = _intersections(coords[i], dirs[ar, i], coords[j], dirs[ar, j])
+        valid &= i != j
+        votes = _count_votes(hyp, vote_coords, vote_dirs, inlier_threshold)
+        votes = torch.where(valid, votes, torch.full_like(votes, -1))
+        all_h.append(hyp)
+        all_v.append(votes)
+        v, k = votes.max(dim=1)
+        better = v > best_votes
+        best = torch.where(better[:, None], hyp[torch.arange(N, device=device), k], best)
+        best_votes = torch.where(better, v, best_votes)
+        # RANSAC bound: hypotheses needed so that one is made of two inliers.
+        w = (best_votes.clamp_min(0).to(torch.float64) / vote_coords.shape[0]).clamp(1e-6, 1 - 1e-9)
+        needed = np.log(1 - confidence) / torch.log1p(-(w ** 2))
+        if rounds >= min_rounds and bool((rounds * num_hypotheses >= needed).all()):
+            break
+    winner = _refine(best, coords, dirs, inlier_threshold)
+    hyps = torch.cat(all_h, 1)
+    votes = torch.cat(all_v, 1).to(torch.float32)
+    keep = votes >= 0.5 * best_votes[:, None].to(torch.float32)
+    weights = torch.where(keep, votes, torch.zeros_like(votes))
+    total = weights.sum(1, keepdim=True).clamp_min(1e-9)
+    diff = hyps - winner[:, None, :]
+    cov = torch.einsum("nh,nhi,nhj->nij", weights, diff, diff) / total[..., None]
+    return VoteResult(winner, winner, cov, best_votes.to(torch.float32) / vote_coords.shape[0], rounds)
+
+
+def vote(mask, field, num_hypotheses: int = 128, inlier_threshold: float = 0.99, seed: int = 0):
+    """``(mean (N, 2), cov (N, 2, 2))`` of each keypoint's distribution; inputs numpy
+    or torch, outputs numpy. See :func:`ransac_vote`."""
+    r = ransac_vote(mask, field, num_hypotheses, inlier_threshold, seed)
+    return r.mean.cpu().numpy().astype(np.float64), r.cov.cpu().numpy().astype(np.float64)
