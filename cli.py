@@ -129,6 +129,81 @@ def _train(args) -> int:
     return 0
 
 
+def _evaluate(args) -> int:
+    from pvnet_data.pvnet.evaluate import evaluate, format_table
+
+    device = args.device or "cpu"
+    out = Path(args.out or Path(args.model) / "eval")
+    result = evaluate(args.model, [Path(p) for p in args.data], out, pnp=args.pnp, device=device, limit=args.limit,
+                      progress=not args.quiet)
+    print(format_table(result))
+    print(f"wrote {out}/results.json, results.csv, curves.png and result pictures")
+    return 0
+
+
+def _parse_K(text: str):
+    import numpy as np
+
+    from pvnet_data.errors import PvnetDataError
+
+    path = Path(text)
+    try:
+        if path.is_file():
+            values = [float(v) for v in path.read_text().replace(",", " ").replace("[", " ").replace("]", " ").split()]
+        else:
+            values = [float(v) for v in text.replace(",", " ").split()]
+    except ValueError:
+        raise PvnetDataError(f"--K: expected fx,fy,cx,cy, nine numbers, or a file of them, got {text!r}") from None
+    if len(values) == 4:
+        fx, fy, cx, cy = values
+        return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+    if len(values) == 9:
+        return np.array(values).reshape(3, 3)
+    raise PvnetDataError(f"--K: expected 4 (fx,fy,cx,cy) or 9 numbers, got {len(values)}")
+
+
+def _predict(args) -> int:
+    import json
+
+    import cv2
+    import numpy as np
+
+    from pvnet_data.errors import PvnetDataError
+    from pvnet_data.pvnet.evaluate import draw_poses, predict_poses
+    from pvnet_data.pvnet.train import load_model
+
+    device = args.device or "cpu"
+    model, classes = load_model(args.model, device)
+    K = _parse_K(args.K)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    corners = {}
+    settings = Path(args.model) / "settings.json"
+    if settings.is_file():
+        from pvnet_data import open_dataset
+
+        for d in json.loads(settings.read_text())["data"]:
+            for oid, info in open_dataset(d).objects.items():
+                corners.setdefault(oid, info["corners_3d"])
+    results = []
+    for image_path in args.images:
+        bgr = cv2.imread(image_path, cv2.IMREAD_COLOR)
+        if bgr is None:
+            raise PvnetDataError(f"{image_path}: cannot read this image (expected a jpg or png)")
+        rgb = np.ascontiguousarray(bgr[..., ::-1])
+        poses = predict_poses(model, classes, rgb, K, device, args.pnp)
+        results.append({"image": image_path, "instances": [
+            {"obj_id": p["obj_id"], "name": p["name"], "R": p["R"].tolist(), "t": p["t"].tolist(),
+             "keypoints_2d": p["keypoints_2d"].tolist(), "pixels": p["pixels"]} for p in poses]})
+        if corners:
+            img = draw_poses(rgb, K, [(p["obj_id"], p["R"], p["t"]) for p in poses if p["obj_id"] in corners],
+                             corners, (40, 90, 255))
+            cv2.imwrite(str(out / (Path(image_path).stem + "_pose.png")), img[..., ::-1])
+    (out / "poses.json").write_text(json.dumps(results, indent=1) + "\n")
+    print(f"wrote {out}/poses.json ({sum(len(r['instances']) for r in results)} poses in {len(results)} images)")
+    return 0
+
+
 def _keypoints(args) -> int:
     import json
 
@@ -214,6 +289,25 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--device", help="cpu, cuda, cuda:1 (default: cuda when there is one)")
     tr.add_argument("--quiet", action="store_true")
     tr.set_defaults(func=_train)
+
+    e = sub.add_parser("evaluate", help="poses and the paper's metrics of a trained run on data sets")
+    e.add_argument("--model", required=True, help="run folder (or its model.pt)")
+    e.add_argument("--data", nargs="+", required=True, help="data sets (or parts) to evaluate on")
+    e.add_argument("--pnp", choices=["uncertainty", "epnp"], default="uncertainty")
+    e.add_argument("--out", help="results folder (default RUN/eval)")
+    e.add_argument("--limit", type=int, help="evaluate on the first N samples of each data set")
+    e.add_argument("--device", help="cpu or cuda")
+    e.add_argument("--quiet", action="store_true")
+    e.set_defaults(func=_evaluate)
+
+    pr = sub.add_parser("predict", help="poses of the objects in images, as JSON and overlay pictures")
+    pr.add_argument("--model", required=True, help="run folder (or its model.pt)")
+    pr.add_argument("images", nargs="+", help="jpg or png images")
+    pr.add_argument("--K", required=True, help="intrinsics: fx,fy,cx,cy, nine numbers, or a file of them")
+    pr.add_argument("--pnp", choices=["uncertainty", "epnp"], default="uncertainty")
+    pr.add_argument("--out", default="predictions")
+    pr.add_argument("--device", help="cpu or cuda")
+    pr.set_defaults(func=_predict)
 
     k = sub.add_parser("keypoints", help="model info and FPS keypoints of a mesh")
     k.add_argument("model", help="mesh file (.ply, .obj, .glb)")

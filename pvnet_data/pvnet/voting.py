@@ -155,3 +155,62 @@ def vote(mask, field, num_hypotheses: int = 128, inlier_threshold: float = 0.99,
     or torch, outputs numpy. See :func:`ransac_vote`."""
     r = ransac_vote(mask, field, num_hypotheses, inlier_threshold, seed)
     return r.mean.cpu().numpy().astype(np.float64), r.cov.cpu().numpy().astype(np.float64)
+
+
+def instance_masks(mask, center_field, inlier_threshold: float = 0.99, num_hypotheses: int = 128,
+                   min_pixels: int = 50, max_instances: int = 16, seed: int = 0) -> list[torch.Tensor]:
+    """Split one class's pixels into instances (PVNet's multi-instance case).
+
+    First the centres: vote with ``center_field`` (2, H, W), take the centre with
+    the most votes, set aside the pixels that vote for it, and repeat while at
+    least ``min_pixels`` pixels vote for a new centre. Then every pixel goes to
+    the nearest of the centres it votes for (a ray can pass one object's centre
+    on its way to another's), or to the nearest centre when it votes for none
+    (pixels right at a centre). Returns (H, W) bool masks, most votes first."""
+    device = center_field.device if isinstance(center_field, torch.Tensor) else torch.device("cpu")
+    field = _as_tensor(center_field, torch.float32, device)[None]  # (1, 2, H, W)
+    full = _as_tensor(mask, torch.bool, device)
+    H, W = full.shape
+    ys, xs = torch.nonzero(full, as_tuple=True)
+    if xs.numel() < min_pixels:
+        return []
+    pix = torch.stack([xs, ys], 1).to(torch.float32)
+    d = field[0][:, ys, xs].T
+    d = d / d.norm(dim=1, keepdim=True).clamp_min(1e-9)
+
+    def votes_for(centre):
+        to_c = centre[None] - pix
+        return (to_c * d).sum(1) / to_c.norm(dim=1).clamp_min(1e-9) >= inlier_threshold
+
+    remaining = full.clone()
+    free = torch.ones(xs.numel(), dtype=torch.bool, device=device)
+    centres = []
+    for k in range(max_instances):
+        if int(free.sum()) < min_pixels:
+            break
+        r = ransac_vote(remaining, field, num_hypotheses, inlier_threshold, seed=seed + k, max_rounds=4)
+        centre = r.winner[0]
+        if not torch.isfinite(centre).all():
+            break
+        inl = votes_for(centre) & free
+        if int(inl.sum()) < min_pixels:
+            break
+        centres.append(centre)
+        free &= ~inl
+        remaining[ys[inl], xs[inl]] = False
+    if not centres:
+        return []
+    C = torch.stack(centres)  # (M, 2)
+    dist = (pix[:, None, :] - C[None]).norm(dim=-1)  # (P, M)
+    voting = torch.stack([votes_for(c) for c in centres], 1)  # (P, M)
+    owner = torch.where(voting.any(1), torch.where(voting, dist, torch.full_like(dist, float("inf"))).argmin(1),
+                        dist.argmin(1))
+    out = []
+    for m in range(len(centres)):
+        sel = owner == m
+        if int(sel.sum()) == 0:
+            continue
+        mk = torch.zeros((H, W), dtype=torch.bool, device=device)
+        mk[ys[sel], xs[sel]] = True
+        out.append(mk)
+    return out

@@ -1,0 +1,116 @@
+"""The evaluator end to end: an oracle network (perfect segmentation and vectors
+from the ground truth) must give exact poses through voting and both PnPs; the
+commands write their tables, curves and pictures."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch", reason="the evaluator needs torch (the train extra)")
+
+from pvnet_data import metrics, open_dataset  # noqa: E402
+from pvnet_data.pvnet.data import class_table  # noqa: E402
+from pvnet_data.pvnet.evaluate import predict_poses  # noqa: E402
+from pvnet_data.pvnet.targets import vector_targets  # noqa: E402
+
+from conftest import REPO  # noqa: E402
+
+
+class Oracle(torch.nn.Module):
+    """Returns the ground truth of one sample as PVNet's outputs."""
+
+    def __init__(self, sample, classes):
+        super().__init__()
+        H, W = sample["mask"].shape
+        C, K = classes.num_classes, classes.num_keypoints
+        self.seg = torch.zeros(1, C + 1, H, W)
+        self.vertex = torch.zeros(1, C, K, 2, H, W)
+        labels = np.zeros((H, W), np.int64)
+        for i, inst in enumerate(sample["instances"]):
+            c = classes.index(inst["obj_id"])
+            m = sample["mask"] == i + 1
+            labels[m] = c + 1
+            v = vector_targets((sample["mask"] == i + 1).astype(np.uint16), [inst["keypoints_2d"]])
+            self.vertex[0, c] += torch.from_numpy(v)
+        self.seg.scatter_(1, torch.from_numpy(labels)[None, None], 10.0)
+
+    def forward(self, image):
+        return self.seg, self.vertex
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    import yaml
+
+    from pvnet_data.jobs import render_dataset
+    from pvnet_data.spec import load_spec
+    from renderers import RendererFactory
+
+    from conftest import tiny_spec_dict
+
+    tmp = tmp_path_factory.mktemp("eval")
+    d = tiny_spec_dict(tmp / "data")
+    d["camera"] = {"width": 320, "height": 240, "K": [[286.2, 0, 160.6], [0, 286.8, 121.0], [0, 0, 1]]}
+    d["renders"] = {"count": 4, "viewpoints": {"distance_m": [0.3, 0.4]}}
+    d["composites"] = {"count": 2, "instances": [2, 2], "min_visib_fract": 0.6, "viewpoints": {"distance_m": [0.3, 0.4]}}
+    (tmp / "s.yaml").write_text(yaml.safe_dump(d))
+    return render_dataset(load_spec(tmp / "s.yaml"), RendererFactory("osmesa", 1), workers=1, progress=False), tmp
+
+
+@pytest.mark.parametrize("pnp", ["uncertainty", "epnp"])
+def test_oracle_outputs_give_exact_poses(data, pnp):
+    root, _ = data
+    ds = open_dataset(root)
+    classes = class_table([ds])
+    from pvnet_data.models import load_mesh
+
+    pts = np.asarray(load_mesh(ds.objects[1]["model_path"], "m").vertices)
+    checked = 0
+    for s in ds:
+        poses = predict_poses(Oracle(s, classes), classes, s["rgb"], s["K"], pnp=pnp, min_pixels=30)
+        assert len(poses) == len(s["instances"])  # two instances of one class are told apart
+        for inst in s["instances"]:
+            best = min(metrics.add(p["R"], p["t"], inst["R"], inst["t"], pts) for p in poses)
+            assert best < 0.02 * ds.objects[1]["diameter"], (s["id"], best)
+            checked += 1
+    assert checked == 8
+
+
+def run(*args):
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    return subprocess.run([sys.executable, str(REPO / "cli.py"), *map(str, args)], capture_output=True, text=True,
+                          env=env, timeout=900)
+
+
+def test_train_evaluate_predict_commands(data):
+    root, tmp = data
+    r = run("train", "--data", root / "renders", "--val", root / "composites", "--out", tmp / "run", "--epochs", "1",
+            "--batch-size", "2", "--steps-per-epoch", "2", "--input-size", "64x64", "--workers", "0", "--quiet")
+    assert r.returncode == 0, r.stderr
+    r = run("evaluate", "--model", tmp / "run", "--data", root / "composites", "--out", tmp / "ev", "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert "ADD(-S) 10%" in r.stdout and "mean" in r.stdout
+    res = json.loads((tmp / "ev" / "results.json").read_text())
+    assert res["objects"][0]["instances"] == 4 and set(res["mean"]) >= {"add_s_10", "proj_5px", "add_s_auc"}
+    assert (tmp / "ev" / "results.csv").read_text().count("\n") == 3
+    assert (tmp / "ev" / "curves.png").is_file() and (tmp / "ev" / "result_000.png").is_file()
+    import cv2
+
+    s = open_dataset(root / "renders")[0]
+    cv2.imwrite(str(tmp / "img.png"), s["rgb"][..., ::-1])
+    K = s["K"]
+    r = run("predict", "--model", tmp / "run", tmp / "img.png", "--K", f"{K[0,0]},{K[1,1]},{K[0,2]},{K[1,2]}",
+            "--out", tmp / "pred")
+    assert r.returncode == 0, r.stderr
+    poses = json.loads((tmp / "pred" / "poses.json").read_text())
+    assert poses[0]["image"].endswith("img.png") and "instances" in poses[0]
+    r = run("predict", "--model", tmp / "run", tmp / "missing.png", "--K", "1,1,1,1", "--out", tmp / "pred")
+    assert r.returncode == 2 and "missing.png: cannot read this image" in r.stderr
+    r = run("train", "--resume", tmp / "nothing")
+    assert r.returncode == 2 and "Traceback" not in r.stderr

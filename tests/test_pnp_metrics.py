@@ -1,0 +1,90 @@
+"""PnP recovers known poses; the uncertainty-driven PnP beats EPnP under
+anisotropic noise; metrics agree with hand-computed cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pvnet_data import metrics
+from pvnet_data.geometry import project_points, rotation_about_axis
+from pvnet_data.pvnet.pnp import epnp, uncertainty_pnp, whitening
+
+K = np.array([[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]])
+
+
+def random_pose(rng):
+    R = rotation_about_axis(rng.normal(size=3), rng.uniform(0, np.pi))
+    t = np.array([rng.uniform(-0.1, 0.1), rng.uniform(-0.1, 0.1), rng.uniform(0.5, 1.2)])
+    return R, t
+
+
+def test_both_pnps_recover_exact_poses():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        X = rng.normal(size=(9, 3)) * 0.04
+        R, t = random_pose(rng)
+        x = project_points(X, K, R, t)
+        for Re, te in (epnp(X, x, K), uncertainty_pnp(X, x, np.tile(np.eye(2), (9, 1, 1)), K)):
+            assert metrics.rotation_error_deg(Re, R) < 1e-3
+            assert metrics.translation_error(te, t) < 1e-6
+
+
+def test_uncertainty_pnp_beats_epnp_under_anisotropic_noise():
+    rng = np.random.default_rng(1)
+    e_epnp, e_unc = [], []
+    for _ in range(60):
+        X = rng.normal(size=(9, 3)) * 0.04
+        R, t = random_pose(rng)
+        x = project_points(X, K, R, t)
+        cov = np.empty((9, 2, 2))
+        noisy = np.empty_like(x)
+        for k in range(9):
+            big = 8.0 if k % 3 else 0.3  # a third of the keypoints are sharp, the rest smeared along a line
+            axis = rotation_about_axis([0, 0, 1], rng.uniform(0, np.pi))[:2, :2]
+            S = axis @ np.diag([big ** 2, 0.3 ** 2]) @ axis.T
+            cov[k] = S
+            noisy[k] = x[k] + rng.multivariate_normal([0, 0], S)
+        Ra, ta = epnp(X, noisy, K)
+        Rb, tb = uncertainty_pnp(X, noisy, cov, K)
+        e_epnp.append(metrics.add(Ra, ta, R, t, X))
+        e_unc.append(metrics.add(Rb, tb, R, t, X))
+    assert np.median(e_unc) < 0.6 * np.median(e_epnp), (np.median(e_unc), np.median(e_epnp))
+
+
+def test_singular_covariances_are_handled():
+    W = whitening(np.array([[[4.0, 0.0], [0.0, 0.0]], [[0.0, 0.0], [0.0, 0.0]]]))
+    assert np.all(np.isfinite(W))
+    rng = np.random.default_rng(2)
+    X = rng.normal(size=(9, 3)) * 0.04
+    R, t = random_pose(rng)
+    x = project_points(X, K, R, t)
+    cov = np.zeros((9, 2, 2))  # all singular
+    cov[3] = np.nan  # and one unknown
+    Re, te = uncertainty_pnp(X, x, cov, K)
+    assert metrics.rotation_error_deg(Re, R) < 1e-2
+
+
+def test_metrics_on_hand_made_cases():
+    rng = np.random.default_rng(3)
+    pts = rng.normal(size=(500, 3)) * 0.05
+    R, t = rotation_about_axis([1, 2, 3], 0.7), np.array([0.01, 0.02, 0.8])
+    shift = np.array([0.003, -0.004, 0.0])  # 5 mm
+    assert metrics.add(R, t + shift, R, t, pts) == pytest.approx(0.005)
+    assert metrics.adds(R, t, R, t, pts) == 0.0
+    # A body of revolution about z, turned about its axis: ADD-S 0, ADD not.
+    ang = 2 * np.pi * np.arange(360) / 360
+    circle = np.concatenate([np.stack([0.05 * np.cos(ang), 0.05 * np.sin(ang), np.full(360, z)], 1)
+                             for z in (-0.02, 0.02)])
+    R2 = R @ rotation_about_axis([0, 0, 1], 2 * np.pi * 40 / 360)  # maps the point set onto itself
+    assert metrics.adds(R2, t, R, t, circle) < 1e-9
+    assert metrics.add(R2, t, R, t, circle) > 0.02
+    # 2D projection: a shift of the translation by dx at depth z moves pixels by fx dx / z.
+    p = metrics.proj2d(np.eye(3), [0.001, 0, 1.0], np.eye(3), [0, 0, 1.0], K, np.zeros((1, 3)))
+    assert p == pytest.approx(K[0, 0] * 0.001)
+    assert metrics.rotation_error_deg(rotation_about_axis([0, 1, 0], np.radians(30)), np.eye(3)) == pytest.approx(30)
+    assert metrics.add_accuracy([0.005, 0.02, np.nan], 0.1) == pytest.approx(1 / 3)
+    assert metrics.cm_degree_accuracy([0.01, 0.06], [1.0, 1.0]) == 0.5
+    assert metrics.auc([0.0, 0.0]) == pytest.approx(1.0, abs=1e-3)
+    assert metrics.auc([0.05]) == pytest.approx(0.5, abs=2e-3)
+    assert metrics.mask_iou(np.eye(4, dtype=bool), np.ones((4, 4), bool)) == 0.25
