@@ -1,0 +1,81 @@
+"""Training images per second (forward, backward, Adam step) and data-loading
+images per second (decode, augment, targets, collate, with the DataLoader's
+workers), at 480x640 and at 256x256, on the demo data set. Says whether loading
+keeps up with the model.
+
+    .venv/bin/python benchmarks/train_throughput.py [--data out/demo] [--batch-size 4] [--device cpu]
+
+Make the data first: `pvnet-data render recipes/demo.yaml`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", default=str(REPO / "out" / "demo"))
+    ap.add_argument("--batch-size", type=int, default=4)
+    ap.add_argument("--batches", type=int, default=6)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args()
+
+    import torch
+
+    from pvnet_data import open_dataset
+    from pvnet_data.pvnet.data import PVNetData, class_table
+    from pvnet_data.pvnet.model import PVNet, normalize
+    from pvnet_data.pvnet.train import pvnet_loss
+    from pvnet_data.spec import AugmentSpec
+
+    dev = torch.device(args.device)
+    ds = open_dataset(args.data)
+    classes = class_table([ds])
+    rows = []
+    for hw in ((480, 640), (256, 256)):
+        data = PVNetData([ds], [(0, j) for j in range(len(ds))], classes, hw, AugmentSpec())
+        loader = torch.utils.data.DataLoader(data, batch_size=args.batch_size, num_workers=args.workers,
+                                             sampler=list(range(0, len(ds), 7)))
+        it = iter(loader)
+        next(it)  # workers started
+        t0 = time.perf_counter()
+        batches = [next(it) for _ in range(args.batches)]
+        load = args.batches * args.batch_size / (time.perf_counter() - t0)
+        model = PVNet(classes.num_classes, classes.num_keypoints).to(dev)
+        opt = torch.optim.Adam(model.parameters(), 1e-3)
+
+        def step(b):
+            seg, vertex = model(normalize(b["image"].to(dev)))
+            loss, _, _ = pvnet_loss(seg, vertex, b["label"].to(dev), b["vertex"].to(dev))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            if dev.type == "cuda":
+                torch.cuda.synchronize()
+
+        step(batches[0])
+        t0 = time.perf_counter()
+        for b in batches:
+            step(b)
+        train = args.batches * args.batch_size / (time.perf_counter() - t0)
+        rows.append({"size": f"{hw[0]}x{hw[1]}", "train_img_per_s": train, "load_img_per_s": load,
+                     "loading_keeps_up": load >= train, "workers": args.workers, "device": str(dev),
+                     "threads": torch.get_num_threads(), "batch_size": args.batch_size})
+        print(f"{hw[0]}x{hw[1]}: training {train:.2f} img/s, loading {load:.2f} img/s with {args.workers} workers "
+              f"({'keeps up' if load >= train else 'does NOT keep up'})")
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
