@@ -125,7 +125,8 @@ def _train(args) -> int:
     except Exception as exc:  # pydantic's message names the field
         raise PvnetDataError(f"train settings: {exc}") from None
     train(spec, data, val, out, device=args.device, progress=not args.quiet)
-    print(f"wrote {out} (model.pt, metrics.jsonl, loss.png)")
+    if int(os.environ.get("RANK", "0")) == 0:
+        print(f"wrote {out} (model.pt, metrics.jsonl, loss.png)")
     return 0
 
 

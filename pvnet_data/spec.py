@@ -203,6 +203,7 @@ class TrainSpec(_Frozen):
     steps_per_epoch: Optional[int] = Field(None, ge=1)
     val_every: int = Field(1, ge=1)
     val_samples: int = Field(200, ge=1)
+    val_pose_samples: int = Field(20, ge=0)
     log_every: int = Field(20, ge=1)
     workers: int = Field(2, ge=0, le=64)
     seed: int = Field(0, ge=0)

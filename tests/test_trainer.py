@@ -187,3 +187,22 @@ def test_resumed_run_continues_from_the_same_state(tiny_data, tmp_path):
     with torch.no_grad():
         for u, v in zip(model(x), fresh(x)):
             torch.testing.assert_close(u, v)
+
+
+def test_distributed_training_under_torchrun(tiny_data, tmp_path):
+    """Two processes on the CPU (gloo): one run folder, written by rank 0."""
+    import os
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", str(REPO / "cli.py"),
+                        "train", "--data", str(tiny_data), "--out", str(tmp_path / "ddp"), "--epochs", "1",
+                        "--batch-size", "2", "--steps-per-epoch", "2", "--input-size", "64x64", "--workers", "0",
+                        "--quiet"], capture_output=True, text=True, timeout=600,
+                       env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.count("wrote") == 1
+    ckpt = torch.load(tmp_path / "ddp" / "checkpoint.pt", weights_only=False)
+    assert ckpt["epoch"] == 0 and ckpt["step"] == 2

@@ -179,6 +179,39 @@ def validate(model, loader, classes: ClassTable, device, max_samples: int) -> di
             "val_found": float(len(errors) / max(seen, 1)), "val_samples": seen}
 
 
+@torch.no_grad()
+def pose_validation(model, classes: ClassTable, val_data: PVNetData, device, max_samples: int) -> dict:
+    """ADD(-S) accuracy (10 % of the diameter) and 2D projection accuracy (5 px) on
+    up to ``max_samples`` whole validation images (uncropped, so that K holds)."""
+    from .. import metrics
+    from ..models import load_mesh
+    from .evaluate import _match, predict_poses
+
+    model.eval()
+    points, adds, projs = {}, [], []
+    for n, (d, j) in enumerate(val_data.items[:max_samples]):
+        ds = val_data.datasets[d]
+        s = ds[j]
+        known = [x for x in s["instances"] if x["obj_id"] in classes.obj_ids]
+        preds = predict_poses(model, classes, s["rgb"], s["K"], device, seed=n)
+        for g, p in _match(known, preds):
+            inst = known[g]
+            info = ds.objects[inst["obj_id"]]
+            if inst["obj_id"] not in points:
+                points[inst["obj_id"]] = np.asarray(load_mesh(info["model_path"], "m").vertices)
+            pts = points[inst["obj_id"]]
+            if p is None:
+                adds.append(np.inf)
+                projs.append(np.inf)
+                continue
+            err = metrics.add_or_adds(p["R"], p["t"], inst["R"], inst["t"], pts, bool(info.get("symmetric")))
+            adds.append(err / info["diameter"])
+            projs.append(metrics.proj2d(p["R"], p["t"], inst["R"], inst["t"], inst["K"], pts))
+    model.train()
+    return {"val_add_s_10": metrics.accuracy(adds, 0.1), "val_proj_5px": metrics.accuracy(projs, 5.0),
+            "val_pose_instances": len(adds)}
+
+
 def train(train_spec, data_paths: list[Path], val_paths: list[Path], out: Path, resume: bool = False,
           device: str | None = None, progress: bool = True) -> Path:
     """Train PVNet on ``data_paths`` (data set folders or parts), validating on
@@ -299,12 +332,17 @@ def train(train_spec, data_paths: list[Path], val_paths: list[Path], out: Path, 
                 vloader = torch.utils.data.DataLoader(val_data, batch_size=train_spec.batch_size,
                                                       num_workers=train_spec.workers)
                 result = validate(model, vloader, classes, dev, train_spec.val_samples)
+                if train_spec.val_pose_samples:
+                    result.update(pose_validation(model, classes, val_data, dev, train_spec.val_pose_samples))
                 metrics.write(json.dumps({"kind": "val", "epoch": epoch, "step": step, **result}) + "\n")
                 metrics.flush()
                 if progress:
+                    pose = (f"; ADD(-S) {100 * result['val_add_s_10']:.1f} %, 2D projection "
+                            f"{100 * result['val_proj_5px']:.1f} % on {result['val_pose_instances']} instances"
+                            if "val_add_s_10" in result else "")
                     print(f"epoch {epoch + 1}: validation IoU {result['val_iou']:.3f}, keypoint error "
                           f"{result['val_kp_err_px']:.2f} px (median {result['val_kp_err_median_px']:.2f}) "
-                          f"on {result['val_samples']} held-out samples", file=sys.stderr)
+                          f"on {result['val_samples']} held-out samples{pose}", file=sys.stderr)
             plot_metrics(out)
     finally:
         if metrics is not None:
