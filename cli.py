@@ -205,6 +205,40 @@ def _predict(args) -> int:
     return 0
 
 
+def _import(args) -> int:
+    from pvnet_data.dataset import read_manifest
+    from pvnet_data.importers import ImportSettings, import_dataset
+    from renderers import RendererFactory, default_gl
+
+    layout = args.layout
+    source = Path(args.source).resolve()
+    if layout == "linemod" and (source / "model.ply").is_file() and (source / "rgb").is_dir():
+        layout = "custom"  # clean-pvnet's custom layout
+    settings = ImportSettings(layout=layout, source=source, out=Path(args.out), split=args.split,
+                              scenes=tuple(args.scenes or ()), objects=tuple(args.objects or ()),
+                              classes=tuple(args.classes or ()), shard_size=args.shard_size,
+                              image_format=args.image_format, keypoints=args.keypoints)
+    gl = args.gl or default_gl()
+    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    root = import_dataset(settings, RendererFactory(gl, llvmpipe_threads=1), workers=workers,
+                          progress=not args.quiet, overwrite=args.overwrite, gl=gl)
+    part = read_manifest(root)["parts"][args.split]
+    print(f"wrote {root}/{args.split}: {part['count']} real samples ({layout} layout); "
+          f"open it with pvnet_data.open_dataset('{root}')")
+    return 0
+
+
+def _export(args) -> int:
+    from pvnet_data.exporters import export_bop, export_clean_pvnet
+
+    if args.format == "bop":
+        out = export_bop(args.dataset, args.out, split=args.split, progress=not args.quiet)
+    else:
+        out = export_clean_pvnet(args.dataset, args.out, obj_id=args.object, progress=not args.quiet)
+    print(f"wrote {out} ({args.format})")
+    return 0
+
+
 def _keypoints(args) -> int:
     import json
 
@@ -309,6 +343,34 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--out", default="predictions")
     pr.add_argument("--device", help="cpu or cuda")
     pr.set_defaults(func=_predict)
+
+    im = sub.add_parser("import", help="real data in: BOP, LINEMOD (clean-pvnet) or clean-pvnet's custom layout")
+    im.add_argument("layout", choices=["bop", "linemod", "custom"],
+                    help="bop; linemod (class folders with JPEGImages/, or a custom folder with model.ply)")
+    im.add_argument("source", help="the data set folder")
+    im.add_argument("--split", default="test", help="bop: train|val|test (or a prefix such as train_pbr); "
+                    "linemod: train|test (its train.txt/test.txt)")
+    im.add_argument("--out", required=True, help="folder of the imported data set")
+    im.add_argument("--scenes", nargs="+", type=int, help="bop: scene ids to import (default all)")
+    im.add_argument("--objects", nargs="+", type=int, help="bop: object ids to import; custom: the object's id")
+    im.add_argument("--classes", nargs="+", help="linemod: class folders to import (default all)")
+    im.add_argument("--keypoints", type=int, default=8, help="FPS keypoints per model")
+    im.add_argument("--shard-size", type=int, default=256)
+    im.add_argument("--image-format", choices=["png", "jpg"], default="png")
+    im.add_argument("--workers", type=int, default=None)
+    im.add_argument("--gl", choices=["osmesa", "egl"], default=None)
+    im.add_argument("--overwrite", action="store_true")
+    im.add_argument("--quiet", action="store_true")
+    im.set_defaults(func=_import)
+
+    ex = sub.add_parser("export", help="our data sets out: BOP format or clean-pvnet's custom layout")
+    ex.add_argument("dataset", help="data set folder or part")
+    ex.add_argument("--format", choices=["bop", "clean-pvnet"], required=True)
+    ex.add_argument("--out", required=True)
+    ex.add_argument("--split", default="train", help="bop: the split folder to write (train, test, ...)")
+    ex.add_argument("--object", type=int, help="clean-pvnet: the object to export (default: the lowest id)")
+    ex.add_argument("--quiet", action="store_true")
+    ex.set_defaults(func=_export)
 
     k = sub.add_parser("keypoints", help="model info and FPS keypoints of a mesh")
     k.add_argument("model", help="mesh file (.ply, .obj, .glb)")

@@ -19,6 +19,16 @@ def _size(nbytes: float) -> str:
     return f"{nbytes:.1f} TiB"
 
 
+def _provenance(m: dict) -> str:
+    if "truncation" in m:
+        return (f"source     {m['source']['path']} ({m['source']['name']}, spec hash {m['source']['spec_hash']}), "
+                f"truncation {m['truncation']['visible']} in {m['truncation']['size']} windows, "
+                f"seed {m['truncation']['seed']}")
+    if "import" in m:
+        return f"imported   {m['source']['path']} ({m['source']['layout']} layout, split {m['source']['split']})"
+    return f"spec file  {m.get('spec_file')}  seed {m['spec']['seed']}"
+
+
 def inspect_dataset(path: str | Path, verify: bool = False) -> str:
     """Counts, objects, shards, sizes and the spec hash; with ``verify``, every
     shard's checksum is recomputed against the manifest."""
@@ -27,9 +37,7 @@ def inspect_dataset(path: str | Path, verify: bool = False) -> str:
     ds = open_dataset(path, allow_incomplete=True)
     m = ds.manifest
     lines = [f"data set   {ds.root}  ({m['name']}, spec hash {m['spec_hash']}, pvnet-data {m['pvnet_data_version']})",
-             (f"source     {m['source']['path']} ({m['source']['name']}, spec hash {m['source']['spec_hash']}), "
-              f"truncation {m['truncation']['visible']} in {m['truncation']['size']} windows, seed {m['truncation']['seed']}"
-              if "truncation" in m else f"spec file  {m.get('spec_file')}  seed {m['spec']['seed']}"),
+             _provenance(m),
              f"samples    {len(ds)} in parts {', '.join(ds.parts)}", "objects"]
     for obj_id, o in sorted(ds.objects.items()):
         sym = ", symmetric" if o.get("symmetric") else ""

@@ -104,3 +104,20 @@ def test_truncate_command(write_spec, tmp_path):
     assert r.returncode == 2 and "--visible: expected two fractions" in r.stderr
     r = run("truncate", tmp_path / "out", "--out", tmp_path / "t3", "--size", "big")
     assert r.returncode == 2 and "WIDTHxHEIGHT" in r.stderr
+
+
+def test_import_export_commands(write_spec, tmp_path):
+    spec = write_spec(**{"renders.count": 2})
+    assert run("render", spec, "--workers", "1").returncode == 0
+    r = run("export", tmp_path / "out", "--format", "bop", "--out", tmp_path / "bop", "--split", "test", "--quiet")
+    assert r.returncode == 0, r.stderr
+    r = run("import", "bop", tmp_path / "bop", "--split", "test", "--out", tmp_path / "real", "--workers", "1",
+            "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert "2 real samples" in r.stdout
+    r = run("inspect", tmp_path / "real")
+    assert r.returncode == 0 and "kind real" in r.stdout and "imported" in r.stdout
+    r = run("export", tmp_path / "real" / "test", "--format", "clean-pvnet", "--out", tmp_path / "cp", "--quiet")
+    assert r.returncode == 0, r.stderr
+    r = run("import", "bop", tmp_path / "nothing", "--out", tmp_path / "x")
+    assert r.returncode == 2 and "no such folder" in r.stderr and "Traceback" not in r.stderr
