@@ -110,7 +110,7 @@ def _context(part: str, make_context):
 
 
 def _make_shard(args) -> tuple:
-    part, make_context, k, first, stop, attrs, root, image_format, jpeg_quality = args
+    part, make_context, k, first, stop, attrs, root, image_format, jpeg_quality, keypoints_3d = args
     q = _WORKER["queue"]
     context = _context(part, make_context)
     samples, skipped = [], 0
@@ -124,7 +124,7 @@ def _make_shard(args) -> tuple:
             q.put(1)
     path = Path(root) / part / shard_name(k)
     sha = write_shard(path, samples, {**attrs, "shard_index": k, "first_index": first, "skipped": skipped},
-                      image_format, jpeg_quality)
+                      image_format, jpeg_quality, keypoints_3d)
     return part, k, sha, len(samples), skipped
 
 
@@ -327,8 +327,9 @@ def _run(job: Job, executor: "_Executor", progress: bool, overwrite: bool, gl) -
         todo = [k for k in range(plan.num_shards) if k not in done]
         num_kp = {len(m.info.keypoints_3d) for m, _ in job.objects}
         attrs = {"part": plan.name, "spec_hash": job.digest, "num_keypoints": max(num_kp) if num_kp else 0}
+        kp3 = {m.info.obj_id: m.info.keypoints_3d for m, _ in job.objects}
         jobs = [(plan.name, plan.make_context, k, plan.shard_range(k).start, plan.shard_range(k).stop, attrs,
-                 str(root), job.image_format, job.jpeg_quality) for k in todo]
+                 str(root), job.image_format, job.jpeg_quality, kp3) for k in todo]
         already = sum(len(plan.shard_range(k)) for k in done)
         bar = tqdm(total=plan.total, initial=already, unit="img", desc=f"{root.name}/{plan.name}",
                    disable=not progress, smoothing=0.05, dynamic_ncols=True)

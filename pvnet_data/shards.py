@@ -56,6 +56,45 @@ def _boxed(image) -> Boxed:
     return Boxed(image[y:y + h, x:x + w], x, y, image.shape)
 
 
+def _value_at(image, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """Values of a full array or a :class:`Boxed` at integer pixels (0 outside)."""
+    if isinstance(image, Boxed):
+        crop, x0, y0 = image.crop, image.x, image.y
+    else:
+        crop, x0, y0 = np.asarray(image), 0, 0
+    cx, cy = xs - x0, ys - y0
+    ok = (cx >= 0) & (cy >= 0) & (cx < crop.shape[1]) & (cy < crop.shape[0])
+    out = np.zeros(len(xs), crop.dtype)
+    out[ok] = crop[cy[ok], cx[ok]]
+    return out
+
+
+def keypoint_flags(sample: dict, keypoints_3d: dict) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per instance, ``(in_image, visible)`` (K+1,) bool for its keypoints: in the
+    image when the pixel holding the keypoint is; visible when, besides, that pixel
+    shows this instance (its visible mask) and, where depth is stored, the depth
+    there is the keypoint's own (within 2 mm + 1 % of its depth), which a keypoint
+    hidden by the object itself or by another instance fails. ``keypoints_3d``
+    maps obj_id to (K+1, 3); instances of unknown objects get all False."""
+    H, W = sample["rgb"].shape[:2]
+    out = []
+    for i, inst in enumerate(sample["instances"]):
+        kp = np.asarray(inst["keypoints_2d"], np.float64)
+        px = np.floor(kp + 0.5).astype(np.int64)  # the pixel whose centre is nearest
+        inside = np.all(np.isfinite(kp), 1) & (px[:, 0] >= 0) & (px[:, 1] >= 0) & (px[:, 0] < W) & (px[:, 1] < H)
+        px = np.where(inside[:, None], px, 0)
+        visible = inside & (_value_at(sample["mask"], px[:, 0], px[:, 1]) == i + 1)
+        kp3 = keypoints_3d.get(inst["obj_id"])
+        if sample.get("depth") is not None and kp3 is not None:
+            z = (np.asarray(kp3) @ np.asarray(inst["R"]).T + np.asarray(inst["t"]))[:, 2]
+            d = _value_at(sample["depth"], px[:, 0], px[:, 1]).astype(np.float64)
+            visible &= np.abs(d - z) <= 0.002 + 0.01 * np.abs(z)
+        elif kp3 is None:
+            visible &= False
+        out.append((inside, visible))
+    return out
+
+
 def shard_name(index: int) -> str:
     return f"shard-{index:05d}.h5"
 
@@ -92,7 +131,7 @@ def decode_image(data: np.ndarray, color: bool) -> np.ndarray:
 
 
 def write_shard(path: Path, samples: list[dict], attrs: dict, image_format: str = "jpg",
-                jpeg_quality: int = 95) -> str:
+                jpeg_quality: int = 95, keypoints_3d: dict | None = None) -> str:
     """Write ``samples`` (dicts as :func:`pvnet_data.open_dataset` returns them;
     ``mask`` and ``depth`` may also be :class:`Boxed`) to ``path`` atomically;
     returns the file's sha256. The bytes depend only on
@@ -140,6 +179,10 @@ def write_shard(path: Path, samples: list[dict], attrs: dict, image_format: str 
             for name, (dtype, shape) in INSTANCE_FIELDS.items():
                 shape = (n_kp, 2) if shape is None else shape
                 values = np.array([x[name] for _, x in inst], dtype=dtype).reshape((len(inst),) + shape)
+                g.create_dataset(name, data=values, **opts)
+            flags = [f for s in samples for f in keypoint_flags(s, keypoints_3d or {})]
+            for k, name in enumerate(("keypoints_in_image", "keypoints_visible")):
+                values = np.array([f[k] for f in flags], dtype=bool).reshape(len(inst), n_kp)
                 g.create_dataset(name, data=values, **opts)
         os.replace(tmp, path)
     finally:
@@ -189,6 +232,9 @@ class ShardReader:
         out = []
         for r in rows:
             d = {name: table[name][r] for name in INSTANCE_FIELDS}
+            for name in ("keypoints_in_image", "keypoints_visible"):
+                if name in table:
+                    d[name] = table[name][r]
             d["obj_id"] = int(d["obj_id"])
             for k in ("px_count_all", "px_count_visib"):
                 d[k] = int(d[k])

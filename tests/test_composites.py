@@ -198,3 +198,39 @@ def test_distractors_occlude_but_are_not_annotated(tmp_path):
             assert np.count_nonzero(expected ^ (s["mask"] == k + 1)) <= max(3, 0.01 * expected.sum())
             k += 1
     assert n_distractors >= 12
+
+
+def test_keypoint_flags_in_image_and_visible(composites):
+    """In-image from the keypoint's pixel; visible checked another way: a ray cast
+    through the keypoint must first hit this instance's mesh at the keypoint
+    (not hidden by the object itself), and the pixel must show this instance (not
+    hidden by an instance pasted above it)."""
+    from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+    ds, _, _ = composites
+    mesh = load_model(DEMO_MESH, "m").mesh
+    caster = RayMeshIntersector(mesh)
+    agree = total = n_vis = n_hidden = 0
+    for s in ds:
+        H, W = s["mask"].shape
+        for k, inst in enumerate(s["instances"]):
+            kp2, ok_in, ok_vis = inst["keypoints_2d"], inst["keypoints_in_image"], inst["keypoints_visible"]
+            px = np.floor(kp2 + 0.5).astype(int)
+            inside = (px[:, 0] >= 0) & (px[:, 1] >= 0) & (px[:, 0] < W) & (px[:, 1] < H)
+            np.testing.assert_array_equal(ok_in, inside)
+            assert not ok_vis[-1]  # the centre is inside the object: never seen
+            kp3 = ds.objects[inst["obj_id"]]["keypoints_3d"]
+            origin = -inst["R"].T @ inst["t"]  # the camera centre in the object frame
+            for j in np.nonzero(ok_in[:-1])[0]:
+                d = kp3[j] - origin
+                loc, _, _ = caster.intersects_location(origin[None], (d / np.linalg.norm(d))[None],
+                                                       multiple_hits=False)
+                first = np.linalg.norm(loc[0] - origin) if len(loc) else np.inf
+                self_visible = first >= np.linalg.norm(d) - 0.002
+                expected = self_visible and s["mask"][px[j, 1], px[j, 0]] == k + 1
+                agree += int(expected == ok_vis[j])
+                total += 1
+                n_vis += int(ok_vis[j])
+                n_hidden += int(not ok_vis[j])
+    assert agree >= 0.95 * total, (agree, total)  # pixel-centre sampling differs at silhouette edges only
+    assert n_vis > 20 and n_hidden > 20  # both cases occur
