@@ -24,7 +24,8 @@ def _render(args) -> int:
     gl = args.gl or default_gl()
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     factory = RendererFactory(gl, llvmpipe_threads=1)
-    root = render_dataset(spec, factory, workers=workers, progress=not args.quiet, overwrite=args.overwrite, gl=gl)
+    root = render_dataset(spec, factory, workers=workers, progress=not args.quiet, overwrite=args.overwrite, gl=gl,
+                          executor=args.executor, ray_address=args.ray_address)
     made = f"{spec.renders.count * len(spec.objects)} renders"
     if spec.composites is not None:
         made += f", {spec.composites.count * len(spec.objects)} composites"
@@ -289,6 +290,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--gl", choices=["osmesa", "egl"], default=None,
                    help="OpenGL platform: osmesa (CPU) or egl (GPU); default: egl with an NVIDIA GPU, else osmesa")
     r.add_argument("--overwrite", action="store_true", help="replace an output made from another spec")
+    r.add_argument("--executor", choices=["local", "ray"], default="local",
+                   help="local: a process pool (default); ray: shards as tasks on a Ray cluster")
+    r.add_argument("--ray-address", default=None,
+                   help="the Ray cluster to join (e.g. auto, or HOST:6379); default: start a local Ray")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=_render)
 

@@ -273,15 +273,98 @@ def _shard_record(plan: PartPlan, k: int, sha: str, count: int, skipped: int = 0
     return rec
 
 
+class _RayExecutor:
+    """Runs shard jobs as tasks on Ray actors (one renderer each), on an existing
+    cluster (``address``) or a local one. Shards are the unit: a worker lost
+    mid-shard leaves at most a temporary file (removed when its shard is made
+    again or on the next run), a fresh actor replaces it, and the shard is made
+    again, up to ``retries`` times."""
+
+    def __init__(self, payload, renderer_factory, workers: int, warm: tuple, address: str | None,
+                 retries: int = 3):
+        try:
+            import ray
+        except ImportError:
+            from .errors import MissingDependencyError
+
+            raise MissingDependencyError("--executor ray needs Ray: pip install 'pvnet-data[ray]'") from None
+        self.ray, self.retries = ray, retries
+        self._owns = not ray.is_initialized()
+        if self._owns:
+            kwargs = {"address": address} if address else {"num_cpus": workers}
+            ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False, **kwargs)
+        if not address:
+            workers = max(1, int(workers))
+        else:
+            workers = max(1, int(workers) or int(ray.cluster_resources().get("CPU", 1)))
+
+        @ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)
+        class ShardWorker:
+            def __init__(self, payload, renderer_factory, warm):
+                _init_worker(payload, renderer_factory, None, warm)
+
+            def make(self, job):
+                return _make_shard(job)
+
+        self._new_actor = lambda: ShardWorker.remote(payload, renderer_factory, warm)
+        self.actors = [self._new_actor() for _ in range(workers)]
+        self.workers = workers
+
+    def run(self, jobs, tick, record) -> None:
+        ray = self.ray
+        queue_ = list(jobs)
+        tries = {id(j): 0 for j in jobs}
+        running = {}
+        idle = list(self.actors)
+        while queue_ or running:
+            while queue_ and idle:
+                job, actor = queue_.pop(0), idle.pop(0)
+                running[actor.make.remote(job)] = (job, actor)
+            done, _ = ray.wait(list(running), num_returns=1)
+            ref = done[0]
+            job, actor = running.pop(ref)
+            try:
+                part, k, sha, count, skipped = ray.get(ref)
+                idle.append(actor)
+            except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError):
+                # A lost worker: a fresh actor takes its place (calls to it wait for its start).
+                fresh = self._new_actor()
+                self.actors[self.actors.index(actor)] = fresh
+                idle.append(fresh)
+                tries[id(job)] += 1
+                if tries[id(job)] > self.retries:
+                    raise DatasetError(Path(job[6]) / job[0], f"shard {job[2]} failed {tries[id(job)]} times "
+                                                             "on Ray workers; see the Ray logs") from None
+                log.warning("a Ray worker died making shard %s of %s; making it again", job[2], job[0])
+                queue_.insert(0, job)
+                continue
+            except ray.exceptions.RayTaskError as exc:
+                raise exc.as_instanceof_cause() from None
+            tick(len(range(job[3], job[4])))
+            record(k, sha, count, skipped)
+
+    def close(self, failed: bool) -> None:
+        for actor in self.actors:
+            self.ray.kill(actor)
+        if self._owns:
+            self.ray.shutdown()
+
+
 def run_job(payload, warm: tuple, build: Callable[[], Job], renderer_factory, workers: int = 1,
-            progress: bool = True, overwrite: bool = False, gl: str | None = None) -> Path:
+            progress: bool = True, overwrite: bool = False, gl: str | None = None,
+            executor: str = "local", ray_address: str | None = None) -> Path:
     """Make every missing shard of the job that ``build`` describes and record
     them in its manifest; returns the data set folder.
 
     Workers start first, with ``payload`` (what their ``make_context`` gets) and
     the ``warm`` ``(part, make_context)`` pairs, so that their start-up overlaps
     ``build`` (model loading, checks) in this process."""
-    executor = _Executor(payload, renderer_factory, max(1, int(workers)), warm)
+    if executor == "ray":
+        executor = _RayExecutor(payload, renderer_factory, workers, warm, ray_address)
+    elif executor == "local":
+        executor = _Executor(payload, renderer_factory, max(1, int(workers)), warm)
+    else:
+        raise ValueError(f"unknown executor {executor!r}")
     failed = True
     try:
         root = _run(build(), executor, progress, overwrite, gl)
@@ -418,12 +501,15 @@ def spec_job(spec: DatasetSpec) -> Job:
 
 
 def render_dataset(spec: DatasetSpec, renderer_factory, workers: int = 1, progress: bool = True,
-                   overwrite: bool = False, gl: str | None = None) -> Path:
-    """``pvnet-data render``: every part the spec asks for, into ``spec.output.dir``."""
+                   overwrite: bool = False, gl: str | None = None, executor: str = "local",
+                   ray_address: str | None = None) -> Path:
+    """``pvnet-data render``: every part the spec asks for, into ``spec.output.dir``;
+    ``executor`` 'local' (a process pool) or 'ray' (actors on a Ray cluster)."""
     start = time.perf_counter()
     plans = spec_plans(spec)
     workers = max(1, min(int(workers), sum(p.num_shards for p in plans)))
     warm = tuple((p.name, p.make_context) for p in plans[:1])
-    root = run_job(spec, warm, lambda: spec_job(spec), renderer_factory, workers, progress, overwrite, gl)
+    root = run_job(spec, warm, lambda: spec_job(spec), renderer_factory, workers, progress, overwrite, gl,
+                   executor, ray_address)
     log.info("done in %.1f s", time.perf_counter() - start)
     return root
