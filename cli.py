@@ -240,6 +240,14 @@ def _export(args) -> int:
     return 0
 
 
+def _stats(args) -> int:
+    from pvnet_data.stats import write_report
+
+    page = write_report(args.dataset, args.out)
+    print(f"wrote {page} (and stats.json, plots)")
+    return 0
+
+
 def _keypoints(args) -> int:
     import json
 
@@ -389,6 +397,11 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("dataset", help="data set folder or one part of it")
     i.add_argument("--verify", action="store_true", help="also check every shard's checksum")
     i.set_defaults(func=_inspect)
+
+    st = sub.add_parser("stats", help="an HTML report with plots and a JSON of a data set's statistics")
+    st.add_argument("dataset", help="data set folder or part")
+    st.add_argument("--out", default="report", help="folder for index.html, stats.json and the plots")
+    st.set_defaults(func=_stats)
 
     v = sub.add_parser("preview", help="contact sheet of samples with masks, keypoints and 3D boxes")
     v.add_argument("dataset", help="data set folder or one part of it")
