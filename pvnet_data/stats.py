@@ -126,7 +126,8 @@ def write_report(path, out) -> Path:
     ax[2].hist(tab["visib_fract"], bins=40, range=(0, 1))
     ax[2].set(xlabel="visib_fract", title="visible fraction")
     save(fig, "poses.png", "distances, in-plane angles and visible fractions of all instances")
-    fig, ax = plt.subplots(1, 3, figsize=(14, 3.6))
+    has_flags = len(tab["keypoints_in_image"]) > 0
+    fig, ax = plt.subplots(1, 3 if has_flags else 2, figsize=(14 if has_flags else 9.5, 3.6))
     counts = np.bincount(tab["per_image"]) if len(tab["per_image"]) else np.zeros(1)
     ax[0].bar(np.arange(len(counts)), counts)
     ax[0].set(xlabel="annotated instances", ylabel="images", title="instances per image")
@@ -134,7 +135,7 @@ def write_report(path, out) -> Path:
     ax[1].bar(names, [int((tab["obj_id"] == o).sum()) for o in sorted(ds.objects)])
     ax[1].set(title="instances per object")
     ax[1].tick_params(axis="x", rotation=45)
-    if len(tab["keypoints_in_image"]):
+    if has_flags:
         kin = tab["keypoints_in_image"].mean(0)
         kvis = tab["keypoints_visible"].mean(0)
         k = np.arange(len(kin))
@@ -151,11 +152,14 @@ def write_report(path, out) -> Path:
                title="truncation: in-window fraction")
         save(fig, "truncation.png", "truncated samples: the share of each target object kept in its crop")
     (out / "stats.json").write_text(json.dumps(stats, indent=1) + "\n")
+    def cell(o, key, sub=None):
+        v = o.get(key)
+        v = v.get(sub) if isinstance(v, dict) and sub else v
+        return f"{v:.3f}" if isinstance(v, float) else "not stored"
+
     rows = "".join(f"<tr><td>{html.escape(o['name'])}</td><td>{o['instances']}</td>"
-                   f"<td>{o.get('visib_fract', {}).get('median', float('nan')):.3f}</td>"
-                   f"<td>{o.get('keypoints_in_image_fract', float('nan')):.3f}</td>"
-                   f"<td>{o.get('keypoints_visible_fract', float('nan')):.3f}</td></tr>"
-                   for o in stats["objects"].values())
+                   f"<td>{cell(o, 'visib_fract', 'median')}</td><td>{cell(o, 'keypoints_in_image_fract')}</td>"
+                   f"<td>{cell(o, 'keypoints_visible_fract')}</td></tr>" for o in stats["objects"].values())
     imgs = "".join(f'<figure><img src="{n}" alt="{c}"><figcaption>{c}</figcaption></figure>' for n, c in figures)
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>pvnet-data: {html.escape(str(ds.root))}</title>
 <style>body{{font-family:sans-serif;margin:2em;max-width:1400px}} table{{border-collapse:collapse}}
