@@ -419,6 +419,7 @@ def _run(job: Job, executor: "_Executor", progress: bool, overwrite: bool, gl) -
 
         def record(k, sha, count, skipped):
             done[k] = _shard_record(plan, k, sha, count, skipped)
+            bar.set_postfix_str(f"shards {len(done)}/{plan.num_shards}")
             update()
 
         try:

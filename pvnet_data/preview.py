@@ -15,8 +15,8 @@ PALETTE = [(255, 64, 64), (64, 160, 255), (255, 200, 0), (200, 64, 255), (0, 220
 
 def draw_sample(sample: dict, objects: dict, box_color=(0, 255, 0)) -> np.ndarray:
     """The sample's RGB image with, per instance, its visible mask tinted and
-    outlined, the 3D box of (R, t, K) in ``box_color`` and the keypoints
-    (the centre as a ring)."""
+    outlined, the 3D box of (R, t, K) in ``box_color`` and the keypoints:
+    filled where visible, a ring where hidden, the centre as a white ring."""
     import cv2
 
     img = sample["rgb"].copy()
@@ -37,14 +37,17 @@ def draw_sample(sample: dict, objects: dict, box_color=(0, 255, 0)) -> np.ndarra
                 if np.all(np.isfinite([pa, pb])) and np.abs(np.concatenate([pa, pb])).max() < 1e5:
                     cv2.line(img, _pt(pa), _pt(pb), box_color, 1, cv2.LINE_AA, shift=4)
         kps = inst["keypoints_2d"]
+        seen = inst.get("keypoints_visible")
         for j, (u, v) in enumerate(kps):
             if not (np.isfinite(u) and np.isfinite(v)) or abs(u) > 1e5 or abs(v) > 1e5:
                 continue
             if j == len(kps) - 1:
                 cv2.circle(img, _pt((u, v)), 4 * 16, (255, 255, 255), 1, cv2.LINE_AA, shift=4)
-            else:
+            elif seen is None or seen[j]:  # visible: filled
                 cv2.circle(img, _pt((u, v)), 3 * 16, color, -1, cv2.LINE_AA, shift=4)
                 cv2.circle(img, _pt((u, v)), 3 * 16, (0, 0, 0), 1, cv2.LINE_AA, shift=4)
+            else:  # hidden by the object itself or by another instance: a ring
+                cv2.circle(img, _pt((u, v)), 3 * 16, color, 1, cv2.LINE_AA, shift=4)
     return img
 
 

@@ -85,3 +85,14 @@ def test_a_dead_worker_is_replaced_and_leaves_no_half_shard(local_ray, tmp_path)
     assert (tmp_path / "died").exists()
     assert hashes(out) == hashes(local)
     assert not list((out / "renders").glob("*.tmp-*"))
+
+
+def test_missing_ray_names_the_extra(monkeypatch, tmp_path):
+    import sys
+
+    from pvnet_data.errors import MissingDependencyError
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if not installed
+    with pytest.raises(MissingDependencyError, match=r"pip install 'pvnet-data\[ray\]'"):
+        render_dataset(spec_at(tmp_path, "none"), RendererFactory("osmesa", 1), workers=1, progress=False,
+                       executor="ray")

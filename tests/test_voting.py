@@ -92,3 +92,12 @@ def test_instances_are_split_by_their_centres():
     for m, truth in zip(got, (a, b)):
         inter = (m.numpy() & truth).sum()
         assert inter / (m.numpy() | truth).sum() > 0.95
+
+
+def test_paper_distribution_is_the_vote_weighted_mean_of_all_hypotheses():
+    mask = blob()
+    field = synthetic_field(np.array([[170.0, 110.0]]), mask, 0.01, 0.0, np.random.default_rng(4))
+    r = ransac_vote(mask, field, seed=2, distribution="paper")
+    # With no outliers every hypothesis is near the keypoint: the weighted mean is too.
+    assert np.linalg.norm(r.mean.numpy()[0] - [170.0, 110.0]) < 1.0
+    assert np.all(np.linalg.eigvalsh(r.cov.numpy()[0]) >= -1e-6)

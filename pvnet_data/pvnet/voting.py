@@ -9,12 +9,15 @@ has been drawn with the wanted confidence. Hypotheses are scored on at most
 needs no more), and the winner is refined by least squares over its inliers
 among all pixels.
 
-The keypoint distribution: the covariance is that of the hypotheses weighted
-by their votes (the paper's Eq. 4), over the hypotheses with at least half the
-winner's votes; it is centred on the refined winner, which is the returned
-mean. (The paper's vote-weighted mean of the hypotheses drifts along the line
-of sight for keypoints far outside the object, where many hypotheses gather
-similar votes; the covariance keeps that spread, and the winner does not drift.)
+The keypoint distribution uses the paper's equations (Eq. 4: mean and
+covariance of the hypotheses, each weighted by its votes) over the hypotheses
+with at least half the winner's votes, centred on the refined winner
+(``distribution="winner"``, the default). ``distribution="paper"`` takes every
+hypothesis of every round: measured on synthetic fields with 10 % outlier
+pixels, the covariance is then dominated by the random intersections of outlier
+pairs (traces of ~200 px^2 whatever the noise) and stops growing with the
+noise, and for keypoints far outside the object the weighted mean drifts along
+the line of sight; the default keeps both in check.
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import torch
 @dataclass
 class VoteResult:
     winner: torch.Tensor  # (N, 2) refined best hypothesis per keypoint
-    mean: torch.Tensor  # (N, 2) the distribution's mean: the refined winner
+    mean: torch.Tensor  # (N, 2) the distribution's mean
     cov: torch.Tensor  # (N, 2, 2) vote-weighted covariance
     inlier_ratio: torch.Tensor  # (N,) the winner's votes / object pixels
     rounds: int
@@ -89,7 +92,7 @@ def _refine(point, coords, dirs, threshold):
 
 def ransac_vote(mask, field, num_hypotheses: int = 128, inlier_threshold: float = 0.99, seed: int = 0,
                 confidence: float = 0.99, max_rounds: int = 20, min_rounds: int = 2,
-                max_vote_pixels: int = 4096) -> VoteResult:
+                max_vote_pixels: int = 4096, distribution: str = "winner") -> VoteResult:
     """Vote for N keypoints from ``field`` (N, 2, H, W) (x then y components of unit
     vectors towards each keypoint) over the pixels of ``mask`` (H, W) bool.
 
@@ -142,18 +145,27 @@ def ransac_vote(mask, field, num_hypotheses: int = 128, inlier_threshold: float 
     winner = _refine(best, coords, dirs, inlier_threshold)
     hyps = torch.cat(all_h, 1)
     votes = torch.cat(all_v, 1).to(torch.float32)
-    keep = votes >= 0.5 * best_votes[:, None].to(torch.float32)
-    weights = torch.where(keep, votes, torch.zeros_like(votes))
-    total = weights.sum(1, keepdim=True).clamp_min(1e-9)
-    diff = hyps - winner[:, None, :]
+    if distribution == "paper":
+        weights = votes.clamp_min(0.0)  # invalid (parallel) pairs weigh nothing
+        total = weights.sum(1, keepdim=True).clamp_min(1e-9)
+        mean = (weights[..., None] * hyps).sum(1) / total
+    elif distribution == "winner":
+        keep = votes >= 0.5 * best_votes[:, None].to(torch.float32)
+        weights = torch.where(keep, votes, torch.zeros_like(votes))
+        total = weights.sum(1, keepdim=True).clamp_min(1e-9)
+        mean = winner
+    else:
+        raise ValueError(f"distribution: expected 'paper' or 'winner', got {distribution!r}")
+    diff = hyps - mean[:, None, :]
     cov = torch.einsum("nh,nhi,nhj->nij", weights, diff, diff) / total[..., None]
-    return VoteResult(winner, winner, cov, best_votes.to(torch.float32) / vote_coords.shape[0], rounds)
+    return VoteResult(winner, mean, cov, best_votes.to(torch.float32) / vote_coords.shape[0], rounds)
 
 
-def vote(mask, field, num_hypotheses: int = 128, inlier_threshold: float = 0.99, seed: int = 0):
+def vote(mask, field, num_hypotheses: int = 128, inlier_threshold: float = 0.99, seed: int = 0,
+         distribution: str = "winner"):
     """``(mean (N, 2), cov (N, 2, 2))`` of each keypoint's distribution; inputs numpy
     or torch, outputs numpy. See :func:`ransac_vote`."""
-    r = ransac_vote(mask, field, num_hypotheses, inlier_threshold, seed)
+    r = ransac_vote(mask, field, num_hypotheses, inlier_threshold, seed, distribution=distribution)
     return r.mean.cpu().numpy().astype(np.float64), r.cov.cpu().numpy().astype(np.float64)
 
 
