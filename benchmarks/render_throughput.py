@@ -142,7 +142,7 @@ def main() -> None:
                                   json.dumps(cam), str(poses)])
             overrides = [f"renders.count={args.count}", f"output.dir={tmp / f'{gl}-pipeline'}",
                          f"output.shard_size={max(8, args.count // (4 * args.workers))}",
-                         "renders.lighting.count=[2, 2]"]
+                         "renders.lighting.count=[2, 2]", "composites.count=0"]
             rows["pipeline"] = run([sys.executable, "-c", PIPELINE, str(REPO), str(REPO / "recipes" / "demo.yaml"),
                                     json.dumps(overrides), str(args.workers), gl])
             base = args.count / rows["plain"]["total_s"]
