@@ -46,7 +46,6 @@ def _size(text: str):
 
 
 def _truncate(args) -> int:
-    import json
 
     from pvnet_data.dataset import read_manifest
     from pvnet_data.errors import PvnetDataError

@@ -27,7 +27,8 @@ def _write_json(path: Path, data) -> None:
 
 
 def _models(ds, out_models: Path) -> dict:
-    """Write ``obj_XXXXXX.ply`` in millimetres and return BOP's models_info."""
+    """Write each model as BOP names it (``obj_{id:06d}.ply``), in millimetres, and
+    return BOP's models_info."""
     import trimesh
 
     from .models import load_mesh

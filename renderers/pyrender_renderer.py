@@ -30,7 +30,7 @@ import pyrender.renderer as _pyrender_renderer
 from pyrender.shader_program import ShaderProgram, ShaderProgramCache
 from OpenGL import GL
 
-from pvnet_data.geometry import T_GL_FROM_CV, camera_pose_gl_in_obj, make_T
+from pvnet_data.geometry import camera_pose_gl_in_obj, make_T
 from pvnet_data.errors import PvnetDataError
 from pvnet_data.renderer import RenderResult
 
@@ -166,4 +166,4 @@ class PyrenderRenderer:
         self._contexts.clear()
 
 
-__all__ = ["PyrenderRenderer", "T_GL_FROM_CV"]
+__all__ = ["PyrenderRenderer"]
