@@ -161,14 +161,31 @@ def bop_items(settings: ImportSettings) -> list[tuple[str, int]]:
     return items
 
 
-class BopContext:
+class _RealContext:
+    """What both importers share: their models and a renderer, made on first
+    use, for whole silhouettes the layout does not give."""
+
+    models: dict
+    _factory = None
+    renderer = None
+
+    def whole(self, obj_id, R, t, K):
+        from .renders import whole_silhouette
+
+        if self.renderer is None:
+            self.renderer = self._factory()
+            for oid, model in self.models.items():
+                self.renderer.add_object(oid, model.mesh)
+        return whole_silhouette(self.renderer, self.models[obj_id], R, t, K)
+
+
+class BopContext(_RealContext):
     def __init__(self, settings: ImportSettings, renderer_factory):
         self.settings = settings
         self.split = _bop_split_dir(Path(settings.source), settings.split)
         self.models = {k: m for k, (m, _) in bop_models(settings).items()}
         self.items = bop_items(settings)
         self._scenes: dict = {}
-        self.renderer = None
         self._factory = renderer_factory
 
     def _scene(self, name):
@@ -222,26 +239,13 @@ class BopContext:
                 px_all = int(_entry(d / "scene_gt_info.json", gi, f"{key}[{g}]", "px_count_all"))
                 box = [int(v) for v in _entry(d / "scene_gt_info.json", gi, f"{key}[{g}]", "bbox_obj")]
             else:
-                px_all, box = self._whole(obj_id, R, t, K)
+                sil = self.whole(obj_id, R, t, K)
+                px_all, box = (sil.count, sil.bbox()) if sil is not None else (0, [-1, -1, -1, -1])
             px_all = max(px_all, int(visible.sum()))
             instances.append(instance_annotation(obj_id, R, t, K, self.models[obj_id].info.keypoints_3d, visible,
                                                  px_all, box))
         return {"index": index, "kind": "real", "rgb": rgb, "depth": depth, "mask": mask, "K": K,
                 "instances": instances, "params": {"source": f"{self.split.name}/{scene}/{im:06d}"}}
-
-    def _whole(self, obj_id, R, t, K):
-        from .renders import render_tile
-
-        if self.renderer is None:
-            self.renderer = self._factory()
-            for oid, m in self.models.items():
-                self.renderer.add_object(oid, m.mesh)
-        tiled = render_tile(self.renderer, self.models[obj_id], R, t, K, None)
-        if tiled is None:
-            return 0, [-1, -1, -1, -1]
-        out, x0, y0 = tiled
-        bx, by, bw, bh = bbox_xywh(out.mask)
-        return int(out.mask.sum()), [bx + x0, by + y0, bw, bh]
 
 
 # --- LINEMOD (clean-pvnet) and clean-pvnet's custom layout -------------------------
@@ -310,7 +314,7 @@ def linemod_items(settings: ImportSettings) -> list[tuple[str, int]]:
     return items
 
 
-class LinemodContext:
+class LinemodContext(_RealContext):
     def __init__(self, settings: ImportSettings, renderer_factory):
         self.settings = settings
         self.root = Path(settings.source)
@@ -323,7 +327,7 @@ class LinemodContext:
                 self.K = np.loadtxt(cam).reshape(3, 3)
             except (OSError, ValueError) as exc:
                 raise DatasetError(cam, f"expected a 3x3 matrix of numbers ({exc})") from None
-        self._factory, self.renderer = renderer_factory, None
+        self._factory = renderer_factory
 
     def make_sample(self, index: int) -> dict:
         cls, i = self.items[index]
@@ -350,19 +354,11 @@ class LinemodContext:
         if pose.shape not in ((3, 4), (4, 4)):
             raise DatasetError(pose_path, f"pose has shape {pose.shape}, expected 3x4 [R|t] in metres")
         R, t = pose[:3, :3].astype(np.float64), pose[:3, 3].astype(np.float64)
-        from .renders import render_tile
-
-        if self.renderer is None:
-            self.renderer = self._factory()
-            for oid, model in self.models.items():
-                self.renderer.add_object(oid, model.mesh)
-        tiled = render_tile(self.renderer, self.models[obj_id], R, t, self.K, None)
-        if tiled is None:
+        sil = self.whole(obj_id, R, t, self.K)
+        if sil is None:
             px_all, box = int(visible.sum()), bbox_xywh(visible)
         else:
-            out, x0, y0 = tiled
-            bx, by, bw, bh = bbox_xywh(out.mask)
-            px_all, box = max(int(out.mask.sum()), int(visible.sum())), [bx + x0, by + y0, bw, bh]
+            px_all, box = max(sil.count, int(visible.sum())), sil.bbox()
         inst = instance_annotation(obj_id, R, t, self.K, self.models[obj_id].info.keypoints_3d, visible, px_all, box)
         return {"index": index, "kind": "real", "rgb": rgb, "depth": None, "mask": visible.astype(np.uint16),
                 "K": self.K.copy(), "instances": [inst], "params": {"source": str(img_path.relative_to(self.root))}}

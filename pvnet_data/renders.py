@@ -79,6 +79,32 @@ def render_tile(renderer, model: ObjectModel, R, t, K, lighting):
     return renderer.render(model.info.obj_id, R, t, shift_K(K, x0, y0), tile, tile, lighting), x0, y0
 
 
+@dataclass
+class Silhouette:
+    """An object's whole silhouette: a tile whose top-left pixel is at (x0, y0)
+    of the image (possibly outside it), so that parts outside the image count."""
+
+    mask: np.ndarray  # (s, s) bool
+    x0: int
+    y0: int
+
+    @property
+    def count(self) -> int:
+        return int(np.count_nonzero(self.mask))
+
+    def bbox(self, dx: int = 0, dy: int = 0) -> list[int]:
+        """BOP's ``bbox_obj`` in the image, or in a crop of it whose top-left pixel is (dx, dy)."""
+        bx, by, bw, bh = bbox_xywh(self.mask)
+        return [bx + self.x0 - dx, by + self.y0 - dy, bw, bh] if bw > 0 else [-1, -1, -1, -1]
+
+
+def whole_silhouette(renderer, model: ObjectModel, R, t, K) -> Silhouette | None:
+    """The whole silhouette of ``model`` at (R, t) under K, by a depth-only tile
+    render; None when its projection is unbounded or larger than any tile."""
+    tiled = render_tile(renderer, model, R, t, K, None)
+    return None if tiled is None else Silhouette(tiled[0].mask, tiled[1], tiled[2])
+
+
 def render_object(renderer, model: ObjectModel, R, t, K, width: int, height: int, lighting) -> ObjectRender:
     """Render ``model`` at (R, t) under K into a ``width`` x ``height`` image,
     by tile when the projection is bounded (see the module docstring)."""
@@ -91,17 +117,14 @@ def render_object(renderer, model: ObjectModel, R, t, K, width: int, height: int
         return ObjectRender(rgb, out.depth, 0, 0, (height, width), int(np.count_nonzero(visible)),
                             bbox_xywh(visible))
     out, x0, y0 = tiled
-    tile_mask = out.mask
-    tile = tile_mask.shape[0]
-    bx, by, bw, bh = bbox_xywh(tile_mask)
-    bbox_obj = [bx + x0, by + y0, bw, bh] if bw > 0 else [-1, -1, -1, -1]
+    whole = Silhouette(out.mask, x0, y0)
+    tile = whole.mask.shape[0]
     # Keep the part of the tile that lies inside the image.
     ix0, iy0 = min(max(0, x0), width), min(max(0, y0), height)
     ix1, iy1 = max(min(width, x0 + tile), ix0), max(min(height, y0 + tile), iy0)
     src = (slice(iy0 - y0, iy1 - y0), slice(ix0 - x0, ix1 - x0))
     rgb = out.rgb[src] if out.rgb is not None else np.zeros((iy1 - iy0, ix1 - ix0, 3), np.uint8)
-    return ObjectRender(rgb, out.depth[src], ix0, iy0, (height, width), int(np.count_nonzero(tile_mask)),
-                        bbox_obj)
+    return ObjectRender(rgb, out.depth[src], ix0, iy0, (height, width), whole.count, whole.bbox())
 
 
 @dataclass

@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from .annotations import instance_annotation
-from .geometry import bbox_xywh, shift_K
-from .renders import render_tile, sample_rng
+from .geometry import shift_K
+from .renders import sample_rng, whole_silhouette
 
 #: How close to the drawn target a window's in-window fraction must be.
 TOLERANCE = 0.005
@@ -108,14 +108,10 @@ class TruncateContext:
         model = self.models[inst["obj_id"]]
         H, W = s["mask"].shape
         w, h = st.size if st.size else (W, H)
-        tiled = render_tile(self.renderer, model, inst["R"], inst["t"], inst["K"], None)
-        if tiled is None:
+        target_sil = whole_silhouette(self.renderer, model, inst["R"], inst["t"], inst["K"])
+        if target_sil is None or target_sil.count == 0:
             return None
-        whole, ox, oy = tiled
-        silhouette = whole.mask
-        if not silhouette.any():
-            return None
-        chosen = choose_window(rng, silhouette, ox, oy, w, h, st.visible)
+        chosen = choose_window(rng, target_sil.mask, target_sil.x0, target_sil.y0, w, h, st.visible)
         if chosen is None:
             return None
         X, Y, in_window, target = chosen
@@ -133,22 +129,17 @@ class TruncateContext:
         order = [ii] + [j for j in range(len(s["instances"])) if j != ii and np.any(src_mask == j + 1)]
         mask = np.zeros((h, w), np.uint16)
         instances = []
-        for k, j in enumerate(order):
+        for j in order:
             other = s["instances"][j]
-            if j == ii:
-                sil, sx, sy = silhouette, ox, oy
-            else:
-                t2 = render_tile(self.renderer, self.models[other["obj_id"]], other["R"], other["t"], other["K"], None)
-                if t2 is None:
-                    continue
-                sil, sx, sy = t2[0].mask, t2[1], t2[2]
+            sil = target_sil if j == ii else \
+                whole_silhouette(self.renderer, self.models[other["obj_id"]], other["R"], other["t"], other["K"])
+            if sil is None:
+                continue
             visible = src_mask == j + 1
             mask[visible] = len(instances) + 1
-            bx, by, bw, bh = bbox_xywh(sil)
             instances.append(instance_annotation(
                 other["obj_id"], other["R"], other["t"], shift_K(other["K"], X, Y),
-                self.models[other["obj_id"]].info.keypoints_3d, visible, int(sil.sum()),
-                [bx + sx - X, by + sy - Y, bw, bh]))
+                self.models[other["obj_id"]].info.keypoints_3d, visible, sil.count, sil.bbox(X, Y)))
         return {"index": index, "kind": "truncated", "rgb": rgb, "depth": depth, "mask": mask,
                 "K": shift_K(s["K"], X, Y), "instances": instances,
                 "params": {"source": s["id"], "instance": ii, "target_instance": 0, "window_xywh": [X, Y, w, h],
