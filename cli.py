@@ -16,7 +16,7 @@ from pathlib import Path
 
 
 def _render(args) -> int:
-    from pvnet_data.jobs import render_dataset
+    from pvnet_data.generation.jobs import render_dataset
     from pvnet_data.spec import load_spec
     from renderers import RendererFactory, default_gl
 
@@ -47,9 +47,9 @@ def _size(text: str):
 
 def _truncate(args) -> int:
 
-    from pvnet_data.dataset import read_manifest
+    from pvnet_data.store.dataset import read_manifest
     from pvnet_data.errors import PvnetDataError
-    from pvnet_data.truncation import TruncateSettings, truncate_dataset
+    from pvnet_data.generation.truncation import TruncateSettings, truncate_dataset
     from renderers import RendererFactory, default_gl
 
     lo, hi = args.visible
@@ -206,8 +206,8 @@ def _predict(args) -> int:
 
 
 def _import(args) -> int:
-    from pvnet_data.dataset import read_manifest
-    from pvnet_data.importers import ImportSettings, import_dataset
+    from pvnet_data.store.dataset import read_manifest
+    from pvnet_data.formats.real import ImportSettings, import_dataset
     from renderers import RendererFactory, default_gl
 
     layout = args.layout
@@ -229,7 +229,7 @@ def _import(args) -> int:
 
 
 def _export(args) -> int:
-    from pvnet_data.exporters import export_bop, export_clean_pvnet
+    from pvnet_data.formats.bop import export_bop, export_clean_pvnet
 
     if args.format == "bop":
         out = export_bop(args.dataset, args.out, split=args.split, progress=not args.quiet)
@@ -240,7 +240,7 @@ def _export(args) -> int:
 
 
 def _stats(args) -> int:
-    from pvnet_data.stats import write_report
+    from pvnet_data.reports.stats import write_report
 
     page = write_report(args.dataset, args.out)
     print(f"wrote {page} (and stats.json, plots)")
@@ -252,7 +252,7 @@ def _keypoints(args) -> int:
 
     import numpy as np
 
-    from pvnet_data.models import load_model
+    from pvnet_data.assets.models import load_model
 
     model = load_model(args.model, args.units, keypoint_count=args.count, surface_samples=args.surface_samples)
     info = model.info
@@ -269,14 +269,14 @@ def _keypoints(args) -> int:
 
 
 def _inspect(args) -> int:
-    from pvnet_data.report import inspect_dataset
+    from pvnet_data.reports.inspect import inspect_dataset
 
     print(inspect_dataset(args.dataset, verify=args.verify))
     return 0
 
 
 def _preview(args) -> int:
-    from pvnet_data.preview import write_preview
+    from pvnet_data.reports.preview import write_preview
 
     out = write_preview(args.dataset, args.out, count=args.count, columns=args.columns, seed=args.seed,
                         zoom=args.zoom)

@@ -95,9 +95,9 @@ def poses_file(path: Path, count: int) -> Path:
     import numpy as np
 
     from pvnet_data.geometry import camera_pose_gl_in_obj
-    from pvnet_data.models import load_model
+    from pvnet_data.assets.models import load_model
     from pvnet_data.spec import load_spec
-    from pvnet_data.viewpoints import sample_view
+    from pvnet_data.generation.sampling import sample_view
 
     spec = load_spec(REPO / "recipes" / "demo.yaml")
     model = load_model(spec.resolve(spec.objects[0].mesh), "m")

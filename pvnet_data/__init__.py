@@ -10,8 +10,8 @@ __version__ = "0.1.0"
 
 
 def open_dataset(path):
-    """Open a data set folder (all its parts) or one part of it; see :mod:`pvnet_data.dataset`."""
-    from .dataset import open_dataset as _open
+    """Open a data set folder (all its parts) or one part of it; see :mod:`pvnet_data.store.dataset`."""
+    from pvnet_data.store.dataset import open_dataset as _open
 
     return _open(path)
 

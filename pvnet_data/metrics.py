@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import project_points, transform_points
+from pvnet_data.geometry import project_points, transform_points
 
 
 def add(R_est, t_est, R_gt, t_gt, points) -> float:

@@ -1,7 +1,7 @@
 """Offscreen renderers for pvnet-data, kept out of the library so that
 ``import pvnet_data`` never loads OpenGL.
 
-``create_renderer(gl)`` returns a :class:`pvnet_data.renderer.Renderer`;
+``create_renderer(gl)`` returns a :class:`pvnet_data.generation.renderer.Renderer`;
 ``RendererFactory(gl)`` is the picklable form that worker processes call.
 """
 

@@ -32,7 +32,7 @@ from OpenGL import GL
 
 from pvnet_data.geometry import camera_pose_gl_in_obj, make_T
 from pvnet_data.errors import PvnetDataError
-from pvnet_data.renderer import RenderResult
+from pvnet_data.generation.renderer import RenderResult
 
 _INSTALL_HINT = {
     "osmesa": "OSMesa needs Mesa's software renderer: apt-get install libosmesa6 libgl1-mesa-dri, "
@@ -93,7 +93,7 @@ class _Context:
 
 
 class PyrenderRenderer:
-    """A :class:`pvnet_data.renderer.Renderer` on pyrender."""
+    """A :class:`pvnet_data.generation.renderer.Renderer` on pyrender."""
 
     def __init__(self, gl: str):
         self.gl = gl

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pvnet_data.backgrounds import Backgrounds
+from pvnet_data.assets.backgrounds import Backgrounds
 from pvnet_data.errors import SpecError
 
 
@@ -60,7 +60,7 @@ def test_procedural_backgrounds_vary():
 
 def test_renders_use_the_folder(write_spec, tmp_path):
     from pvnet_data import open_dataset
-    from pvnet_data.jobs import render_dataset
+    from pvnet_data.generation.jobs import render_dataset
     from pvnet_data.spec import load_spec
     from renderers import RendererFactory
 

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pvnet_data.blending import motion_kernel, paste
+from pvnet_data.generation.blending import motion_kernel, paste
 
 
 def ellipse(h, w):

@@ -71,8 +71,8 @@ def test_egl_and_osmesa_render_the_same_pixels(tmp_path):
 import sys, numpy as np
 sys.path.insert(0, sys.argv[2])
 from renderers import create_renderer
-from pvnet_data.models import load_model
-from pvnet_data.viewpoints import pose_from_view
+from pvnet_data.assets.models import load_model
+from pvnet_data.generation.sampling import pose_from_view
 m = load_model(sys.argv[3], "m")
 r = create_renderer(sys.argv[1], 1)
 r.add_object(1, m.mesh)

@@ -10,10 +10,10 @@ import pytest
 import yaml
 
 from pvnet_data import open_dataset
-from pvnet_data.jobs import render_dataset
-from pvnet_data.models import load_model
+from pvnet_data.generation.jobs import render_dataset
+from pvnet_data.assets.models import load_model
 from pvnet_data.spec import load_spec
-from pvnet_data.viewpoints import pose_from_view
+from pvnet_data.generation.sampling import pose_from_view
 from renderers import RendererFactory
 
 from conftest import DEMO_MESH, tiny_spec_dict
@@ -142,7 +142,7 @@ def test_same_composites_whatever_the_worker_count(tmp_path):
     one = render_dataset(spec, FACTORY, workers=1, progress=False)
     spec2 = composite_spec(tmp_path, tmp_path / "two", count=8)
     two = render_dataset(spec2, FACTORY, workers=2, progress=False)
-    from pvnet_data.shards import file_sha256
+    from pvnet_data.store.shards import file_sha256
 
     a = sorted(file_sha256(p) for p in (one / "composites").glob("*.h5"))
     b = sorted(file_sha256(p) for p in (two / "composites").glob("*.h5"))

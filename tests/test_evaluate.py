@@ -48,7 +48,7 @@ class Oracle(torch.nn.Module):
 def data(tmp_path_factory):
     import yaml
 
-    from pvnet_data.jobs import render_dataset
+    from pvnet_data.generation.jobs import render_dataset
     from pvnet_data.spec import load_spec
     from renderers import RendererFactory
 
@@ -68,7 +68,7 @@ def test_oracle_outputs_give_exact_poses(data, pnp):
     root, _ = data
     ds = open_dataset(root)
     classes = class_table([ds])
-    from pvnet_data.models import load_mesh
+    from pvnet_data.assets.models import load_mesh
 
     pts = np.asarray(load_mesh(ds.objects[1]["model_path"], "m").vertices)
     checked = 0

@@ -8,7 +8,7 @@ import numpy as np
 from pvnet_data.geometry import (T_GL_FROM_CV, bbox_corners, bbox_xywh, camera_pose_gl_in_obj, invert_T,
                                  look_at_R_cam_from_obj, make_T, project_points, rotation_about_axis,
                                  rotation_between, shift_K)
-from pvnet_data.viewpoints import pose_from_view
+from pvnet_data.generation.sampling import pose_from_view
 
 K = np.array([[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]])
 

@@ -14,9 +14,9 @@ import yaml
 
 from pvnet_data import open_dataset
 from pvnet_data.errors import DatasetError
-from pvnet_data.exporters import export_bop, export_clean_pvnet
-from pvnet_data.importers import LINEMOD_K, ImportSettings, check_units, import_dataset
-from pvnet_data.jobs import render_dataset
+from pvnet_data.formats.bop import export_bop, export_clean_pvnet
+from pvnet_data.formats.real import LINEMOD_K, ImportSettings, check_units, import_dataset
+from pvnet_data.generation.jobs import render_dataset
 from pvnet_data.spec import load_spec
 from renderers import RendererFactory
 
@@ -70,8 +70,8 @@ def test_bop_depth_clips_instead_of_wrapping(ours, tmp_path):
 
 def write_linemod(root, cls="cat", n=4):
     """LINEMOD as clean-pvnet ships it, from its description."""
-    from pvnet_data.models import load_model
-    from pvnet_data.viewpoints import pose_from_view
+    from pvnet_data.assets.models import load_model
+    from pvnet_data.generation.sampling import pose_from_view
     from renderers import create_renderer
 
     d = root / cls

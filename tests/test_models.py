@@ -8,7 +8,7 @@ import trimesh
 
 from pvnet_data.errors import ModelError
 from pvnet_data.keypoints import farthest_point_sampling, sample_surface
-from pvnet_data.models import exact_diameter, load_model
+from pvnet_data.assets.models import exact_diameter, load_model
 
 from conftest import DEMO_MESH
 

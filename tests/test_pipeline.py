@@ -10,8 +10,8 @@ import pytest
 
 from pvnet_data import open_dataset
 from pvnet_data.errors import DatasetError
-from pvnet_data.jobs import render_dataset
-from pvnet_data.shards import file_sha256
+from pvnet_data.generation.jobs import render_dataset
+from pvnet_data.store.shards import file_sha256
 from pvnet_data.spec import load_spec
 from renderers import RendererFactory, create_renderer
 

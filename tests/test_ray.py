@@ -13,8 +13,8 @@ import yaml
 
 ray = pytest.importorskip("ray", reason="the Ray executor needs the ray extra")
 
-from pvnet_data.jobs import render_dataset  # noqa: E402
-from pvnet_data.shards import file_sha256  # noqa: E402
+from pvnet_data.generation.jobs import render_dataset  # noqa: E402
+from pvnet_data.store.shards import file_sha256  # noqa: E402
 from pvnet_data.spec import load_spec  # noqa: E402
 from renderers import RendererFactory, create_renderer  # noqa: E402
 

@@ -10,8 +10,8 @@ import scipy.ndimage as ndi
 import trimesh
 
 from pvnet_data import open_dataset
-from pvnet_data.jobs import render_dataset
-from pvnet_data.models import load_model
+from pvnet_data.generation.jobs import render_dataset
+from pvnet_data.assets.models import load_model
 from pvnet_data.spec import load_spec
 from renderers import RendererFactory
 

@@ -8,9 +8,9 @@ import json
 import yaml
 
 from pvnet_data import open_dataset
-from pvnet_data.jobs import render_dataset
+from pvnet_data.generation.jobs import render_dataset
 from pvnet_data.spec import load_spec
-from pvnet_data.stats import compute_stats, write_report
+from pvnet_data.reports.stats import compute_stats, write_report
 from renderers import RendererFactory
 
 from conftest import tiny_spec_dict

@@ -116,7 +116,7 @@ def test_model_shapes_and_backbone_weights(tmp_path):
 def tiny_data(tmp_path_factory):
     import yaml
 
-    from pvnet_data.jobs import render_dataset
+    from pvnet_data.generation.jobs import render_dataset
     from pvnet_data.spec import load_spec
     from renderers import RendererFactory
 

@@ -12,10 +12,10 @@ import pytest
 import yaml
 
 from pvnet_data import open_dataset
-from pvnet_data.jobs import render_dataset
-from pvnet_data.models import load_model
+from pvnet_data.generation.jobs import render_dataset
+from pvnet_data.assets.models import load_model
 from pvnet_data.spec import load_spec
-from pvnet_data.truncation import TruncateSettings, in_window_fractions, truncate_dataset
+from pvnet_data.generation.truncation import TruncateSettings, in_window_fractions, truncate_dataset
 from renderers import RendererFactory
 
 from conftest import DEMO_MESH, tiny_spec_dict
@@ -94,7 +94,7 @@ def test_deterministic_and_resumable(source):
     a = truncate_dataset(settings, FACTORY, workers=2, progress=False)
     b = truncate_dataset(TruncateSettings(src, tmp / "d2", (0.4, 0.6), (96, 80), seed=5, shard_size=3), FACTORY,
                          workers=1, progress=False)
-    from pvnet_data.shards import file_sha256
+    from pvnet_data.store.shards import file_sha256
 
     assert [file_sha256(p) for p in sorted((a / "truncated").glob("*.h5"))] == \
         [file_sha256(p) for p in sorted((b / "truncated").glob("*.h5"))]

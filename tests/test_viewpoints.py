@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import stats
 
-from pvnet_data.viewpoints import sample_directions
+from pvnet_data.generation.sampling import sample_directions
 
 
 def uniform_on_band(d, el_lo, el_hi, az_lo=0.0, az_hi=360.0):

@@ -8,10 +8,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..errors import DatasetError
-from .augment import augment
-from .symmetry import canonical_pose, symmetry_transforms
-from .targets import class_labels, vector_targets
+from pvnet_data.errors import DatasetError
+from pvnet_data.pvnet.augment import augment
+from pvnet_data.pvnet.symmetry import canonical_pose, symmetry_transforms
+from pvnet_data.pvnet.targets import class_labels, vector_targets
 
 
 @dataclass(frozen=True)
@@ -87,7 +87,7 @@ class PVNetData(torch.utils.data.Dataset):
         transforms = self._symmetries.get(inst["obj_id"])
         if transforms is None:
             return np.asarray(inst["keypoints_2d"], np.float64)
-        from ..geometry import project_points
+        from pvnet_data.geometry import project_points
 
         R, t = canonical_pose(inst["R"], inst["t"], transforms)
         kp3 = self.classes.keypoints_3d[self.classes.index(inst["obj_id"])]

@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .. import metrics
-from ..dataset import open_dataset
-from ..errors import PvnetDataError
-from ..geometry import project_points
-from .model import normalize
-from .pnp import epnp, uncertainty_pnp
-from .voting import instance_masks, ransac_vote
+from pvnet_data import metrics
+from pvnet_data.store.dataset import open_dataset
+from pvnet_data.errors import PvnetDataError
+from pvnet_data.geometry import project_points
+from pvnet_data.pvnet.model import normalize
+from pvnet_data.pvnet.pnp import epnp, uncertainty_pnp
+from pvnet_data.pvnet.voting import instance_masks, ransac_vote
 
 
 @torch.no_grad()
@@ -67,7 +67,7 @@ def draw_poses(rgb, K, poses, corners_by_obj, color) -> np.ndarray:
     """3D boxes of ``poses`` ((obj_id, R, t) tuples) drawn on ``rgb`` in ``color`` (RGB)."""
     import cv2
 
-    from ..geometry import BBOX_EDGES
+    from pvnet_data.geometry import BBOX_EDGES
 
     img = rgb.copy()
     for obj_id, R, t in poses:
@@ -88,8 +88,8 @@ def evaluate(run, data_paths, out, pnp: str = "uncertainty", device: str = "cpu"
     import cv2
     from tqdm import tqdm
 
-    from ..models import load_mesh
-    from .train import load_model
+    from pvnet_data.assets.models import load_mesh
+    from pvnet_data.pvnet.train import load_model
 
     model, classes = load_model(run, device)
     out = Path(out)

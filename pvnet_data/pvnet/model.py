@@ -18,7 +18,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..errors import PvnetDataError
+from pvnet_data.errors import PvnetDataError
 
 
 class BasicBlock(nn.Module):

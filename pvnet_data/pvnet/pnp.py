@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import project_points
+from pvnet_data.geometry import project_points
 
 
 def _rt(rvec, tvec):

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import rotation_about_axis
+from pvnet_data.geometry import rotation_about_axis
 
 CONTINUOUS_STEPS = 360
 

@@ -26,11 +26,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .. import __version__
-from ..dataset import open_dataset
-from ..errors import PvnetDataError
-from .data import ClassTable, PVNetData, class_table, split_items
-from .model import PVNet, load_backbone_weights, normalize
+from pvnet_data import __version__
+from pvnet_data.store.dataset import open_dataset
+from pvnet_data.errors import PvnetDataError
+from pvnet_data.pvnet.data import ClassTable, PVNetData, class_table, split_items
+from pvnet_data.pvnet.model import PVNet, load_backbone_weights, normalize
 
 
 def pvnet_loss(seg, vertex, label, target):
@@ -141,7 +141,7 @@ def plot_metrics(run: Path) -> Path:
 def validate(model, loader, classes: ClassTable, device, max_samples: int) -> dict:
     """Segmentation IoU per class (averaged) and keypoint error (pixels, from RANSAC
     voting over the predicted mask) of each crop's first instance."""
-    from .voting import ransac_vote
+    from pvnet_data.pvnet.voting import ransac_vote
 
     model.eval()
     inter = np.zeros(classes.num_classes)
@@ -183,9 +183,9 @@ def validate(model, loader, classes: ClassTable, device, max_samples: int) -> di
 def pose_validation(model, classes: ClassTable, val_data: PVNetData, device, max_samples: int) -> dict:
     """ADD(-S) accuracy (10 % of the diameter) and 2D projection accuracy (5 px) on
     up to ``max_samples`` whole validation images (uncropped, so that K holds)."""
-    from .. import metrics
-    from ..models import load_mesh
-    from .evaluate import _match, predict_poses
+    from pvnet_data import metrics
+    from pvnet_data.assets.models import load_mesh
+    from pvnet_data.pvnet.evaluate import _match, predict_poses
 
     model.eval()
     points, adds, projs = {}, [], []

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .geometry import BBOX_EDGES, project_points
+from pvnet_data.geometry import BBOX_EDGES, project_points
 
 #: Per-instance colours (RGB), cycled.
 PALETTE = [(255, 64, 64), (64, 160, 255), (255, 200, 0), (200, 64, 255), (0, 220, 160), (255, 128, 0)]
@@ -99,11 +99,11 @@ def write_preview(dataset_path, out: str | Path, count: int = 16, columns: int =
     sheet; with ``zoom`` each tile is cut to the window around its instances."""
     import cv2
 
-    from .dataset import open_dataset
+    from pvnet_data.store.dataset import open_dataset
 
     ds = open_dataset(dataset_path)
     if len(ds) == 0:
-        from .errors import DatasetError
+        from pvnet_data.errors import DatasetError
 
         raise DatasetError(dataset_path, "has no samples to preview")
     rng = np.random.default_rng(seed)
@@ -122,7 +122,7 @@ def write_preview(dataset_path, out: str | Path, count: int = 16, columns: int =
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out), sheet[..., ::-1]):
-        from .errors import PvnetDataError
+        from pvnet_data.errors import PvnetDataError
 
         raise PvnetDataError(f"{out}: cannot write the preview image (expected a .png path in a writable folder)")
     return out

@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .dataset import open_dataset
-from .errors import DatasetError, PvnetDataError
+from pvnet_data.store.dataset import open_dataset
+from pvnet_data.errors import DatasetError, PvnetDataError
 
 #: Depth PNG units of the exported BOP depth images: value x 0.1 = millimetres
 #: (uint16 covers 6.5 m); larger depths are clipped, never wrapped.
@@ -31,7 +31,7 @@ def _models(ds, out_models: Path) -> dict:
     return BOP's models_info."""
     import trimesh
 
-    from .models import load_mesh
+    from pvnet_data.assets.models import load_mesh
 
     info = {}
     out_models.mkdir(parents=True, exist_ok=True)

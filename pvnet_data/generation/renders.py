@@ -18,13 +18,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .annotations import instance_annotation, projected_window
-from .backgrounds import Backgrounds
-from .geometry import bbox_xywh, shift_K
-from .lighting import sample_lighting
-from .models import ObjectModel
-from .shards import Boxed
-from .viewpoints import sample_view
+from pvnet_data.generation.annotations import instance_annotation, projected_window
+from pvnet_data.assets.backgrounds import Backgrounds
+from pvnet_data.geometry import bbox_xywh, shift_K
+from pvnet_data.generation.sampling import sample_lighting
+from pvnet_data.assets.models import ObjectModel
+from pvnet_data.store.shards import Boxed
+from pvnet_data.generation.sampling import sample_view
 
 #: Keys of the parts in the per-sample seed; never renumber them.
 PART_KEYS = {"renders": 1, "composites": 2, "truncated": 3}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import bbox_xywh, project_points
+from pvnet_data.geometry import bbox_xywh, project_points
 
 
 def instance_annotation(obj_id: int, R: np.ndarray, t: np.ndarray, K: np.ndarray, keypoints_3d: np.ndarray,

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DatasetError
+from pvnet_data.errors import DatasetError
 
 MANIFEST = "dataset.json"
 MANIFEST_FORMAT = "pvnet-data/dataset"
@@ -70,7 +70,7 @@ class Dataset(Sequence):
     """
 
     def __init__(self, root: Path, parts: list[str], allow_incomplete: bool = False):
-        from .shards import ShardReader
+        from pvnet_data.store.shards import ShardReader
 
         self.root = Path(root)
         self.manifest = read_manifest(self.root)

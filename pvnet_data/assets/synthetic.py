@@ -2,7 +2,7 @@
 
 Nothing here reads files or the network, so the demo recipe and the tests run
 on a fresh machine. The demo object shipped in ``recipes/assets/`` is written
-by ``python -m pvnet_data.synthetic recipes/assets``; regenerating it gives the
+by ``python -m pvnet_data.assets.synthetic recipes/assets``; regenerating it gives the
 same bytes.
 """
 
@@ -85,7 +85,7 @@ def write_demo_object(folder: str | Path) -> Path:
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     vertices, faces, uv = demo_mesh()
-    lines = ["# pvnet-data demo object (metres), written by pvnet_data.synthetic",
+    lines = ["# pvnet-data demo object (metres), written by pvnet_data.assets.synthetic",
              "mtllib demo_object.mtl", "o demo_object"]
     lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in vertices]
     lines += [f"vt {a:.6f} {b:.6f}" for a, b in uv]

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .dataset import open_dataset
-from .errors import DatasetError
-from .shards import file_sha256
+from pvnet_data.store.dataset import open_dataset
+from pvnet_data.errors import DatasetError
+from pvnet_data.store.shards import file_sha256
 
 
 def _size(nbytes: float) -> str:

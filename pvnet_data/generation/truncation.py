@@ -22,9 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .annotations import instance_annotation
-from .geometry import shift_K
-from .renders import sample_rng, whole_silhouette
+from pvnet_data.generation.annotations import instance_annotation
+from pvnet_data.geometry import shift_K
+from pvnet_data.generation.renders import sample_rng, whole_silhouette
 
 #: How close to the drawn target a window's in-window fraction must be.
 TOLERANCE = 0.005
@@ -89,7 +89,7 @@ class TruncateContext:
     """What a worker holds to make truncated samples."""
 
     def __init__(self, settings: TruncateSettings, renderer_factory):
-        from .dataset import open_dataset
+        from pvnet_data.store.dataset import open_dataset
 
         self.settings = settings
         self.source = open_dataset(settings.source)
@@ -147,7 +147,7 @@ class TruncateContext:
 
 
 def source_models(ds) -> dict:
-    from .models import model_from_dataset
+    from pvnet_data.assets.models import model_from_dataset
 
     return {obj_id: model_from_dataset(info, info["model_path"]) for obj_id, info in ds.objects.items()}
 
@@ -162,12 +162,12 @@ def truncate_context(settings, renderer_factory):
 
 
 def truncate_job(settings: TruncateSettings):
-    from .dataset import open_dataset
-    from .jobs import Job, PartPlan
+    from pvnet_data.store.dataset import open_dataset
+    from pvnet_data.generation.jobs import Job, PartPlan
 
     src = open_dataset(settings.source)
     pairs = source_pairs(src)
-    from .spec import canonical_json
+    from pvnet_data.spec import canonical_json
 
     decisive = {k: v for k, v in settings.to_dict().items() if k != "source"}  # where it lies decides nothing
     h = hashlib.sha256(canonical_json(decisive).encode())
@@ -191,7 +191,7 @@ def truncate_job(settings: TruncateSettings):
 def truncate_dataset(settings: TruncateSettings, renderer_factory, workers: int = 1, progress: bool = True,
                      overwrite: bool = False, gl: str | None = None) -> Path:
     """``pvnet-data truncate``: a truncated data set from any data set in our format."""
-    from .jobs import run_job
+    from pvnet_data.generation.jobs import run_job
 
     workers = max(1, int(workers))
     return run_job(settings, (("truncated", truncate_context),), lambda: truncate_job(settings), renderer_factory,

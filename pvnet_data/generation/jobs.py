@@ -24,13 +24,13 @@ from typing import Callable
 
 import numpy as np
 
-from . import __version__
-from .backgrounds import Backgrounds
-from .dataset import MANIFEST, MANIFEST_FORMAT, MANIFEST_FORMAT_VERSION, read_manifest, write_manifest
-from .errors import DatasetError
-from .models import ObjectModel, load_model, write_ply
-from .shards import file_sha256, shard_name, write_shard
-from .spec import DatasetSpec, spec_hash
+from pvnet_data import __version__
+from pvnet_data.assets.backgrounds import Backgrounds
+from pvnet_data.store.dataset import MANIFEST, MANIFEST_FORMAT, MANIFEST_FORMAT_VERSION, read_manifest, write_manifest
+from pvnet_data.errors import DatasetError
+from pvnet_data.assets.models import ObjectModel, load_model, write_ply
+from pvnet_data.store.shards import file_sha256, shard_name, write_shard
+from pvnet_data.spec import DatasetSpec, spec_hash
 
 log = logging.getLogger(__name__)
 
@@ -285,7 +285,7 @@ class _RayExecutor:
         try:
             import ray
         except ImportError:
-            from .errors import MissingDependencyError
+            from pvnet_data.errors import MissingDependencyError
 
             raise MissingDependencyError("--executor ray needs Ray: pip install 'pvnet-data[ray]'") from None
         self.ray, self.retries = ray, retries
@@ -435,7 +435,7 @@ def _run(job: Job, executor: "_Executor", progress: bool, overwrite: bool, gl) -
 
 def render_context(spec, renderer_factory):
     """Worker-side context for the ``renders`` part."""
-    from .renders import RenderContext
+    from pvnet_data.generation.renders import RenderContext
 
     models = load_spec_models(spec)
     renderer = renderer_factory()
@@ -446,7 +446,7 @@ def render_context(spec, renderer_factory):
 
 def composite_context(spec, renderer_factory):
     """Worker-side context for the ``composites`` part."""
-    from .composites import CompositeContext
+    from pvnet_data.generation.composites import CompositeContext
 
     return CompositeContext.create(spec, renderer_factory)
 
@@ -469,7 +469,7 @@ def symmetries_json(obj) -> dict:
     """An object's symmetries as BOP's models_info.json writes them, but in metres."""
     if obj.symmetries is None:
         return {}
-    from .models import UNIT_SCALE
+    from pvnet_data.assets.models import UNIT_SCALE
 
     scale = UNIT_SCALE[obj.units]
     discrete = []
@@ -487,7 +487,7 @@ def spec_job(spec: DatasetSpec) -> Job:
     assets = {f"obj_{m.info.obj_id}": m.digest for m in models}
     assets["backgrounds"] = spec_backgrounds(spec).digest()
     if spec.composites is not None:
-        from .composites import distractor_digests, source_digest
+        from pvnet_data.generation.composites import distractor_digests, source_digest
 
         assets.update(distractor_digests(spec))
         if spec.composites.source != "render":

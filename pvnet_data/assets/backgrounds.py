@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import SpecError
-from .synthetic import procedural_background
+from pvnet_data.errors import SpecError
+from pvnet_data.assets.synthetic import procedural_background
 
 log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")

@@ -30,15 +30,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .annotations import instance_annotation
-from .backgrounds import Backgrounds
-from .blending import paste
-from .errors import DatasetError
-from .geometry import rotation_about_axis
-from .lighting import sample_lighting
-from .models import ObjectModel, load_model
-from .renders import render_object, sample_rng
-from .viewpoints import pose_from_view, sample_directions
+from pvnet_data.generation.annotations import instance_annotation
+from pvnet_data.assets.backgrounds import Backgrounds
+from pvnet_data.generation.blending import paste
+from pvnet_data.errors import DatasetError
+from pvnet_data.geometry import rotation_about_axis
+from pvnet_data.generation.sampling import sample_lighting
+from pvnet_data.assets.models import ObjectModel, load_model
+from pvnet_data.generation.renders import render_object, sample_rng
+from pvnet_data.generation.sampling import pose_from_view, sample_directions
 
 #: Renderer ids of distractor meshes start here, clear of any object id.
 DISTRACTOR_ID_BASE = 1_000_000
@@ -81,7 +81,7 @@ def distractor_digests(spec) -> dict:
 
 
 def source_digest(spec) -> str:
-    from .dataset import open_dataset
+    from pvnet_data.store.dataset import open_dataset
 
     ds = open_dataset(spec.resolve(Path(spec.composites.source)))
     h = hashlib.sha256(ds.manifest["spec_hash"].encode())
@@ -107,7 +107,7 @@ class CompositeContext:
 
     @classmethod
     def create(cls, spec, renderer_factory) -> "CompositeContext":
-        from .jobs import load_spec_models, spec_backgrounds
+        from pvnet_data.generation.jobs import load_spec_models, spec_backgrounds
 
         comp = spec.composites
         models = load_spec_models(spec)
@@ -270,7 +270,7 @@ class CompositeContext:
 def open_source(spec, models: list[ObjectModel]):
     """The source data set of cut instances, and its eligible (sample, instance)
     pairs: visible enough, of an object the spec knows with the same keypoints."""
-    from .dataset import open_dataset
+    from pvnet_data.store.dataset import open_dataset
 
     path = spec.resolve(Path(spec.composites.source))
     ds = open_dataset(path)

@@ -13,7 +13,7 @@ from typing import Callable, Optional, Protocol
 
 import numpy as np
 
-from .lighting import Lighting
+from pvnet_data.generation.sampling import Lighting
 
 
 @dataclass

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import DatasetError
-from .geometry import bbox_xywh
+from pvnet_data.errors import DatasetError
+from pvnet_data.geometry import bbox_xywh
 
 SHARD_FORMAT = "pvnet-data/shard"
 SHARD_FORMAT_VERSION = 1

@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .annotations import instance_annotation
-from .errors import DatasetError
-from .geometry import bbox_xywh
+from pvnet_data.generation.annotations import instance_annotation
+from pvnet_data.errors import DatasetError
+from pvnet_data.geometry import bbox_xywh
 
 log = logging.getLogger(__name__)
 
@@ -103,7 +103,7 @@ def check_units(path, diameter_m: float, units: str) -> str | None:
 
 
 def _load(path: Path, units: str, obj_id: int, name: str, keypoints: int, symmetric: bool):
-    from .models import load_model
+    from pvnet_data.assets.models import load_model
 
     model = load_model(path, units, obj_id, name, keypoint_count=keypoints, symmetric=symmetric)
     warning = check_units(path, model.info.diameter, units)
@@ -170,7 +170,7 @@ class _RealContext:
     renderer = None
 
     def whole(self, obj_id, R, t, K):
-        from .renders import whole_silhouette
+        from pvnet_data.generation.renders import whole_silhouette
 
         if self.renderer is None:
             self.renderer = self._factory()
@@ -382,7 +382,7 @@ def _source_digest(settings: ImportSettings, items) -> str:
 
 
 def import_job(settings: ImportSettings):
-    from .jobs import Job, PartPlan
+    from pvnet_data.generation.jobs import Job, PartPlan
 
     if not Path(settings.source).is_dir():
         raise DatasetError(settings.source, "no such folder")
@@ -403,7 +403,7 @@ def import_job(settings: ImportSettings):
 
 def import_dataset(settings: ImportSettings, renderer_factory, workers: int = 1, progress: bool = True,
                    overwrite: bool = False, gl: str | None = None) -> Path:
-    from .jobs import run_job
+    from pvnet_data.generation.jobs import run_job
 
     return run_job(settings, (), lambda: import_job(settings), renderer_factory, max(1, int(workers)), progress,
                    overwrite, gl)

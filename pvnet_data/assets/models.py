@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ModelError
-from .geometry import bbox_corners
-from .keypoints import surface_keypoints
+from pvnet_data.errors import ModelError
+from pvnet_data.geometry import bbox_corners
+from pvnet_data.keypoints import surface_keypoints
 
 UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 
