@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from pvnet_data.errors import SpecError
+from pvnet_data.store.files import listing_digest
 from pvnet_data.assets.synthetic import procedural_background
 
 log = logging.getLogger(__name__)
@@ -31,10 +32,9 @@ class Backgrounds:
 
     def digest(self) -> str:
         """Identifies the photo collection (relative names and sizes) for the spec hash."""
-        h = hashlib.sha256()
-        for p in self.files:
-            h.update(f"{p.relative_to(self.folder)}:{p.stat().st_size}\n".encode())
-        return h.hexdigest() if self.files else "procedural-v1"
+        if not self.files:
+            return "procedural-v1"
+        return listing_digest(hashlib.sha256(), self.folder, self.files).hexdigest()
 
     def sample(self, rng: np.random.Generator, width: int, height: int) -> tuple[np.ndarray, str]:
         """An RGB (height, width, 3) uint8 background and its name ('procedural' or
@@ -60,3 +60,9 @@ class Backgrounds:
         x0 = int(rng.integers(0, new_w - width + 1))
         y0 = int(rng.integers(0, new_h - height + 1))
         return np.ascontiguousarray(image[y0:y0 + height, x0:x0 + width]), str(path.relative_to(self.folder))
+
+
+def spec_backgrounds(spec) -> Backgrounds:
+    """The backgrounds a spec asks for (``backgrounds.dir``, or procedural ones)."""
+    folder = spec.resolve(spec.backgrounds.dir) if spec.backgrounds.dir is not None else None
+    return Backgrounds(folder)

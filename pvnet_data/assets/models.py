@@ -18,7 +18,15 @@ from pvnet_data.errors import ModelError
 from pvnet_data.geometry import bbox_corners
 from pvnet_data.keypoints import surface_keypoints
 
+__all__ = ["UNIT_SCALE", "UNITS", "MESH_SUFFIXES", "ModelInfo", "ObjectModel", "hull_points", "exact_diameter",
+           "load_mesh", "load_model", "spec_models", "write_ply", "model_from_dataset", "scale_symmetries",
+           "spec_symmetries"]
+
+#: Metres per unit of a mesh file.
 UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+UNITS = tuple(UNIT_SCALE)
+#: Mesh files that trimesh reads here.
+MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf", ".stl", ".off")
 
 
 @dataclass(frozen=True)
@@ -190,3 +198,44 @@ def model_from_dataset(info_json: dict, ply_path: str | Path) -> ObjectModel:
     used = np.asarray(mesh.vertices, np.float64)[np.unique(mesh.faces)]
     h = hashlib.sha256(np.asarray(mesh.vertices).tobytes() + np.asarray(mesh.faces).tobytes())
     return ObjectModel(mesh=mesh, info=info, digest=h.hexdigest(), hull_vertices=hull_points(used))
+
+
+def spec_models(spec) -> list[ObjectModel]:
+    """The objects of a dataset spec, loaded with its keypoint settings."""
+    return [load_model(spec.resolve(o.mesh), o.units, o.id, o.name, spec.keypoints.count,
+                       spec.keypoints.surface_samples, o.symmetric) for o in spec.objects]
+
+
+def scale_symmetries(discrete, continuous, scale: float) -> dict:
+    """BOP's ``symmetries_discrete`` (4x4 transforms, 16 numbers row-major) and
+    ``symmetries_continuous`` (``{"axis", "offset"}``) with their translations
+    and offsets multiplied by ``scale`` (to change units); the keys whose list
+    is empty are left out."""
+    out = {}
+    mats = []
+    for m in discrete or []:
+        T = np.asarray(m, np.float64).reshape(4, 4).copy()
+        T[:3, 3] *= scale
+        mats.append(T.ravel().tolist())
+    if mats:
+        out["symmetries_discrete"] = mats
+    cont = [{"axis": [float(v) for v in _get(c, "axis")], "offset": [float(v) * scale for v in _get(c, "offset")]}
+            for c in continuous or []]
+    if cont:
+        out["symmetries_continuous"] = cont
+    return out
+
+
+def _get(c, key):
+    value = c.get(key, [0.0, 0.0, 0.0]) if isinstance(c, dict) else getattr(c, key)
+    return list(value)
+
+
+def spec_symmetries(obj) -> dict:
+    """An object spec's symmetries as BOP's models_info.json writes them, but in
+    metres (both keys, possibly empty, when the spec gives symmetries)."""
+    if obj.symmetries is None:
+        return {}
+    scaled = scale_symmetries(obj.symmetries.discrete, obj.symmetries.continuous, UNIT_SCALE[obj.units])
+    return {"symmetries_discrete": scaled.get("symmetries_discrete", []),
+            "symmetries_continuous": scaled.get("symmetries_continuous", [])}

@@ -1,10 +1,14 @@
-"""Per-instance annotations, as BOP's ``scene_gt`` and ``scene_gt_info`` define them."""
+"""Per-instance annotations, as BOP's ``scene_gt`` and ``scene_gt_info`` define them,
+and per-keypoint flags (in the image, visible)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from pvnet_data.geometry import bbox_xywh, project_points
+from pvnet_data.placed import Placed
+
+__all__ = ["instance_annotation", "projected_window", "keypoint_flags", "add_keypoint_flags"]
 
 
 def instance_annotation(obj_id: int, R: np.ndarray, t: np.ndarray, K: np.ndarray, keypoints_3d: np.ndarray,
@@ -44,3 +48,43 @@ def projected_window(points: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.nda
     lo = np.floor(uv.min(axis=0)).astype(int) - margin
     hi = np.ceil(uv.max(axis=0)).astype(int) + margin
     return int(lo[0]), int(lo[1]), int(hi[0] - lo[0] + 1), int(hi[1] - lo[1] + 1)
+
+
+def _value_at(image, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """Values of a full array or a :class:`Placed` at integer pixels (0 outside)."""
+    placed = image if isinstance(image, Placed) else Placed(np.asarray(image), 0, 0)
+    return placed.value_at(xs, ys)
+
+
+def keypoint_flags(sample: dict, keypoints_3d: dict) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per instance, ``(in_image, visible)`` (K+1,) bool for its keypoints: in the
+    image when the pixel holding the keypoint is; visible when, besides, that pixel
+    shows this instance (its visible mask) and, where depth is stored, the depth
+    there is the keypoint's own (within 2 mm + 1 % of its depth), which a keypoint
+    hidden by the object itself or by another instance fails. ``keypoints_3d``
+    maps obj_id to (K+1, 3); instances of unknown objects get all False."""
+    H, W = sample["rgb"].shape[:2]
+    out = []
+    for i, inst in enumerate(sample["instances"]):
+        kp = np.asarray(inst["keypoints_2d"], np.float64)
+        px = np.floor(kp + 0.5).astype(np.int64)  # the pixel whose centre is nearest
+        inside = np.all(np.isfinite(kp), 1) & (px[:, 0] >= 0) & (px[:, 1] >= 0) & (px[:, 0] < W) & (px[:, 1] < H)
+        px = np.where(inside[:, None], px, 0)
+        visible = inside & (_value_at(sample["mask"], px[:, 0], px[:, 1]) == i + 1)
+        kp3 = keypoints_3d.get(inst["obj_id"])
+        if sample.get("depth") is not None and kp3 is not None:
+            z = (np.asarray(kp3) @ np.asarray(inst["R"]).T + np.asarray(inst["t"]))[:, 2]
+            d = _value_at(sample["depth"], px[:, 0], px[:, 1]).astype(np.float64)
+            visible &= np.abs(d - z) <= 0.002 + 0.01 * np.abs(z)
+        elif kp3 is None:
+            visible &= False
+        out.append((inside, visible))
+    return out
+
+
+def add_keypoint_flags(sample: dict, keypoints_3d: dict) -> dict:
+    """Store :func:`keypoint_flags` in each instance of ``sample`` (as
+    ``keypoints_in_image`` and ``keypoints_visible``); returns ``sample``."""
+    for inst, (inside, visible) in zip(sample["instances"], keypoint_flags(sample, keypoints_3d)):
+        inst["keypoints_in_image"], inst["keypoints_visible"] = inside, visible
+    return sample

@@ -28,21 +28,26 @@ import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 
-from pvnet_data.generation.annotations import instance_annotation
-from pvnet_data.assets.backgrounds import Backgrounds
-from pvnet_data.generation.blending import paste
+from pvnet_data.assets.backgrounds import Backgrounds, spec_backgrounds
+from pvnet_data.assets.models import MESH_SUFFIXES, ObjectModel, load_model, spec_models
 from pvnet_data.errors import DatasetError
+from pvnet_data.generation.annotations import instance_annotation
+from pvnet_data.generation.blending import paste
+from pvnet_data.generation.jobs import PartPlan
+from pvnet_data.generation.sampling import pose_from_view, sample_directions, sample_lighting, sample_rng
+from pvnet_data.generation.tiles import render_object
 from pvnet_data.geometry import rotation_about_axis
-from pvnet_data.generation.sampling import sample_lighting
-from pvnet_data.assets.models import ObjectModel, load_model
-from pvnet_data.generation.renders import render_object, sample_rng
-from pvnet_data.generation.sampling import pose_from_view, sample_directions
+from pvnet_data.store.dataset import open_dataset
+from pvnet_data.store.files import listing_digest, shards_digest
+
+__all__ = ["CompositeContext", "composite_context", "composites_plan", "composites_assets", "open_source",
+           "DISTRACTOR_ID_BASE"]
 
 #: Renderer ids of distractor meshes start here, clear of any object id.
 DISTRACTOR_ID_BASE = 1_000_000
-MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf", ".stl", ".off")
 
 
 @dataclass
@@ -73,22 +78,24 @@ def distractor_digests(spec) -> dict:
     comp = spec.composites
     if comp is None or comp.distractors.dir is None:
         return {}
-    h = hashlib.sha256()
     folder = spec.resolve(comp.distractors.dir)
-    for p in distractor_files(folder):
-        h.update(f"{p.relative_to(folder)}:{p.stat().st_size}\n".encode())
-    return {"distractors": h.hexdigest()}
+    return {"distractors": listing_digest(hashlib.sha256(), folder, distractor_files(folder)).hexdigest()}
 
 
 def source_digest(spec) -> str:
-    from pvnet_data.store.dataset import open_dataset
-
     ds = open_dataset(spec.resolve(Path(spec.composites.source)))
-    h = hashlib.sha256(ds.manifest["spec_hash"].encode())
-    for part in ds.parts:
-        for s in ds.manifest["parts"][part]["shards"]:
-            h.update(s["sha256"].encode())
-    return h.hexdigest()
+    return shards_digest(hashlib.sha256(), ds.manifest, ds.parts).hexdigest()
+
+
+def composites_assets(spec) -> dict:
+    """What the composites of a spec depend on beyond the spec: its distractor
+    meshes and its source data set (for the spec hash); empty without composites."""
+    if spec.composites is None:
+        return {}
+    assets = distractor_digests(spec)
+    if spec.composites.source != "render":
+        assets["composites_source"] = source_digest(spec)
+    return assets
 
 
 class CompositeContext:
@@ -107,10 +114,8 @@ class CompositeContext:
 
     @classmethod
     def create(cls, spec, renderer_factory) -> "CompositeContext":
-        from pvnet_data.generation.jobs import load_spec_models, spec_backgrounds
-
         comp = spec.composites
-        models = load_spec_models(spec)
+        models = spec_models(spec)
         distractors = []
         if comp.distractors.dir is not None:
             for k, path in enumerate(distractor_files(spec.resolve(comp.distractors.dir))):
@@ -139,15 +144,13 @@ class CompositeContext:
         R, t = pose_from_view(d[0], inplane, distance, model.info.center_3d, K, center_px)
         lighting = sample_lighting(rng, comp.lighting or spec.renders.lighting, R @ model.info.center_3d + t)
         obj = render_object(self.renderer, model, R, t, K, W, H, lighting)
-        return Layer(obj.rgb, obj.visible, obj.depth, obj.x, obj.y, model.info.obj_id if annotated else None,
+        return Layer(obj.rgb.crop, obj.visible, obj.depth.crop, obj.x, obj.y, model.info.obj_id if annotated else None,
                      R, t, K, obj.px_count_all, obj.bbox_obj,
                      {"source": "render", "elevation_deg": float(el[0]), "azimuth_deg": float(az[0]),
                       "inplane_deg": inplane, "distance_m": distance, "center_px": center_px.tolist()})
 
     def _cut_layer(self, rng) -> Layer:
         """An instance cut from the source data set, warped exactly (module docstring)."""
-        import cv2
-
         spec, comp = self.spec, self.comp
         W, H = spec.camera.width, spec.camera.height
         si, ii = self.eligible[int(rng.integers(len(self.eligible)))]
@@ -270,8 +273,6 @@ class CompositeContext:
 def open_source(spec, models: list[ObjectModel]):
     """The source data set of cut instances, and its eligible (sample, instance)
     pairs: visible enough, of an object the spec knows with the same keypoints."""
-    from pvnet_data.store.dataset import open_dataset
-
     path = spec.resolve(Path(spec.composites.source))
     ds = open_dataset(path)
     by_id = {m.info.obj_id: m for m in models}
@@ -291,3 +292,15 @@ def open_source(spec, models: list[ObjectModel]):
                                  f"{spec.composites.source_min_visib_fract} to cut")
     return ds, eligible
 
+
+def composite_context(spec, renderer_factory) -> CompositeContext:
+    """Worker-side context for the ``composites`` part."""
+    return CompositeContext.create(spec, renderer_factory)
+
+
+def composites_plan(spec) -> PartPlan | None:
+    """The ``composites`` part of a spec: ``composites.count`` per object; None for none."""
+    if spec.composites is None or spec.composites.count <= 0:
+        return None
+    return PartPlan("composites", "composite", spec.composites.count * len(spec.objects), spec.output.shard_size,
+                    composite_context, {"per_object": spec.composites.count, "source": spec.composites.source})

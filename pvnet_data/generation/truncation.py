@@ -22,9 +22,19 @@ from pathlib import Path
 
 import numpy as np
 
+from pvnet_data.assets.models import model_from_dataset
 from pvnet_data.generation.annotations import instance_annotation
+from pvnet_data.generation.jobs import Job, PartPlan, run_job
+from pvnet_data.generation.sampling import sample_rng
+from pvnet_data.generation.tiles import whole_silhouette
 from pvnet_data.geometry import shift_K
-from pvnet_data.generation.renders import sample_rng, whole_silhouette
+from pvnet_data.placed import overlap
+from pvnet_data.spec import canonical_json
+from pvnet_data.store.dataset import open_dataset
+from pvnet_data.store.files import shards_digest
+
+__all__ = ["TOLERANCE", "TruncateSettings", "in_window_fractions", "choose_window", "TruncateContext",
+           "truncate_job", "truncate_dataset"]
 
 #: How close to the drawn target a window's in-window fraction must be.
 TOLERANCE = 0.005
@@ -89,8 +99,6 @@ class TruncateContext:
     """What a worker holds to make truncated samples."""
 
     def __init__(self, settings: TruncateSettings, renderer_factory):
-        from pvnet_data.store.dataset import open_dataset
-
         self.settings = settings
         self.source = open_dataset(settings.source)
         self.models = source_models(self.source)
@@ -111,17 +119,16 @@ class TruncateContext:
         target_sil = whole_silhouette(self.renderer, model, inst["R"], inst["t"], inst["K"])
         if target_sil is None or target_sil.count == 0:
             return None
-        chosen = choose_window(rng, target_sil.mask, target_sil.x0, target_sil.y0, w, h, st.visible)
+        chosen = choose_window(rng, target_sil.crop, target_sil.x, target_sil.y, w, h, st.visible)
         if chosen is None:
             return None
         X, Y, in_window, target = chosen
         rgb = np.zeros((h, w, 3), np.uint8)
         src_mask = np.zeros((h, w), np.uint16)
         depth = np.zeros((h, w), np.float32) if s["depth"] is not None else None
-        sx0, sy0, sx1, sy1 = max(0, X), max(0, Y), min(W, X + w), min(H, Y + h)
-        if sx1 > sx0 and sy1 > sy0:
-            dst = (slice(sy0 - Y, sy1 - Y), slice(sx0 - X, sx1 - X))
-            src = (slice(sy0, sy1), slice(sx0, sx1))
+        hit = overlap(X, Y, w, h, W, H)  # the window's pixels that the source image has
+        if hit is not None:
+            dst, src = hit
             rgb[dst] = s["rgb"][src]
             src_mask[dst] = s["mask"][src]
             if depth is not None:
@@ -147,8 +154,6 @@ class TruncateContext:
 
 
 def source_models(ds) -> dict:
-    from pvnet_data.assets.models import model_from_dataset
-
     return {obj_id: model_from_dataset(info, info["model_path"]) for obj_id, info in ds.objects.items()}
 
 
@@ -161,38 +166,29 @@ def truncate_context(settings, renderer_factory):
     return TruncateContext(settings, renderer_factory)
 
 
-def truncate_job(settings: TruncateSettings):
-    from pvnet_data.store.dataset import open_dataset
-    from pvnet_data.generation.jobs import Job, PartPlan
-
+def truncate_job(settings: TruncateSettings) -> Job:
+    """The job of ``pvnet-data truncate``: one ``truncated`` part, a sample per
+    source instance (those that cannot reach the range are skipped)."""
     src = open_dataset(settings.source)
     pairs = source_pairs(src)
-    from pvnet_data.spec import canonical_json
-
     decisive = {k: v for k, v in settings.to_dict().items() if k != "source"}  # where it lies decides nothing
-    h = hashlib.sha256(canonical_json(decisive).encode())
-    h.update(src.manifest["spec_hash"].encode())
-    for part in src.parts:
-        for shard in src.manifest["parts"][part]["shards"]:
-            h.update(shard["sha256"].encode())
+    digest = shards_digest(hashlib.sha256(canonical_json(decisive).encode()), src.manifest, src.parts)
     plan = PartPlan("truncated", "truncated", len(pairs), settings.shard_size, truncate_context,
                     {"visible": list(settings.visible), "size": list(settings.size) if settings.size else None},
                     exact_counts=False)
     models = source_models(src)
-    manifest = {"name": f"{src.manifest['name']}-truncated",
-                "source": {"path": str(settings.source), "name": src.manifest["name"],
-                           "spec_hash": src.manifest["spec_hash"], "parts": src.parts},
-                "truncation": settings.to_dict(), "spec": src.manifest.get("spec")}
+    provenance = {"source": {"path": str(settings.source), "name": src.manifest.name,
+                             "spec_hash": src.manifest.spec_hash, "parts": src.parts},
+                  "truncation": settings.to_dict(), "spec": src.manifest.spec}
     objects = [(m, {"num_keypoints": len(m.info.keypoints_3d) - 1}) for m in models.values()]
-    return Job(root=Path(settings.out), digest=h.hexdigest()[:16], manifest=manifest, objects=objects,
-               plans=[plan], image_format=settings.image_format, jpeg_quality=settings.jpeg_quality)
+    return Job(root=Path(settings.out), digest=digest.hexdigest()[:16], name=f"{src.manifest.name}-truncated",
+               provenance=provenance, objects=objects, plans=[plan], image_format=settings.image_format,
+               jpeg_quality=settings.jpeg_quality)
 
 
 def truncate_dataset(settings: TruncateSettings, renderer_factory, workers: int = 1, progress: bool = True,
                      overwrite: bool = False, gl: str | None = None) -> Path:
     """``pvnet-data truncate``: a truncated data set from any data set in our format."""
-    from pvnet_data.generation.jobs import run_job
-
     workers = max(1, int(workers))
     return run_job(settings, (("truncated", truncate_context),), lambda: truncate_job(settings), renderer_factory,
                    workers, progress, overwrite, gl)

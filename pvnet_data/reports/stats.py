@@ -21,17 +21,16 @@ def instance_table(ds) -> dict:
     """Every instance's annotations, as arrays, and per-sample counts."""
     cols = {k: [] for k in ("obj_id", "R", "t", "visib_fract", "keypoints_in_image", "keypoints_visible")}
     per_image, in_window, kinds = [], [], []
-    for _, reader in ds._readers:
-        table = reader._instance_table()
-        f = reader._open()
-        n = int(f.attrs["count"])
+    for part, _, reader in ds.shards():
+        table = reader.instance_table()
+        n = len(reader)
         per_image.extend(np.bincount(table["sample"], minlength=n).tolist())
-        kinds.extend(k.decode() if isinstance(k, bytes) else str(k) for k in f["kind"][()])
+        kinds.extend(reader.kinds())
         for k in cols:
             if k in table:
                 cols[k].append(table[k])
-        if f.attrs.get("part") == "truncated":
-            in_window.extend(json.loads(p)["in_window_fract"] for p in f["params"][()])
+        if part == "truncated":
+            in_window.extend(p["in_window_fract"] for p in reader.params())
     out = {k: np.concatenate(v) if v else np.zeros((0,)) for k, v in cols.items()}
     out["per_image"] = np.asarray(per_image)
     out["in_window_fract"] = np.asarray(in_window)
@@ -164,9 +163,9 @@ def write_report(path, out) -> Path:
     page = f"""<!doctype html><html><head><meta charset="utf-8"><title>pvnet-data: {html.escape(str(ds.root))}</title>
 <style>body{{font-family:sans-serif;margin:2em;max-width:1400px}} table{{border-collapse:collapse}}
 td,th{{border:1px solid #ccc;padding:4px 10px;text-align:right}} img{{max-width:100%}} figure{{margin:1em 0}}</style>
-</head><body><h1>{html.escape(ds.manifest['name'])}</h1>
+</head><body><h1>{html.escape(ds.manifest.name)}</h1>
 <p>{html.escape(str(ds.root))}: {stats['samples']} samples, {stats['instances']} instances in parts
-{html.escape(', '.join(ds.parts))}; kinds {html.escape(json.dumps(stats['kinds']))}; spec hash {ds.manifest['spec_hash']}.
+{html.escape(', '.join(ds.parts))}; kinds {html.escape(json.dumps(stats['kinds']))}; spec hash {ds.manifest.spec_hash}.
 The numbers are in <a href="stats.json">stats.json</a>.</p>
 <table><tr><th>object</th><th>instances</th><th>median visib_fract</th><th>keypoints in image</th>
 <th>keypoints visible</th></tr>{rows}</table>{imgs}</body></html>"""

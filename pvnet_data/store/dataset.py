@@ -1,4 +1,4 @@
-"""The data set on disk: its manifest (``dataset.json``) and the reader API.
+"""The data set on disk, read: ``open_dataset`` and :class:`Dataset`.
 
 ``open_dataset(path)`` takes a data set folder (all of its parts) or one part
 folder (``out/demo/renders``) and returns a :class:`Dataset`: a sequence of
@@ -8,49 +8,24 @@ sample dicts, with ``.objects`` holding each object's model info.
 from __future__ import annotations
 
 import bisect
-import json
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from pvnet_data.errors import DatasetError
+from pvnet_data.store.manifest import MANIFEST, Manifest, read_manifest
+from pvnet_data.store.shards import ShardReader
 
-MANIFEST = "dataset.json"
-MANIFEST_FORMAT = "pvnet-data/dataset"
-MANIFEST_FORMAT_VERSION = 1
 ARRAY_FIELDS = ("bbox_min", "bbox_size", "corners_3d", "center_3d", "keypoints_3d")
 
-
-def read_manifest(root: Path) -> dict:
-    path = Path(root) / MANIFEST
-    try:
-        manifest = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise DatasetError(root, f"no {MANIFEST} here: expected a pvnet-data data set folder "
-                                 f"(made by `pvnet-data render`) or one of its parts") from None
-    except json.JSONDecodeError as exc:
-        raise DatasetError(path, f"not valid JSON (line {exc.lineno}: {exc.msg})") from None
-    if manifest.get("format") != MANIFEST_FORMAT:
-        raise DatasetError(path, f"format: expected {MANIFEST_FORMAT!r}, got {manifest.get('format')!r}")
-    if manifest.get("format_version") != MANIFEST_FORMAT_VERSION:
-        raise DatasetError(path, f"format_version: expected {MANIFEST_FORMAT_VERSION}, "
-                                 f"got {manifest.get('format_version')!r}")
-    return manifest
+__all__ = ["Dataset", "open_dataset", "objects_from_manifest"]
 
 
-def write_manifest(root: Path, manifest: dict) -> None:
-    """Atomically replace the manifest."""
-    path = Path(root) / MANIFEST
-    tmp = path.with_name(f"{MANIFEST}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(manifest, indent=1, sort_keys=False) + "\n")
-    os.replace(tmp, path)
-
-
-def objects_from_manifest(root: Path, manifest: dict) -> dict[int, dict]:
+def objects_from_manifest(root: Path, manifest: Manifest) -> dict[int, dict]:
+    """Each object's model info by id, arrays as numpy, with ``model_path``."""
     objects = {}
-    for o in manifest.get("objects", []):
+    for o in manifest.objects:
         info = {k: (np.asarray(v, np.float64) if k in ARRAY_FIELDS else v) for k, v in o.items()}
         if "model_file" in info:
             info["model_path"] = str(Path(root) / info["model_file"])
@@ -70,8 +45,6 @@ class Dataset(Sequence):
     """
 
     def __init__(self, root: Path, parts: list[str], allow_incomplete: bool = False):
-        from pvnet_data.store.shards import ShardReader
-
         self.root = Path(root)
         self.manifest = read_manifest(self.root)
         self.objects = objects_from_manifest(self.root, self.manifest)
@@ -80,16 +53,16 @@ class Dataset(Sequence):
         self._starts: list[int] = []
         total = 0
         for part in self.parts:
-            entry = self.manifest["parts"].get(part)
+            entry = self.manifest.parts.get(part)
             if entry is None:
-                raise DatasetError(self.root, f"no part {part!r}; it has {sorted(self.manifest['parts'])}")
-            if not entry.get("complete") and not allow_incomplete:
+                raise DatasetError(self.root, f"no part {part!r}; it has {sorted(self.manifest.parts)}")
+            if not entry.complete and not allow_incomplete:
                 raise DatasetError(self.root / part, "this part is incomplete (an interrupted run?); rerun the "
                                    "command that made it to finish, or pass allow_incomplete=True")
-            for shard in entry["shards"]:
+            for shard in entry.shards:
                 self._starts.append(total)
-                self._readers.append((part, ShardReader(self.root / shard["file"])))
-                total += int(shard["count"])
+                self._readers.append((part, ShardReader(self.root / shard.file)))
+                total += shard.count
         self._len = total
 
     def __len__(self) -> int:
@@ -107,12 +80,26 @@ class Dataset(Sequence):
         part, reader = self._readers[k]
         return reader.read(i - self._starts[k], part)
 
+    def shards(self) -> list[tuple[str, int, ShardReader]]:
+        """``(part, first sample, reader)`` of every shard, in order."""
+        return [(part, start, reader) for start, (part, reader) in zip(self._starts, self._readers)]
+
+    def instance_table(self) -> dict:
+        """Every instance's annotations as arrays, read from the shards' tables
+        without decoding any image: the fields of ``instances`` (keypoint flags
+        where stored) and ``sample``, the data-set-wide index of its sample."""
+        cols: dict[str, list] = {}
+        for _, start, reader in self.shards():
+            for k, v in reader.instance_table().items():
+                cols.setdefault(k, []).append(v + start if k == "sample" else v)
+        return {k: np.concatenate(v) for k, v in cols.items()}
+
     def instance_index(self) -> list[tuple[int, int, int, float]]:
         """``(sample, instance, obj_id, visib_fract)`` for every instance, read from
         the shards' annotation tables without decoding any image."""
         out = []
-        for start, (_, reader) in zip(self._starts, self._readers):
-            table = reader._instance_table()
+        for _, start, reader in self.shards():
+            table = reader.instance_table()
             seen: dict[int, int] = {}
             for j, obj_id, visib in zip(table["sample"], table["obj_id"], table["visib_fract"]):
                 k = seen.get(int(j), 0)
@@ -121,8 +108,8 @@ class Dataset(Sequence):
         return out
 
     @property
-    def spec(self) -> dict:
-        return self.manifest["spec"]
+    def spec(self) -> dict | None:
+        return self.manifest.spec
 
     def close(self) -> None:
         for _, reader in self._readers:
@@ -139,10 +126,10 @@ def open_dataset(path: str | Path, allow_incomplete: bool = False) -> Dataset:
         raise DatasetError(path, "no such folder")
     if (path / MANIFEST).is_file():
         manifest = read_manifest(path)
-        return Dataset(path, list(manifest["parts"]), allow_incomplete)
+        return Dataset(path, list(manifest.parts), allow_incomplete)
     if (path.parent / MANIFEST).is_file():
         manifest = read_manifest(path.parent)
-        if path.name in manifest["parts"]:
+        if path.name in manifest.parts:
             return Dataset(path.parent, [path.name], allow_incomplete)
     raise DatasetError(path, f"expected a pvnet-data data set folder (with {MANIFEST}) or one of its part "
                              "folders (e.g. out/demo/renders)")

@@ -8,16 +8,18 @@ when complete, so a shard file that exists is whole. The layout is in
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from pvnet_data.errors import DatasetError
-from pvnet_data.geometry import bbox_xywh
+from pvnet_data.placed import Placed
+from pvnet_data.store.files import atomic_path, file_sha256
+
+__all__ = ["SHARD_FORMAT", "SHARD_FORMAT_VERSION", "INSTANCE_FIELDS", "FLAG_FIELDS", "shard_name", "encode_image",
+           "decode_image", "write_shard", "read_shard_attrs", "ShardReader"]
 
 SHARD_FORMAT = "pvnet-data/shard"
 SHARD_FORMAT_VERSION = 1
@@ -26,85 +28,12 @@ INSTANCE_FIELDS = {  # name: (dtype, trailing shape or None for per-keypoint)
     "keypoints_2d": ("f8", None), "visib_fract": ("f8", ()), "px_count_all": ("i8", ()),
     "px_count_visib": ("i8", ()), "bbox_obj": ("i4", (4,)), "bbox_visib": ("i4", (4,)),
 }
-
-
-@dataclass(frozen=True)
-class Boxed:
-    """An image that is zero outside a box: ``crop`` placed at (x, y) in a
-    ``shape`` image. Generators hand masks and depth to the writer this way,
-    so that no full-size array is made only to be cropped again."""
-
-    crop: np.ndarray
-    x: int
-    y: int
-    shape: tuple
-
-    def full(self) -> np.ndarray:
-        out = np.zeros(self.shape, self.crop.dtype)
-        out[self.y:self.y + self.crop.shape[0], self.x:self.x + self.crop.shape[1]] = self.crop
-        return out
-
-
-def _boxed(image) -> Boxed:
-    """``image`` as a :class:`Boxed` tight around its non-zero pixels (at least 1x1)."""
-    if isinstance(image, Boxed):
-        return image
-    image = np.asarray(image)
-    x, y, w, h = bbox_xywh(image != 0)
-    if w <= 0:
-        x, y, w, h = 0, 0, 1, 1
-    return Boxed(image[y:y + h, x:x + w], x, y, image.shape)
-
-
-def _value_at(image, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
-    """Values of a full array or a :class:`Boxed` at integer pixels (0 outside)."""
-    if isinstance(image, Boxed):
-        crop, x0, y0 = image.crop, image.x, image.y
-    else:
-        crop, x0, y0 = np.asarray(image), 0, 0
-    cx, cy = xs - x0, ys - y0
-    ok = (cx >= 0) & (cy >= 0) & (cx < crop.shape[1]) & (cy < crop.shape[0])
-    out = np.zeros(len(xs), crop.dtype)
-    out[ok] = crop[cy[ok], cx[ok]]
-    return out
-
-
-def keypoint_flags(sample: dict, keypoints_3d: dict) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Per instance, ``(in_image, visible)`` (K+1,) bool for its keypoints: in the
-    image when the pixel holding the keypoint is; visible when, besides, that pixel
-    shows this instance (its visible mask) and, where depth is stored, the depth
-    there is the keypoint's own (within 2 mm + 1 % of its depth), which a keypoint
-    hidden by the object itself or by another instance fails. ``keypoints_3d``
-    maps obj_id to (K+1, 3); instances of unknown objects get all False."""
-    H, W = sample["rgb"].shape[:2]
-    out = []
-    for i, inst in enumerate(sample["instances"]):
-        kp = np.asarray(inst["keypoints_2d"], np.float64)
-        px = np.floor(kp + 0.5).astype(np.int64)  # the pixel whose centre is nearest
-        inside = np.all(np.isfinite(kp), 1) & (px[:, 0] >= 0) & (px[:, 1] >= 0) & (px[:, 0] < W) & (px[:, 1] < H)
-        px = np.where(inside[:, None], px, 0)
-        visible = inside & (_value_at(sample["mask"], px[:, 0], px[:, 1]) == i + 1)
-        kp3 = keypoints_3d.get(inst["obj_id"])
-        if sample.get("depth") is not None and kp3 is not None:
-            z = (np.asarray(kp3) @ np.asarray(inst["R"]).T + np.asarray(inst["t"]))[:, 2]
-            d = _value_at(sample["depth"], px[:, 0], px[:, 1]).astype(np.float64)
-            visible &= np.abs(d - z) <= 0.002 + 0.01 * np.abs(z)
-        elif kp3 is None:
-            visible &= False
-        out.append((inside, visible))
-    return out
+#: Per-keypoint flags of each instance, (K+1,) bool (see generation.annotations.keypoint_flags).
+FLAG_FIELDS = ("keypoints_in_image", "keypoints_visible")
 
 
 def shard_name(index: int) -> str:
     return f"shard-{index:05d}.h5"
-
-
-def file_sha256(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def encode_image(image: np.ndarray, fmt: str, jpeg_quality: int = 95) -> np.ndarray:
@@ -131,18 +60,18 @@ def decode_image(data: np.ndarray, color: bool) -> np.ndarray:
 
 
 def write_shard(path: Path, samples: list[dict], attrs: dict, image_format: str = "jpg",
-                jpeg_quality: int = 95, keypoints_3d: dict | None = None) -> str:
-    """Write ``samples`` (dicts as :func:`pvnet_data.open_dataset` returns them;
-    ``mask`` and ``depth`` may also be :class:`Boxed`) to ``path`` atomically;
-    returns the file's sha256. The bytes depend only on
-    the samples and ``attrs`` (no timestamps), so a shard is reproducible."""
+                jpeg_quality: int = 95) -> str:
+    """Write ``samples`` (dicts as :func:`pvnet_data.open_dataset` returns them,
+    each instance with its :data:`FLAG_FIELDS`; ``mask`` and ``depth`` may also be
+    :class:`~pvnet_data.placed.Placed`) to ``path`` atomically; returns the
+    file's sha256. The bytes depend only on the samples and ``attrs`` (no
+    timestamps), so a shard is reproducible."""
     import h5py
 
     path = Path(path)
-    tmp = path.with_name(path.name + f".tmp-{os.getpid()}")
     n = len(samples)
     n_kp = int(attrs["num_keypoints"])
-    try:
+    with atomic_path(path) as tmp:
         with h5py.File(tmp, "w", libver=("earliest", "v110"), track_order=False) as f:
             for key, value in {"format": SHARD_FORMAT, "format_version": SHARD_FORMAT_VERSION,
                                "count": n, **attrs}.items():
@@ -163,12 +92,12 @@ def write_shard(path: Path, samples: list[dict], attrs: dict, image_format: str 
             for i, s in enumerate(samples):
                 rgb[i] = encode_image(s["rgb"], image_format, jpeg_quality)
                 # Mask and depth are stored as a box holding their non-zero pixels.
-                mask = _boxed(s["mask"])
+                mask = Placed.tight(s["mask"])
                 crop = mask.crop.astype(np.uint8) if mask.crop.max(initial=0) < 256 else mask.crop.astype(np.uint16)
                 masks[i] = encode_image(crop, "png")
                 mask_origin[i] = (mask.x, mask.y)
                 if s.get("depth") is not None:
-                    d = _boxed(s["depth"])
+                    d = Placed.tight(s["depth"])
                     ds = depth.create_dataset(f"{i:06d}", data=np.asarray(d.crop, np.float32), compression="gzip",
                                               compression_opts=1, shuffle=True, **opts)
                     ds.attrs["origin_xy"] = np.array([d.x, d.y], np.int32)
@@ -180,15 +109,22 @@ def write_shard(path: Path, samples: list[dict], attrs: dict, image_format: str 
                 shape = (n_kp, 2) if shape is None else shape
                 values = np.array([x[name] for _, x in inst], dtype=dtype).reshape((len(inst),) + shape)
                 g.create_dataset(name, data=values, **opts)
-            flags = [f for s in samples for f in keypoint_flags(s, keypoints_3d or {})]
-            for k, name in enumerate(("keypoints_in_image", "keypoints_visible")):
-                values = np.array([f[k] for f in flags], dtype=bool).reshape(len(inst), n_kp)
+            for name in FLAG_FIELDS:
+                values = np.array([x[name] for _, x in inst], dtype=bool).reshape(len(inst), n_kp)
                 g.create_dataset(name, data=values, **opts)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
     return file_sha256(path)
+
+
+def read_shard_attrs(path: str | Path) -> dict | None:
+    """The attributes of the shard file at ``path``; None when it cannot be read
+    as a shard (damaged, truncated, not HDF5)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            return dict(f.attrs)
+    except OSError:
+        return None
 
 
 class ShardReader:
@@ -220,19 +156,32 @@ class ShardReader:
     def __len__(self) -> int:
         return int(self._open().attrs["count"])
 
-    def _instance_table(self) -> dict:
+    def instance_table(self) -> dict:
+        """The shard's instance annotations as arrays (``sample`` is the index of
+        each instance's sample in this shard)."""
         if self._instances is None:
             g = self._open()["instances"]
             self._instances = {k: g[k][()] for k in g.keys()}
         return self._instances
 
+    def sizes(self) -> np.ndarray:
+        """(n, 2) int: each sample's image (height, width)."""
+        return self._open()["size"][()]
+
+    def kinds(self) -> list[str]:
+        return [k.decode() if isinstance(k, bytes) else str(k) for k in self._open()["kind"][()]]
+
+    def params(self) -> list[dict]:
+        """How each sample was made (its ``params``)."""
+        return [json.loads(p) for p in self._open()["params"][()]]
+
     def instances(self, i: int) -> list[dict]:
-        table = self._instance_table()
+        table = self.instance_table()
         rows = np.nonzero(table["sample"] == i)[0]
         out = []
         for r in rows:
             d = {name: table[name][r] for name in INSTANCE_FIELDS}
-            for name in ("keypoints_in_image", "keypoints_visible"):
+            for name in FLAG_FIELDS:
                 if name in table:
                     d[name] = table[name][r]
             d["obj_id"] = int(d["obj_id"])

@@ -1,0 +1,112 @@
+"""What the real-data formats share: import settings, strict readers that
+name the file and the entry of every malformed input, the unit guard, and the
+base of the importers' worker contexts."""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pvnet_data.assets.models import load_model
+from pvnet_data.errors import DatasetError
+from pvnet_data.generation.tiles import whole_silhouette
+
+__all__ = ["ImportSettings", "read_json", "json_field", "read_image", "check_units", "load_checked", "RealContext"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ImportSettings:
+    """What ``pvnet-data import`` was asked for (picklable: workers get it)."""
+
+    layout: str  # bop, linemod, custom
+    source: Path
+    out: Path
+    split: str = "test"
+    scenes: tuple = ()
+    objects: tuple = ()
+    classes: tuple = ()  # linemod: class folders to import (default: all)
+    shard_size: int = 256
+    image_format: str = "png"
+    keypoints: int = 8
+
+    def to_dict(self) -> dict:
+        return {"layout": self.layout, "source": str(self.source), "split": self.split, "scenes": list(self.scenes),
+                "objects": list(self.objects), "classes": list(self.classes), "shard_size": self.shard_size,
+                "image_format": self.image_format, "keypoints": self.keypoints}
+
+
+def read_json(path: Path):
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise DatasetError(path, "file not found") from None
+    except json.JSONDecodeError as exc:
+        raise DatasetError(path, f"not valid JSON (line {exc.lineno}: {exc.msg})") from None
+
+
+def json_field(path: Path, table: dict, key: str, field_name: str, shape: tuple | None = None):
+    try:
+        value = table[field_name]
+    except (KeyError, TypeError):
+        raise DatasetError(path, f"entry {key}: missing {field_name!r}") from None
+    if shape is not None:
+        arr = np.asarray(value, np.float64)
+        if arr.size != int(np.prod(shape)):
+            raise DatasetError(path, f"entry {key}: {field_name} has {arr.size} numbers, expected {int(np.prod(shape))}")
+        return arr.reshape(shape)
+    return value
+
+
+def read_image(path: Path, color: bool):
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR if color else cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise DatasetError(path, "cannot read this image (missing, or not a png/jpg)")
+    if color:
+        return np.ascontiguousarray(img[..., ::-1])
+    return img
+
+
+def check_units(path, diameter_m: float, units: str) -> str | None:
+    """A warning when a model's diameter is implausible for its declared units
+    (objects of this field are 5 mm to 3 m across), naming the likely unit."""
+    if diameter_m < 0.005:
+        likely = "m" if diameter_m * 1000 >= 0.005 else "unknown"
+        return (f"{path}: diameter {diameter_m * 1000:.3f} mm in the declared units {units!r} is implausibly small; "
+                f"the file is likely in {'metres' if likely == 'm' else 'other units'} (units: m)")
+    if diameter_m > 3.0:
+        return (f"{path}: diameter {diameter_m:.1f} m in the declared units {units!r} is implausibly large; "
+                "the file is likely in millimetres (units: mm)")
+    return None
+
+
+def load_checked(path: Path, units: str, obj_id: int, name: str, keypoints: int, symmetric: bool):
+    model = load_model(path, units, obj_id, name, keypoint_count=keypoints, symmetric=symmetric)
+    warning = check_units(path, model.info.diameter, units)
+    if warning:
+        log.warning(warning)
+    return model
+
+
+class RealContext:
+    """What both importers share: their models and a renderer, made on first
+    use, for whole silhouettes the layout does not give."""
+
+    models: dict
+    _factory = None
+    renderer = None
+
+    def whole(self, obj_id, R, t, K):
+        if self.renderer is None:
+            self.renderer = self._factory()
+            for oid, model in self.models.items():
+                self.renderer.add_object(oid, model.mesh)
+        return whole_silhouette(self.renderer, self.models[obj_id], R, t, K)
+
+

@@ -1,0 +1,267 @@
+"""Where shards are made: in this process, in a pool of spawned processes, or
+on Ray actors. Each executor runs :class:`ShardTask` s and reports, per shard, a
+:class:`ShardResult`; the job (:mod:`pvnet_data.generation.jobs`) decides what
+to make and records what was made.
+
+A worker holds one *context* per part (its renderer, models, backgrounds),
+made once by the part's ``make_context(payload, renderer_factory)`` and asked
+for samples by index with ``make_sample(index)``.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import multiprocessing.util
+import queue
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, NamedTuple
+
+from pvnet_data.errors import DatasetError, MissingDependencyError
+from pvnet_data.generation.annotations import add_keypoint_flags
+from pvnet_data.store.shards import shard_name, write_shard
+
+log = logging.getLogger(__name__)
+
+__all__ = ["ShardTask", "ShardResult", "make_shard", "LocalExecutor", "RayExecutor", "create_executor"]
+
+
+@dataclass(frozen=True)
+class ShardTask:
+    """One shard to make: samples ``[first, stop)`` of ``part``, written to
+    ``root/part/shard-{shard}.h5`` with ``attrs``."""
+
+    part: str
+    make_context: Callable  #: (payload, renderer_factory) -> object with make_sample(index) -> dict | None
+    shard: int
+    first: int
+    stop: int
+    attrs: dict
+    root: str
+    image_format: str
+    jpeg_quality: int
+    keypoints_3d: dict  #: obj_id -> (K+1, 3), for the keypoint flags
+
+    @property
+    def path(self) -> Path:
+        return Path(self.root) / self.part / shard_name(self.shard)
+
+    def __len__(self) -> int:
+        return self.stop - self.first
+
+
+class ShardResult(NamedTuple):
+    part: str
+    shard: int
+    sha256: str
+    count: int
+    skipped: int
+
+
+# --- worker side ---------------------------------------------------------------
+
+_WORKER: dict = {}
+
+
+def _init_worker(payload, renderer_factory, progress_queue, warm: tuple = ()):
+    """Set up a worker: ``warm`` lists ``(part, make_context)`` to build at once,
+    so that start-up overlaps the main process's own preparation."""
+    _WORKER.clear()
+    _WORKER.update(payload=payload, factory=renderer_factory, queue=progress_queue, contexts={}, errors={})
+    if mp.parent_process() is not None:  # a pool worker: free OpenGL before the interpreter shuts down
+        mp.util.Finalize(None, _close_worker, exitpriority=10)
+    for part, make_context in warm:
+        try:
+            _context(part, make_context)
+        except Exception as exc:  # a pool respawns workers whose initializer raises: report it from a task
+            if mp.parent_process() is None:
+                raise
+            _WORKER["errors"][part] = exc
+
+
+def _context(part: str, make_context):
+    if part in _WORKER["errors"]:
+        raise _WORKER["errors"][part]
+    ctx = _WORKER["contexts"].get(part)
+    if ctx is None:
+        ctx = _WORKER["contexts"][part] = make_context(_WORKER["payload"], _WORKER["factory"])
+    return ctx
+
+
+def make_shard(task: ShardTask) -> ShardResult:
+    """Make, annotate and write one shard in this worker."""
+    q = _WORKER["queue"]
+    context = _context(task.part, task.make_context)
+    samples, skipped = [], 0
+    for index in range(task.first, task.stop):
+        sample = context.make_sample(index)
+        if sample is None:
+            skipped += 1
+        else:
+            add_keypoint_flags(sample, task.keypoints_3d)
+            samples.append(sample)
+        if q is not None:
+            q.put(1)
+    attrs = {**task.attrs, "shard_index": task.shard, "first_index": task.first, "skipped": skipped}
+    sha = write_shard(task.path, samples, attrs, task.image_format, task.jpeg_quality)
+    return ShardResult(task.part, task.shard, sha, len(samples), skipped)
+
+
+def _close_worker():
+    for context in _WORKER.get("contexts", {}).values():
+        renderer = getattr(context, "renderer", None)
+        if renderer is not None:
+            renderer.close()
+    _WORKER.clear()
+
+
+# --- executors -------------------------------------------------------------------
+
+class _Tick:
+    """The progress queue of a worker in this process: calls the current callback."""
+
+    def __init__(self):
+        self.callback = None
+
+    def put(self, n: int) -> None:
+        if self.callback is not None:
+            self.callback(n)
+
+
+class LocalExecutor:
+    """Runs shard tasks in this process (``workers == 1``) or in a pool of spawned
+    processes, reporting per-sample progress to a callback."""
+
+    def __init__(self, payload, renderer_factory, workers: int, warm: tuple):
+        self.workers = workers
+        if workers == 1:
+            self._tick = _Tick()
+            _init_worker(payload, renderer_factory, self._tick)
+            self.pool = None
+        else:
+            ctx = mp.get_context("spawn")  # a fresh interpreter per worker: OpenGL must not cross a fork
+            self.queue = ctx.Queue()
+            self.pool = ctx.Pool(workers, initializer=_init_worker,
+                                 initargs=(payload, renderer_factory, self.queue, warm))
+
+    def run(self, tasks: list[ShardTask], tick: Callable[[int], None],
+            record: Callable[[ShardResult], None]) -> None:
+        if self.pool is None:
+            self._tick.callback = tick
+            for task in tasks:
+                record(make_shard(task))
+            return
+        pending = {self.pool.apply_async(make_shard, (task,)) for task in tasks}
+        while pending:
+            try:
+                tick(self.queue.get(timeout=0.2))
+                continue
+            except queue.Empty:
+                pass
+            for res in [r for r in pending if r.ready()]:
+                pending.discard(res)
+                record(res.get())  # re-raises a worker's exception here
+        while True:
+            try:
+                tick(self.queue.get_nowait())
+            except queue.Empty:
+                break
+
+    def close(self, failed: bool) -> None:
+        if self.pool is None:
+            _close_worker()
+            return
+        if failed:
+            self.pool.terminate()
+        else:
+            self.pool.close()
+        self.pool.join()
+
+
+class RayExecutor:
+    """Runs shard tasks on Ray actors (one renderer each), on an existing
+    cluster (``address``) or a local one. Shards are the unit: a worker lost
+    mid-shard leaves at most a temporary file (removed when its shard is made
+    again or on the next run), a fresh actor replaces it, and the shard is made
+    again, up to ``retries`` times."""
+
+    def __init__(self, payload, renderer_factory, workers: int, warm: tuple, address: str | None,
+                 retries: int = 3):
+        try:
+            import ray
+        except ImportError:
+            raise MissingDependencyError("--executor ray needs Ray: pip install 'pvnet-data[ray]'") from None
+        self.ray, self.retries = ray, retries
+        self._owns = not ray.is_initialized()
+        if self._owns:
+            kwargs = {"address": address} if address else {"num_cpus": workers}
+            ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False, **kwargs)
+        if not address:
+            workers = max(1, int(workers))
+        else:
+            workers = max(1, int(workers) or int(ray.cluster_resources().get("CPU", 1)))
+
+        @ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)
+        class ShardWorker:
+            def __init__(self, payload, renderer_factory, warm):
+                _init_worker(payload, renderer_factory, None, warm)
+
+            def make(self, task):
+                return make_shard(task)
+
+        self._actor_class, self._actor_args = ShardWorker, (payload, renderer_factory, warm)
+        self.actors = [self._new_actor() for _ in range(workers)]
+        self.workers = workers
+
+    def _new_actor(self):
+        return self._actor_class.remote(*self._actor_args)
+
+    def run(self, tasks: list[ShardTask], tick: Callable[[int], None],
+            record: Callable[[ShardResult], None]) -> None:
+        ray = self.ray
+        todo = list(tasks)
+        tries = {id(t): 0 for t in tasks}
+        running = {}
+        idle = list(self.actors)
+        while todo or running:
+            while todo and idle:
+                task, actor = todo.pop(0), idle.pop(0)
+                running[actor.make.remote(task)] = (task, actor)
+            done, _ = ray.wait(list(running), num_returns=1)
+            task, actor = running.pop(done[0])
+            try:
+                result = ray.get(done[0])
+                idle.append(actor)
+            except (ray.exceptions.RayActorError, ray.exceptions.WorkerCrashedError):
+                # A lost worker: a fresh actor takes its place (calls to it wait for its start).
+                fresh = self._new_actor()
+                self.actors[self.actors.index(actor)] = fresh
+                idle.append(fresh)
+                tries[id(task)] += 1
+                if tries[id(task)] > self.retries:
+                    raise DatasetError(Path(task.root) / task.part, f"shard {task.shard} failed {tries[id(task)]} "
+                                                                    "times on Ray workers; see the Ray logs") from None
+                log.warning("a Ray worker died making shard %s of %s; making it again", task.shard, task.part)
+                todo.insert(0, task)
+                continue
+            except ray.exceptions.RayTaskError as exc:
+                raise exc.as_instanceof_cause() from None
+            tick(len(task))
+            record(result)
+
+    def close(self, failed: bool) -> None:
+        for actor in self.actors:
+            self.ray.kill(actor)
+        if self._owns:
+            self.ray.shutdown()
+
+
+def create_executor(kind: str, payload, renderer_factory, workers: int, warm: tuple,
+                    ray_address: str | None = None):
+    """The executor named ``kind``: 'local' (a process pool) or 'ray'."""
+    if kind == "ray":
+        return RayExecutor(payload, renderer_factory, workers, warm, ray_address)
+    if kind == "local":
+        return LocalExecutor(payload, renderer_factory, max(1, int(workers)), warm)
+    raise ValueError(f"unknown executor {kind!r}")

@@ -1,0 +1,64 @@
+"""The job of ``pvnet-data render``: every part a spec asks for (renders, and
+composites when it has a ``composites:`` section), into ``spec.output.dir``."""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+from pvnet_data.assets.backgrounds import spec_backgrounds
+from pvnet_data.assets.models import spec_models, spec_symmetries
+from pvnet_data.generation.composites import composites_plan, composites_assets
+from pvnet_data.generation.jobs import Job, PartPlan, run_job
+from pvnet_data.generation.renders import renders_plan
+from pvnet_data.spec import DatasetSpec, spec_hash
+
+__all__ = ["spec_plans", "spec_job", "render_dataset"]
+
+log = logging.getLogger(__name__)
+
+
+def spec_plans(spec: DatasetSpec) -> list[PartPlan]:
+    """The parts that ``pvnet-data render`` makes for a spec."""
+    return [p for p in (renders_plan(spec), composites_plan(spec)) if p is not None]
+
+
+def spec_job(spec: DatasetSpec) -> Job:
+    """The job of ``pvnet-data render``: models and assets loaded, digest computed."""
+    models = spec_models(spec)
+    assets = {f"obj_{m.info.obj_id}": m.digest for m in models}
+    assets["backgrounds"] = spec_backgrounds(spec).digest()
+    assets.update(composites_assets(spec))
+    objects = [(m, {"mesh": str(o.mesh), "num_keypoints": spec.keypoints.count, **spec_symmetries(o)})
+               for m, o in zip(models, spec.objects)]
+    return Job(root=Path(spec.output.dir), digest=spec_hash(spec, assets), name=spec.name,
+               provenance={"spec_file": str(spec.source) if spec.source else None, "spec": spec.to_dict(),
+                           "assets": assets},
+               objects=objects, plans=spec_plans(spec), image_format=spec.output.image_format,
+               jpeg_quality=spec.output.jpeg_quality)
+
+
+def render_dataset(spec: DatasetSpec, renderer_factory, workers: int = 1, progress: bool = True,
+                   overwrite: bool = False, gl: str | None = None, executor: str = "local",
+                   ray_address: str | None = None) -> Path:
+    """``pvnet-data render``: every part the spec asks for, into ``spec.output.dir``.
+
+    Args:
+        spec: the loaded dataset spec.
+        renderer_factory: a picklable callable returning a renderer (see ``renderers/``).
+        workers: worker processes (the output is the same whatever it is).
+        progress: show a progress bar.
+        overwrite: replace a data set made from another spec.
+        gl: the OpenGL platform, recorded in the manifest.
+        executor: 'local' (a process pool) or 'ray' (actors on a Ray cluster).
+        ray_address: the Ray cluster to join.
+    """
+    start = time.perf_counter()
+    plans = spec_plans(spec)
+    workers = max(1, min(int(workers), sum(p.num_shards for p in plans)))
+    warm = tuple((p.name, p.make_context) for p in plans[:1])
+    root = run_job(spec, warm, lambda: spec_job(spec), renderer_factory, workers, progress, overwrite, gl,
+                   executor, ray_address)
+    log.info("done in %.1f s", time.perf_counter() - start)
+    return root

@@ -1,0 +1,101 @@
+"""Rendering by tile: only the window that holds an object's projection.
+
+The window is a square tile of a few fixed sizes (so that the renderer reuses
+its contexts), rendered with the principal point shifted by the window's
+integer offset: its pixels are exactly those of a full-frame render, and the
+tile, which may reach beyond the image, gives the object's whole silhouette
+(BOP's ``px_count_all``) in the same pass.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pvnet_data.assets.models import ObjectModel
+from pvnet_data.generation.annotations import projected_window
+from pvnet_data.geometry import bbox_xywh, shift_K
+from pvnet_data.placed import Placed
+
+__all__ = ["TILE_SIZES", "ObjectRender", "render_tile", "whole_silhouette", "render_object"]
+
+#: Square tile sizes for window rendering; a larger window renders the full image.
+TILE_SIZES = (64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048)
+
+
+@dataclass
+class ObjectRender:
+    """An object rendered alone, as the part of the image that holds it, with
+    its whole silhouette's pixel count and box (BOP's ``px_count_all`` and
+    ``bbox_obj``, also counting what lies outside the image)."""
+
+    rgb: Placed  # (h, w, 3) uint8, zeros off the object, inside the image
+    depth: Placed  # (h, w) float32, metres, 0 off the object, at the same place
+    px_count_all: int
+    bbox_obj: list  # [x, y, w, h] of the whole silhouette in the image, not clipped
+
+    @property
+    def x(self) -> int:
+        return self.depth.x
+
+    @property
+    def y(self) -> int:
+        return self.depth.y
+
+    @property
+    def visible(self) -> np.ndarray:
+        """(h, w) bool: the silhouette inside the image."""
+        return self.depth.crop > 0
+
+    def paste(self, image: np.ndarray) -> None:
+        """Draw the object's pixels over ``image`` (H, W, 3) in place."""
+        m = self.visible
+        self.rgb.region(image)[m] = self.rgb.crop[m]
+
+
+def render_tile(renderer, model: ObjectModel, R, t, K, lighting):
+    """Render ``model`` into the square tile that holds its whole projection:
+    ``(RenderResult, x0, y0)`` with the tile's top-left pixel at (x0, y0) of the
+    image of K (possibly outside it); None when the projection is unbounded
+    (a point at or behind the camera) or larger than the largest tile."""
+    K = np.asarray(K, np.float64)
+    window = projected_window(model.hull_vertices, K, R, t)
+    if window is None:
+        return None
+    tile = next((s for s in TILE_SIZES if s >= max(window[2], window[3])), None)
+    if tile is None:
+        return None
+    x0 = window[0] - (tile - window[2]) // 2
+    y0 = window[1] - (tile - window[3]) // 2
+    return renderer.render(model.info.obj_id, R, t, shift_K(K, x0, y0), tile, tile, lighting), x0, y0
+
+
+def whole_silhouette(renderer, model: ObjectModel, R, t, K) -> Placed | None:
+    """The whole silhouette of ``model`` at (R, t) under K, a bool tile placed in
+    the image of K (possibly reaching outside it), by a depth-only render; None
+    when its projection is unbounded or larger than any tile."""
+    tiled = render_tile(renderer, model, R, t, K, None)
+    return None if tiled is None else Placed(tiled[0].mask, tiled[1], tiled[2])
+
+
+def render_object(renderer, model: ObjectModel, R, t, K, width: int, height: int, lighting) -> ObjectRender:
+    """Render ``model`` at (R, t) under K into a ``width`` x ``height`` image,
+    by tile when the projection is bounded (see the module docstring)."""
+    K = np.asarray(K, np.float64)
+    tiled = render_tile(renderer, model, R, t, K, lighting)
+    if tiled is None:  # unbounded or huge projection: full frame, whole silhouette as far as it is seen
+        out = renderer.render(model.info.obj_id, R, t, K, width, height, lighting)
+        visible = out.mask
+        rgb = out.rgb if out.rgb is not None else np.zeros((height, width, 3), np.uint8)
+        shape = (height, width)
+        return ObjectRender(Placed(rgb, 0, 0, shape), Placed(out.depth, 0, 0, shape), int(np.count_nonzero(visible)),
+                            bbox_xywh(visible))
+    out, x0, y0 = tiled
+    whole = Placed(out.mask, x0, y0)
+    depth = Placed(out.depth, x0, y0).inside(width, height)
+    if out.rgb is not None:
+        rgb = Placed(out.rgb, x0, y0).inside(width, height)
+    else:
+        rgb = Placed(np.zeros(depth.crop.shape + (3,), np.uint8), depth.x, depth.y, depth.shape)
+    return ObjectRender(rgb, depth, whole.count, whole.bbox())
