@@ -30,7 +30,7 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
 
-    from pvnet_data.generation.jobs import render_dataset
+    from pvnet_data import render_dataset
     from pvnet_data.spec import load_spec
     from pvnet_data.generation.truncation import TruncateSettings, truncate_dataset
     from renderers import RendererFactory

@@ -30,7 +30,7 @@ def main() -> None:
 
     import tqdm as _tqdm
 
-    from pvnet_data.generation.jobs import render_dataset
+    from pvnet_data import render_dataset
     from pvnet_data.spec import load_spec
     from renderers import RendererFactory
 

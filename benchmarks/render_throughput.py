@@ -69,21 +69,21 @@ PIPELINE = r'''
 import sys, time, json
 sys.path.insert(0, sys.argv[1])
 from pvnet_data.spec import load_spec
-from pvnet_data import jobs
+from pvnet_data import render_dataset
+from pvnet_data.generation import jobs as engine
 from renderers import RendererFactory
 spec = load_spec(sys.argv[2], json.loads(sys.argv[3]))
 workers, gl = int(sys.argv[4]), sys.argv[5]
 first = {}
-orig = jobs.tqdm if hasattr(jobs, "tqdm") else None
 import tqdm as _tqdm
 class Bar(_tqdm.tqdm):
     def update(self, n=1):
         if "t" not in first:
             first["t"] = time.perf_counter()
         return super().update(n)
-_tqdm.tqdm = Bar
+engine.tqdm = Bar  # the job engine's progress bar: its first update is the first image
 t0 = time.perf_counter()
-jobs.render_dataset(spec, RendererFactory(gl, 1), workers=workers, progress=True, gl=gl)
+render_dataset(spec, RendererFactory(gl, 1), workers=workers, progress=True, gl=gl)
 t1 = time.perf_counter()
 n = spec.renders.count * len(spec.objects)
 print(json.dumps({"total_s": t1 - t0, "steady_s": t1 - first["t"], "steady_n": n - 1}))

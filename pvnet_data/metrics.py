@@ -8,6 +8,7 @@ aggregate them.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from pvnet_data.geometry import project_points, transform_points
 
@@ -21,8 +22,6 @@ def add(R_est, t_est, R_gt, t_gt, points) -> float:
 def adds(R_est, t_est, R_gt, t_gt, points) -> float:
     """ADD-S: mean over the ground-truth-posed points of the distance to the nearest
     estimate-posed point (for symmetric objects)."""
-    from scipy.spatial import cKDTree
-
     est = transform_points(R_est, t_est, points)
     gt = transform_points(R_gt, t_gt, points)
     d, _ = cKDTree(est).query(gt, k=1)

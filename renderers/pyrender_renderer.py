@@ -27,12 +27,12 @@ from collections import OrderedDict
 import numpy as np
 import pyrender
 import pyrender.renderer as _pyrender_renderer
-from pyrender.shader_program import ShaderProgram, ShaderProgramCache
 from OpenGL import GL
+from pyrender.shader_program import ShaderProgram, ShaderProgramCache
 
-from pvnet_data.geometry import camera_pose_gl_in_obj, make_T
 from pvnet_data.errors import PvnetDataError
 from pvnet_data.generation.renderer import RenderResult
+from pvnet_data.geometry import camera_pose_gl_in_obj, make_T
 
 _INSTALL_HINT = {
     "osmesa": "OSMesa needs Mesa's software renderer: apt-get install libosmesa6 libgl1-mesa-dri, "

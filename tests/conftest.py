@@ -1,7 +1,12 @@
-"""Shared fixtures: tiny specs over the shipped demo object, written per test."""
+"""Shared fixtures: tiny specs over the shipped demo object, and the data sets
+rendered from them, built once per session; markers that skip what a bare
+install cannot run."""
 
 from __future__ import annotations
 
+import copy
+import importlib.util
+import json
 from pathlib import Path
 
 import pytest
@@ -9,14 +14,19 @@ import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 DEMO_MESH = REPO / "recipes" / "assets" / "demo_object.obj"
+DEMO_OBJECT = {"id": 1, "name": "duck", "mesh": str(DEMO_MESH), "units": "m"}
 LINEMOD_K = [[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]]
 
 
 def tiny_spec_dict(out_dir: Path, **changes) -> dict:
-    """A small, fast spec: 160x120 images, a few renders, shards of 4."""
+    """A small, fast spec: 160x120 images, a few renders, shards of 4.
+
+    ``changes`` are dotted keys (``**{"renders.count": 3}``); a whole section is
+    replaced by its top-level key (``camera={...}``); a number in the path
+    indexes a list (``**{"objects.0.symmetries": {...}}``)."""
     spec = {
         "schema": 1, "name": "tiny", "seed": 7,
-        "objects": [{"id": 1, "name": "duck", "mesh": str(DEMO_MESH), "units": "m"}],
+        "objects": [dict(DEMO_OBJECT)],
         "keypoints": {"count": 8},
         "camera": {"width": 160, "height": 120, "K": [[143.1, 0, 80.3], [0, 143.4, 60.6], [0, 0, 1]]},
         "backgrounds": {"dir": None},
@@ -27,8 +37,11 @@ def tiny_spec_dict(out_dir: Path, **changes) -> dict:
         node = spec
         parts = key.split(".")
         for p in parts[:-1]:
-            node = node.setdefault(p, {})
-        node[parts[-1]] = value
+            node = node[int(p)] if isinstance(node, list) else node.setdefault(p, {})
+        if isinstance(node, list):
+            node[int(parts[-1])] = copy.deepcopy(value)
+        else:
+            node[parts[-1]] = copy.deepcopy(value)
     return spec
 
 
@@ -42,3 +55,60 @@ def write_spec(tmp_path):
         return path
 
     return _write
+
+
+@pytest.fixture(scope="session")
+def make_dataset(tmp_path_factory):
+    """make_dataset(name, **spec_changes) -> the folder of a data set rendered
+    from ``tiny_spec_dict(..., **spec_changes)`` with one OSMesa worker, through
+    the ``pvnet-data render`` command.
+
+    Data sets are cached by their spec changes: identical ones are rendered
+    once per session (``name`` only names the folder), so a test must not
+    modify what it gets; write outputs elsewhere. The spec file the data set
+    was made from is ``root.parent / "spec.yaml"``.
+    """
+    import cli
+
+    cache: dict[str, Path] = {}
+
+    def _make(name: str, **changes) -> Path:
+        key = json.dumps(changes, sort_keys=True, default=str)
+        if key not in cache:
+            folder = tmp_path_factory.mktemp(name)
+            spec = folder / "spec.yaml"
+            spec.write_text(yaml.safe_dump(tiny_spec_dict(folder / "data", **changes), sort_keys=False))
+            rc = cli.main(["render", str(spec), "--workers", "1", "--gl", "osmesa", "--quiet"])
+            assert rc == 0, f"pvnet-data render {spec} failed with exit status {rc}"
+            cache[key] = folder / "data"
+        return cache[key]
+
+    return _make
+
+
+# Markers: what a test needs beyond the base install, skipped cleanly without it.
+NEEDS = {
+    "gl": (("pyrender", "OpenGL"), "needs the OpenGL renderer: the render extra and pyrender (see README)"),
+    "torch": (("torch",), "needs torch (the train extra)"),
+    "ray": (("ray",), "needs ray (the ray extra)"),
+}
+
+
+def _missing(modules) -> list[str]:
+    """Modules that are not installed, found without importing them (importing
+    OpenGL here would fix its platform for the whole test process)."""
+    return [m for m in modules if importlib.util.find_spec(m) is None]
+
+
+def pytest_collection_modifyitems(config, items):
+    skips = {}
+    for marker, (modules, reason) in NEEDS.items():
+        missing = _missing(modules)
+        if missing:
+            skips[marker] = pytest.mark.skip(reason=f"{reason}; missing {', '.join(missing)}")
+    for item in items:
+        if "make_dataset" in getattr(item, "fixturenames", ()) and item.get_closest_marker("gl") is None:
+            item.add_marker(pytest.mark.gl)  # every data set is rendered
+        for marker, skip in skips.items():
+            if item.get_closest_marker(marker) is not None:
+                item.add_marker(skip)

@@ -8,6 +8,9 @@ import numpy as np
 def raycast(mesh, R, t, K, width, height, x0=0, y0=0):
     """Hit mask and depth (z in the camera frame) at the centre of every pixel
     of the window [x0, x0 + width) x [y0, y0 + height), OpenCV convention."""
+    import pytest
+
+    pytest.importorskip("embreex", reason="ground-truth ray casting needs embreex (the test extra)")
     from trimesh.ray.ray_pyembree import RayMeshIntersector
 
     vv, uu = np.mgrid[y0:y0 + height, x0:x0 + width].astype(np.float64)

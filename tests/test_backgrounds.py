@@ -58,9 +58,10 @@ def test_procedural_backgrounds_vary():
     assert len({i.tobytes() for i in imgs}) == 5
 
 
+@pytest.mark.gl
 def test_renders_use_the_folder(write_spec, tmp_path):
     from pvnet_data import open_dataset
-    from pvnet_data.generation.jobs import render_dataset
+    from pvnet_data import render_dataset
     from pvnet_data.spec import load_spec
     from renderers import RendererFactory
 

@@ -1,4 +1,4 @@
-"""The pvnet-data command as a user runs it, and the library's import boundary."""
+"""The pvnet-data command as a user runs it (the import boundary: test_architecture.py)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from conftest import DEMO_MESH, REPO
 
@@ -17,6 +18,7 @@ def run(*args, cwd=None):
                           text=True, cwd=cwd, env=env, timeout=600)
 
 
+@pytest.mark.gl
 def test_render_inspect_preview_keypoints(write_spec, tmp_path):
     spec = write_spec(**{"renders.count": 5})
     r = run("render", spec, "--workers", "2", "--gl", "osmesa")
@@ -56,15 +58,7 @@ def test_dataset_errors_are_one_line(tmp_path):
     assert f"{tmp_path}: expected a pvnet-data data set folder" in r.stderr
 
 
-def test_library_imports_without_opengl_or_torch():
-    code = ("import sys, pkgutil, importlib, pvnet_data\n"
-            "for m in pkgutil.iter_modules(pvnet_data.__path__): importlib.import_module('pvnet_data.' + m.name)\n"
-            "bad = [m for m in ('OpenGL', 'pyrender', 'torch', 'renderers') if m in sys.modules]\n"
-            "print(bad); sys.exit(1 if bad else 0)")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert r.returncode == 0, r.stdout + r.stderr
-
-
+@pytest.mark.gl
 def test_egl_and_osmesa_render_the_same_pixels(tmp_path):
     """Both platforms sample pixel centres single-sampled: identical masks and depth."""
     code = r'''
@@ -91,6 +85,7 @@ np.save(sys.argv[4], out.depth)
     np.testing.assert_allclose(a, b, atol=1e-6)
 
 
+@pytest.mark.gl
 def test_truncate_command(write_spec, tmp_path):
     spec = write_spec(**{"renders.count": 3})
     assert run("render", spec, "--workers", "1").returncode == 0
@@ -106,6 +101,7 @@ def test_truncate_command(write_spec, tmp_path):
     assert r.returncode == 2 and "WIDTHxHEIGHT" in r.stderr
 
 
+@pytest.mark.gl
 def test_import_export_commands(write_spec, tmp_path):
     spec = write_spec(**{"renders.count": 2})
     assert run("render", spec, "--workers", "1").returncode == 0

@@ -16,7 +16,7 @@ torch = pytest.importorskip("torch", reason="the evaluator needs torch (the trai
 
 from pvnet_data import metrics, open_dataset  # noqa: E402
 from pvnet_data.pvnet.data import class_table  # noqa: E402
-from pvnet_data.pvnet.evaluate import predict_poses  # noqa: E402
+from pvnet_data.pvnet.predict import predict_poses  # noqa: E402
 from pvnet_data.pvnet.targets import vector_targets  # noqa: E402
 
 from conftest import REPO  # noqa: E402
@@ -48,7 +48,7 @@ class Oracle(torch.nn.Module):
 def data(tmp_path_factory):
     import yaml
 
-    from pvnet_data.generation.jobs import render_dataset
+    from pvnet_data import render_dataset
     from pvnet_data.spec import load_spec
     from renderers import RendererFactory
 

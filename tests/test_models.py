@@ -42,6 +42,7 @@ def test_units_and_model_info(tmp_path):
 def test_fps_keypoints_on_surface_spread_and_deterministic():
     m = load_model(DEMO_MESH, "m", keypoint_count=8)
     kps = m.info.keypoints_3d[:-1]
+    pytest.importorskip("rtree", reason="trimesh.proximity needs rtree (the test extra)")
     _, dist, _ = trimesh.proximity.closest_point(m.mesh, kps)
     assert dist.max() < 1e-7  # on the surface
     # First pick: the surface point farthest from the centre (checked on dense samples).

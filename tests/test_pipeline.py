@@ -10,12 +10,14 @@ import pytest
 
 from pvnet_data import open_dataset
 from pvnet_data.errors import DatasetError
-from pvnet_data.generation.jobs import render_dataset
+from pvnet_data import render_dataset
 from pvnet_data.store.shards import file_sha256
 from pvnet_data.spec import load_spec
 from renderers import RendererFactory, create_renderer
 
 FACTORY = RendererFactory("osmesa", 1)
+
+pytestmark = pytest.mark.gl
 
 
 def shard_hashes(root):
@@ -23,17 +25,10 @@ def shard_hashes(root):
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory):
+def reference(make_dataset):
     """A tiny data set made by one in-process worker: 10 renders in shards of 4."""
-    import yaml
-
-    from conftest import tiny_spec_dict
-
-    tmp = tmp_path_factory.mktemp("ref")
-    (tmp / "s.yaml").write_text(yaml.safe_dump(tiny_spec_dict(tmp / "out")))
-    spec = load_spec(tmp / "s.yaml")
-    root = render_dataset(spec, FACTORY, workers=1, progress=False)
-    return tmp / "s.yaml", root
+    root = make_dataset("ref")
+    return root.parent / "spec.yaml", root
 
 
 def test_layout_and_manifest(reference):
@@ -68,7 +63,7 @@ def test_reader_api(reference):
     np.testing.assert_allclose(inst["R"] @ inst["R"].T, np.eye(3), atol=1e-12)
     assert ds.objects[1]["keypoints_3d"].shape == (9, 3)
     assert ds[-1]["id"] == "renders/000009" and len(ds[2:5]) == 3
-    with pytest.raises(IndexError):
+    with pytest.raises(IndexError, match="sample 10 out of range for a data set of 10"):
         ds[10]
     # Samples are distinct images.
     digests = {hash(ds[i]["rgb"].tobytes()) for i in range(len(ds))}

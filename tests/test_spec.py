@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pydantic
 import pytest
 
 from pvnet_data.errors import SpecError
@@ -17,14 +18,13 @@ def test_demo_recipe_loads_frozen():
     spec = load_spec(REPO / "recipes" / "demo.yaml")
     assert spec.name == "demo" and spec.camera.width == 640
     assert spec.resolve(spec.objects[0].mesh).is_file()
-    with pytest.raises(Exception):
+    with pytest.raises(pydantic.ValidationError, match="Instance is frozen"):
         spec.seed = 3  # frozen
 
 
 def test_linemod_recipe_parses_but_needs_the_users_files():
-    with pytest.raises(SpecError) as e:
+    with pytest.raises(SpecError, match=r"objects\[0\]\.mesh: .*does not exist"):
         load_spec(REPO / "recipes" / "linemod.yaml")
-    assert "objects[0].mesh" in str(e.value) and "does not exist" in str(e.value)
 
 
 @pytest.mark.parametrize("override, field, words", [

@@ -5,22 +5,17 @@ from __future__ import annotations
 
 import json
 
-import yaml
+import pytest
 
 from pvnet_data import open_dataset
-from pvnet_data.generation.jobs import render_dataset
-from pvnet_data.spec import load_spec
 from pvnet_data.reports.stats import compute_stats, write_report
-from renderers import RendererFactory
 
-from conftest import tiny_spec_dict
+pytestmark = pytest.mark.gl
 
 
-def test_report_numbers_and_page(tmp_path):
-    d = tiny_spec_dict(tmp_path / "data")
-    d["renders"] = {"count": 12, "viewpoints": {"distance_m": [0.3, 0.6], "center_jitter_px": 0}}
-    (tmp_path / "s.yaml").write_text(yaml.safe_dump(d))
-    root = render_dataset(load_spec(tmp_path / "s.yaml"), RendererFactory("osmesa", 1), workers=1, progress=False)
+def test_report_numbers_and_page(make_dataset, tmp_path):
+    pytest.importorskip("matplotlib", reason="the report's plots need matplotlib (the train extra)")
+    root = make_dataset("stats", renders={"count": 12, "viewpoints": {"distance_m": [0.3, 0.6], "center_jitter_px": 0}})
     stats, tab, (el, az, dist, roll), _ = compute_stats(root)
     ds = open_dataset(root)
     for i, s in enumerate(ds):

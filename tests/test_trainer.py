@@ -14,7 +14,9 @@ from pvnet_data.pvnet.augment import augment, warp_points  # noqa: E402
 from pvnet_data.pvnet.model import PVNet, load_backbone_weights, normalize  # noqa: E402
 from pvnet_data.pvnet.symmetry import canonical_pose, symmetry_transforms  # noqa: E402
 from pvnet_data.pvnet.targets import class_labels, vector_targets  # noqa: E402
-from pvnet_data.pvnet.train import load_model, pvnet_loss, train  # noqa: E402
+from pvnet_data.errors import PvnetDataError  # noqa: E402
+from pvnet_data.pvnet.checkpoint import load_model  # noqa: E402
+from pvnet_data.pvnet.train import pvnet_loss, resume, train  # noqa: E402
 from pvnet_data.spec import AugmentSpec, TrainSpec  # noqa: E402
 from pvnet_data.geometry import project_points, rotation_about_axis  # noqa: E402
 
@@ -106,8 +108,6 @@ def test_model_shapes_and_backbone_weights(tmp_path):
     torch.testing.assert_close(model.backbone.conv1.weight, state["conv1.weight"])
     state["conv1.weight"] = torch.zeros(64, 3, 3, 3)
     torch.save(state, tmp_path / "bad.pth")
-    from pvnet_data.errors import PvnetDataError
-
     with pytest.raises(PvnetDataError, match="shape mismatch at conv1.weight"):
         load_backbone_weights(model, tmp_path / "bad.pth")
 
@@ -116,7 +116,7 @@ def test_model_shapes_and_backbone_weights(tmp_path):
 def tiny_data(tmp_path_factory):
     import yaml
 
-    from pvnet_data.generation.jobs import render_dataset
+    from pvnet_data import render_dataset
     from pvnet_data.spec import load_spec
     from renderers import RendererFactory
 
@@ -157,8 +157,8 @@ def test_resumed_run_continues_from_the_same_state(tiny_data, tmp_path):
     straight = train(spec, [tiny_data], [], tmp_path / "straight", progress=False)
     first = train(spec.model_copy(update={"epochs": 1}), [tiny_data], [], tmp_path / "resumed", progress=False)
     train(spec, [tiny_data], [], first, resume=True, progress=False)
-    a = torch.load(straight / "checkpoint.pt", weights_only=False)
-    b = torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=False)
+    a = torch.load(straight / "checkpoint.pt", weights_only=True)
+    b = torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=True)
     assert a["epoch"] == b["epoch"] == 1 and a["step"] == b["step"]
     for k in a["model"]:
         torch.testing.assert_close(a["model"][k], b["model"][k], rtol=1e-5, atol=1e-6)
@@ -171,7 +171,6 @@ def test_resumed_run_continues_from_the_same_state(tiny_data, tmp_path):
     assert settings["num_val"] >= 1 and settings["num_train"] + settings["num_val"] == 12  # held out, not shared
     env = json.loads((straight / "environment.json").read_text())
     assert env["torch"] == torch.__version__
-    from pvnet_data.errors import PvnetDataError
 
     with pytest.raises(PvnetDataError, match="holds a run already"):
         train(spec, [tiny_data], [], straight, progress=False)
@@ -204,5 +203,46 @@ def test_distributed_training_under_torchrun(tiny_data, tmp_path):
                        env={**os.environ, "PYTHONPATH": str(REPO)})
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.count("wrote") == 1
-    ckpt = torch.load(tmp_path / "ddp" / "checkpoint.pt", weights_only=False)
+    ckpt = torch.load(tmp_path / "ddp" / "checkpoint.pt", weights_only=True)
     assert ckpt["epoch"] == 0 and ckpt["step"] == 2
+
+
+def test_resume_changes_only_epochs_and_workers(tiny_data, tmp_path):
+    spec = TrainSpec(epochs=1, batch_size=2, input_size=(64, 64), steps_per_epoch=1, workers=0, val_samples=1,
+                     val_pose_samples=0, log_every=1)
+    run = train(spec, [tiny_data], [], tmp_path / "run", progress=False)
+    for given in ({"batch_size": 4}, {"steps_per_epoch": 3, "epochs": 2}, {"input_size": [32, 32]},
+                  {"backbone_weights": "r.pth"}, {"set": ["lr=0.1"]}, {"data": [str(tiny_data)]},
+                  {"val": [str(tiny_data)]}, {"spec": "s.yaml"}):
+        with pytest.raises(PvnetDataError, match="only epochs and workers can change") as err:
+            resume(run, given, progress=False)
+        for name in given:
+            if name != "epochs":
+                assert name in str(err.value)
+    before = json.loads((run / "settings.json").read_text())
+    assert before["train"]["epochs"] == 1
+    resume(run, {"epochs": 2, "workers": 1, "batch_size": None, "set": []}, progress=False)
+    after = json.loads((run / "settings.json").read_text())
+    assert after["train"]["epochs"] == 2 and after["train"]["workers"] == 1
+    assert load_model(run)[0] is not None
+    assert torch.load(run / "checkpoint.pt", weights_only=True)["epoch"] == 1
+
+
+class _Payload:
+    """Stands for any object a tampered file could make torch.load build."""
+
+    def __reduce__(self):
+        return (print, ("this ran while loading",))
+
+
+def test_a_tampered_model_file_is_refused(tmp_path):
+    model = PVNet(1, 3)
+    classes = {"obj_ids": [1], "keypoints_3d": [[[0.0, 0.0, 0.0]] * 3], "diameters": [0.1], "names": ["a"]}
+    torch.save({"model": model.state_dict(), "classes": classes, "epoch": 0, "extra": _Payload()},
+               tmp_path / "model.pt")
+    with pytest.raises(PvnetDataError, match="model.pt: refusing to load"):
+        load_model(tmp_path)
+    torch.save({"model": model.state_dict(), "classes": classes, "epoch": 0, "input_size": [64, 64]},
+               tmp_path / "model.pt")
+    _, table = load_model(tmp_path)  # the same file without the object loads
+    assert table.obj_ids == (1,)

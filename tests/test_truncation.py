@@ -9,29 +9,26 @@ import json
 import cv2
 import numpy as np
 import pytest
-import yaml
 
 from pvnet_data import open_dataset
-from pvnet_data.generation.jobs import render_dataset
 from pvnet_data.assets.models import load_model
-from pvnet_data.spec import load_spec
 from pvnet_data.generation.truncation import TruncateSettings, in_window_fractions, truncate_dataset
 from renderers import RendererFactory
 
-from conftest import DEMO_MESH, tiny_spec_dict
+from conftest import DEMO_MESH
 from raycast import raycast
 
 FACTORY = RendererFactory("osmesa", 1)
 
+pytestmark = pytest.mark.gl
+
 
 @pytest.fixture(scope="module")
-def source(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("trunc")
-    d = tiny_spec_dict(tmp / "src")
-    d["camera"] = {"width": 200, "height": 150, "K": [[180.0, 0, 100.2], [0, 181.0, 74.6], [0, 0, 1]]}
-    d["renders"] = {"count": 8, "viewpoints": {"distance_m": [0.25, 0.4], "center_jitter_px": 20}}
-    (tmp / "s.yaml").write_text(yaml.safe_dump(d))
-    return render_dataset(load_spec(tmp / "s.yaml"), FACTORY, workers=1, progress=False), tmp
+def source(make_dataset, tmp_path_factory):
+    src = make_dataset("trunc", camera={"width": 200, "height": 150,
+                                        "K": [[180.0, 0, 100.2], [0, 181.0, 74.6], [0, 0, 1]]},
+                       renders={"count": 8, "viewpoints": {"distance_m": [0.25, 0.4], "center_jitter_px": 20}})
+    return src, tmp_path_factory.mktemp("trunc-out")
 
 
 def test_fractions_hold_the_range_measured_by_raycasting(source):

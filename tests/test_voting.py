@@ -9,6 +9,8 @@ torch = pytest.importorskip("torch", reason="voting runs in torch (the train ext
 
 from pvnet_data.pvnet.voting import instance_masks, ransac_vote, vote  # noqa: E402
 
+pytestmark = pytest.mark.torch
+
 
 def synthetic_field(kps, mask, noise_rad, outliers, rng):
     H, W = mask.shape

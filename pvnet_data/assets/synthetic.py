@@ -11,6 +11,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 
@@ -80,8 +81,6 @@ def demo_texture(size: int = 256) -> np.ndarray:
 
 def write_demo_object(folder: str | Path) -> Path:
     """Write ``demo_object.obj`` with its ``.mtl`` and ``.png`` texture into ``folder``."""
-    import cv2
-
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     vertices, faces, uv = demo_mesh()
@@ -108,8 +107,6 @@ def procedural_background(rng: np.random.Generator, width: int, height: int) -> 
     the size and scaled up (which also softens it), about a millisecond at
     640x480.
     """
-    import cv2
-
     sw, sh = max(2, (width + 1) // 2), max(2, (height + 1) // 2)
     gw, gh = max(2, sw // 8), max(2, sh // 8)  # a linear gradient scales up exactly
     xx = np.arange(gw, dtype=np.float32)[None, :] / gw

@@ -6,6 +6,7 @@ objects' true silhouettes whatever the blending."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 #: Pixels of context kept around a pasted object, for blur kernels to spread into.
@@ -14,8 +15,6 @@ PAD = 8
 
 def motion_kernel(length: int, angle_deg: float) -> np.ndarray:
     """A normalized (length, length) kernel: a line through the centre at ``angle_deg``."""
-    import cv2
-
     k = np.zeros((length, length), np.float32)
     c = (length - 1) / 2.0
     dx, dy = np.cos(np.radians(angle_deg)) * c, np.sin(np.radians(angle_deg)) * c
@@ -29,8 +28,6 @@ def paste(canvas: np.ndarray, rgb: np.ndarray, silhouette: np.ndarray, x: int, y
     """Paste ``rgb`` (h, w, 3) uint8 where ``silhouette`` (h, w) bool is set onto
     ``canvas`` (H, W, 3) uint8, in place, with its top-left pixel at (x, y) (the
     patch lies inside the canvas). Returns the mode's drawn parameters."""
-    import cv2
-
     h, w = silhouette.shape
     H, W = canvas.shape[:2]
     if not silhouette.any():
@@ -78,8 +75,6 @@ def _poisson(canvas, rgb, silhouette, x, y) -> dict:
     mask (less its one-pixel border) on the given point, so the point is chosen
     for the box to land where the silhouette belongs; the canvas is padded so
     that objects at its border clone too."""
-    import cv2
-
     h, w = silhouette.shape
     border = PAD + 2
     src = np.zeros((h + 2 * border, w + 2 * border, 3), np.uint8)

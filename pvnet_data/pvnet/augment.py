@@ -9,7 +9,10 @@ exactly. Colour jitter and blur change only the image. Pure numpy and OpenCV.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
+
+__all__ = ["crop_transform", "warp_points", "warp_sample", "color_jitter", "augment"]
 
 
 def crop_transform(rng: np.random.Generator, center: np.ndarray, box_size: float, out_hw: tuple[int, int],
@@ -17,7 +20,20 @@ def crop_transform(rng: np.random.Generator, center: np.ndarray, box_size: float
     """A (2, 3) affine map from source pixels to the ``out_hw`` crop: rotate about
     ``center``, scale by a factor from ``scale_range``, and place ``center`` at a
     random point that keeps a box of ``box_size`` (source pixels) around it in view
-    where the crop is large enough."""
+    where the crop is large enough.
+
+    Args:
+        rng: the random generator.
+        center: the (2,) source pixel to rotate about and keep in view.
+        box_size: the size of the box around ``center`` to keep in view.
+        out_hw: the crop's ``(height, width)``.
+        scale_range: the range of the scale factor.
+        rotate_deg: the range of the rotation (degrees).
+        rotate_p: the probability of rotating.
+
+    Returns:
+        The (2, 3) affine map.
+    """
     H, W = out_hw
     angle = float(rng.uniform(*rotate_deg)) if rng.random() < rotate_p else 0.0
     s = float(rng.uniform(*scale_range))
@@ -37,9 +53,11 @@ def warp_points(M: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 def warp_sample(M: np.ndarray, rgb: np.ndarray, mask: np.ndarray, out_hw: tuple[int, int]):
     """Warp image (bilinear) and mask (nearest) by M into ``out_hw``; pixels from
-    outside the source are black and background."""
-    import cv2
+    outside the source are black and background.
 
+    Returns:
+        ``(rgb, mask)`` warped.
+    """
     H, W = out_hw
     img = cv2.warpAffine(rgb, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
     m = cv2.warpAffine(mask.astype(np.uint16), M, (W, H), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT)
@@ -49,9 +67,17 @@ def warp_sample(M: np.ndarray, rgb: np.ndarray, mask: np.ndarray, out_hw: tuple[
 def color_jitter(rng: np.random.Generator, rgb: np.ndarray, brightness: float, contrast: float,
                  saturation: float, hue: float) -> np.ndarray:
     """Random brightness, contrast, saturation and hue changes (torchvision's
-    meaning: factors drawn from [1 - x, 1 + x], hue shift from [-hue, hue] turns)."""
-    import cv2
+    meaning: factors drawn from [1 - x, 1 + x], hue shift from [-hue, hue] turns).
 
+    Args:
+        rng: the random generator.
+        rgb: the (H, W, 3) uint8 image.
+        brightness, contrast, saturation: the factors' spread (0 for none).
+        hue: the hue shift's spread in turns (0 for none).
+
+    Returns:
+        The jittered (H, W, 3) uint8 image.
+    """
     img = rgb.astype(np.float32)
     if brightness > 0:
         img *= rng.uniform(1 - brightness, 1 + brightness)
@@ -72,9 +98,20 @@ def color_jitter(rng: np.random.Generator, rgb: np.ndarray, brightness: float, c
 def augment(rng: np.random.Generator, sample: dict, keypoints: list[np.ndarray], out_hw, spec=None,
             focus: int | None = None):
     """Crop (and, with ``spec``, rotate, rescale, jitter, blur) a sample to
-    ``out_hw``. Returns ``(rgb, mask, keypoints, M)``: keypoints warped like the
-    pixels. Without ``spec`` the crop is deterministic in ``rng`` and unscaled."""
-    import cv2
+    ``out_hw``. Without ``spec`` the crop is deterministic in ``rng`` and unscaled.
+
+    Args:
+        rng: the random generator.
+        sample: a data set sample (``rgb``, ``mask``, ``instances``).
+        keypoints: (N, 2) pixel arrays to warp with the image.
+        out_hw: the output ``(height, width)``.
+        spec: an :class:`~pvnet_data.spec.AugmentSpec`, or None for the plain crop.
+        focus: the instance to keep in view (default: one drawn from ``rng``).
+
+    Returns:
+        ``(rgb, mask, keypoints, M)``: keypoints warped like the pixels, and the
+        (2, 3) affine map.
+    """
 
     rgb, mask = sample["rgb"], sample["mask"]
     insts = sample["instances"]

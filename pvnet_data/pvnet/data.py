@@ -9,9 +9,12 @@ import numpy as np
 import torch
 
 from pvnet_data.errors import DatasetError
+from pvnet_data.geometry import project_points
 from pvnet_data.pvnet.augment import augment
 from pvnet_data.pvnet.symmetry import canonical_pose, symmetry_transforms
 from pvnet_data.pvnet.targets import class_labels, vector_targets
+
+__all__ = ["ClassTable", "class_table", "PVNetData", "split_items"]
 
 
 @dataclass(frozen=True)
@@ -65,7 +68,16 @@ def class_table(datasets) -> ClassTable:
 class PVNetData(torch.utils.data.Dataset):
     """Crops of ``input_size`` with their targets. ``items``: (dataset index,
     sample index) pairs; ``augment_spec`` None gives deterministic, unscaled,
-    unrotated crops around the first instance (validation)."""
+    unrotated crops around the first instance (validation).
+
+    Args:
+        datasets: the data sets, as ``open_dataset`` gives them.
+        items: (dataset index, sample index) pairs.
+        classes: the class table.
+        input_size: the crops' ``(height, width)``.
+        augment_spec: an :class:`~pvnet_data.spec.AugmentSpec`, or None.
+        seed: with the epoch and the item, seeds each crop's augmentation.
+    """
 
     def __init__(self, datasets, items, classes: ClassTable, input_size, augment_spec=None, seed: int = 0):
         self.datasets, self.items, self.classes = datasets, list(items), classes
@@ -87,8 +99,6 @@ class PVNetData(torch.utils.data.Dataset):
         transforms = self._symmetries.get(inst["obj_id"])
         if transforms is None:
             return np.asarray(inst["keypoints_2d"], np.float64)
-        from pvnet_data.geometry import project_points
-
         R, t = canonical_pose(inst["R"], inst["t"], transforms)
         kp3 = self.classes.keypoints_3d[self.classes.index(inst["obj_id"])]
         return project_points(kp3, inst["K"], R, t)
@@ -122,7 +132,11 @@ class PVNetData(torch.utils.data.Dataset):
 
 
 def split_items(datasets, val_fraction: float, seed: int):
-    """All (dataset, sample) pairs, and a held-out share of them drawn with ``seed``."""
+    """All (dataset, sample) pairs, and a held-out share of them drawn with ``seed``.
+
+    Returns:
+        ``(train_items, held_items)``: lists of (dataset index, sample index).
+    """
     items = [(d, j) for d, ds in enumerate(datasets) for j in range(len(ds))]
     if val_fraction <= 0:
         return items, []

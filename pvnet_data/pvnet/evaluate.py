@@ -1,5 +1,5 @@
-"""From PVNet's outputs to poses and the paper's metrics (``pvnet-data evaluate``
-and ``pvnet-data predict``)."""
+"""PVNet's poses against the ground truth: the paper's metrics per object, curves
+and pictures (``pvnet-data evaluate``)."""
 
 from __future__ import annotations
 
@@ -7,68 +7,33 @@ import csv
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
-import torch
+from tqdm import tqdm
 
 from pvnet_data import metrics
-from pvnet_data.store.dataset import open_dataset
 from pvnet_data.errors import PvnetDataError
-from pvnet_data.geometry import project_points
-from pvnet_data.pvnet.model import normalize
-from pvnet_data.pvnet.pnp import epnp, uncertainty_pnp
-from pvnet_data.pvnet.voting import instance_masks, ransac_vote
+from pvnet_data.geometry import BBOX_EDGES, project_points
+from pvnet_data.pvnet.checkpoint import load_model
+from pvnet_data.pvnet.predict import instance_errors, predict_poses
+from pvnet_data.store.dataset import open_dataset
 
-
-@torch.no_grad()
-def predict_poses(model, classes, rgb: np.ndarray, K: np.ndarray, device="cpu", pnp: str = "uncertainty",
-                  seed: int = 0, min_pixels: int = 50) -> list[dict]:
-    """Poses of every instance PVNet finds in ``rgb`` (H, W, 3) uint8 under K: per
-    class, the predicted pixels split into instances by centre voting, then
-    keypoint voting per instance and PnP."""
-    seg, vertex = model(normalize(torch.from_numpy(np.ascontiguousarray(rgb))[None].to(device)))
-    labels = seg.argmax(1)[0]
-    found = []
-    for c, obj_id in enumerate(classes.obj_ids):
-        mask = labels == c + 1
-        if int(mask.sum()) < min_pixels:
-            continue
-        field = vertex[0, c].float()
-        field = field / field.norm(dim=1, keepdim=True).clamp_min(1e-9)
-        for k, inst in enumerate(instance_masks(mask, field[-1], min_pixels=min_pixels, seed=seed)):
-            r = ransac_vote(inst, field, seed=seed + 7919 * k)
-            mean, cov = r.mean.cpu().numpy().astype(np.float64), r.cov.cpu().numpy().astype(np.float64)
-            kp3 = np.asarray(classes.keypoints_3d[c])
-            try:
-                R, t = uncertainty_pnp(kp3, mean, cov, K) if pnp == "uncertainty" else epnp(kp3, mean, K)
-            except ValueError:
-                continue
-            found.append({"obj_id": obj_id, "name": classes.names[c], "R": R, "t": t, "keypoints_2d": mean,
-                          "cov": cov, "pixels": int(inst.sum()), "center_2d": mean[-1]})
-    return found
-
-
-def _match(gt_instances, predictions):
-    """Pairs (gt index, prediction or None): each prediction of the same object
-    used once, nearest projected centre first."""
-    used, pairs = set(), []
-    for g, inst in enumerate(gt_instances):
-        cands = [(np.linalg.norm(p["center_2d"] - inst["keypoints_2d"][-1]), i) for i, p in enumerate(predictions)
-                 if p["obj_id"] == inst["obj_id"] and i not in used]
-        if cands:
-            _, i = min(cands)
-            used.add(i)
-            pairs.append((g, predictions[i]))
-        else:
-            pairs.append((g, None))
-    return pairs
+__all__ = ["draw_poses", "evaluate", "object_table", "format_table"]
 
 
 def draw_poses(rgb, K, poses, corners_by_obj, color) -> np.ndarray:
-    """3D boxes of ``poses`` ((obj_id, R, t) tuples) drawn on ``rgb`` in ``color`` (RGB)."""
-    import cv2
+    """3D boxes of ``poses`` drawn on a copy of ``rgb``.
 
-    from pvnet_data.geometry import BBOX_EDGES
+    Args:
+        rgb: the image, (H, W, 3) uint8 RGB.
+        K: the (3, 3) intrinsics.
+        poses: ``(obj_id, R, t)`` tuples.
+        corners_by_obj: obj_id -> the (8, 3) corners of its 3D bounding box.
+        color: the lines' RGB colour.
 
+    Returns:
+        The drawn image.
+    """
     img = rgb.copy()
     for obj_id, R, t in poses:
         c = project_points(corners_by_obj[obj_id], K, R, t)
@@ -82,15 +47,24 @@ def draw_poses(rgb, K, poses, corners_by_obj, color) -> np.ndarray:
 def evaluate(run, data_paths, out, pnp: str = "uncertainty", device: str = "cpu", limit: int | None = None,
              pictures: int = 12, progress: bool = True) -> dict:
     """Evaluate a trained run on data sets: a per-object table (ADD(-S) at 10 % of
-    the diameter, 2D projection at 5 px, 5 cm 5 degrees, ADD(-S) AUC up to 10 cm,
-    mask IoU), accuracy-threshold curves and pictures (ground truth green,
-    prediction blue), written to ``out``."""
-    import cv2
-    from tqdm import tqdm
+    the diameter, 2D projection at 5 px, 5 cm 5 degrees, ADD(-S) AUC up to 10 cm),
+    accuracy-threshold curves and pictures (ground truth green, prediction blue),
+    written to ``out`` (results.json, results.csv, curves.png, result_NNN.png).
 
-    from pvnet_data.assets.models import load_mesh
-    from pvnet_data.pvnet.train import load_model
+    Args:
+        run: the run folder (or its model.pt).
+        data_paths: data sets (or parts) to evaluate on.
+        out: the results folder.
+        pnp: ``"uncertainty"`` or ``"epnp"``.
+        device: where to run the model.
+        limit: evaluate on the first ``limit`` samples of each data set.
+        pictures: how many result pictures to draw.
+        progress: show a progress bar.
 
+    Returns:
+        The results: ``run``, ``data``, ``pnp``, ``objects`` (one row per object)
+        and ``mean``.
+    """
     model, classes = load_model(run, device)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -98,30 +72,18 @@ def evaluate(run, data_paths, out, pnp: str = "uncertainty", device: str = "cpu"
     pics = 0
     for path in data_paths:
         ds = open_dataset(path)
-        points = {oid: np.asarray(load_mesh(info["model_path"], "m").vertices) for oid, info in ds.objects.items()}
+        points: dict[int, np.ndarray] = {}
         corners = {oid: info["corners_3d"] for oid, info in ds.objects.items()}
         n = len(ds) if limit is None else min(limit, len(ds))
         for i in tqdm(range(n), desc=f"evaluate {Path(path).name}", disable=not progress, unit="img"):
             s = ds[i]
             preds = predict_poses(model, classes, s["rgb"], s["K"], device, pnp, seed=i)
+            known = [x for x in s["instances"] if x["obj_id"] in classes.obj_ids]
             shown = []
-            for g, p in _match([x for x in s["instances"] if x["obj_id"] in classes.obj_ids], preds):
-                inst = [x for x in s["instances"] if x["obj_id"] in classes.obj_ids][g]
-                oid = inst["obj_id"]
-                info = ds.objects[oid]
-                r = rows.setdefault(oid, {"name": info["name"], "diameter": info["diameter"],
-                                          "symmetric": bool(info.get("symmetric")), "add": [], "proj": [],
-                                          "te": [], "re": [], "iou": []})
-                if p is None:
-                    for k in ("add", "proj", "te", "re"):
-                        r[k].append(np.nan)
-                    continue
-                pts = points[oid]
-                r["add"].append(metrics.add_or_adds(p["R"], p["t"], inst["R"], inst["t"], pts, r["symmetric"]))
-                r["proj"].append(metrics.proj2d(p["R"], p["t"], inst["R"], inst["t"], inst["K"], pts))
-                r["te"].append(metrics.translation_error(p["t"], inst["t"]))
-                r["re"].append(metrics.rotation_error_deg(p["R"], inst["R"]))
-                shown.append((oid, p["R"], p["t"]))
+            for e in instance_errors(known, preds, ds.objects, points):
+                _add_to_rows(rows, e, ds.objects[e.obj_id])
+                if e.found:
+                    shown.append((e.obj_id, e.prediction["R"], e.prediction["t"]))
             if pics < pictures:
                 gt = [(x["obj_id"], x["R"], x["t"]) for x in s["instances"] if x["obj_id"] in corners]
                 img = draw_poses(draw_poses(s["rgb"], s["K"], gt, corners, (0, 255, 0)), s["K"], shown, corners,
@@ -130,6 +92,33 @@ def evaluate(run, data_paths, out, pnp: str = "uncertainty", device: str = "cpu"
                 pics += 1
     if not rows:
         raise PvnetDataError(f"{data_paths[0]}: no instance of the model's objects {list(classes.obj_ids)} to evaluate")
+    table, mean = object_table(rows)
+    result = {"run": str(run), "data": [str(p) for p in data_paths], "pnp": pnp, "objects": table, "mean": mean}
+    _write_results(result, out)
+    _plot_curves(rows, out / "curves.png")
+    return result
+
+
+def _add_to_rows(rows: dict, e, info: dict) -> None:
+    """Append one instance's errors to its object's row (made on first sight)."""
+    r = rows.setdefault(e.obj_id, {"name": info["name"], "diameter": info["diameter"],
+                                   "symmetric": bool(info.get("symmetric")), "add": [], "proj": [], "te": [],
+                                   "re": []})
+    for key in ("add", "proj", "te", "re"):
+        r[key].append(getattr(e, key))
+
+
+def object_table(rows: dict) -> tuple[list[dict], dict]:
+    """The per-object results and their mean from the collected errors.
+
+    Args:
+        rows: obj_id -> ``name``, ``diameter``, ``symmetric`` and lists of errors
+            ``add``, ``proj``, ``te``, ``re`` (NaN for a missed instance).
+
+    Returns:
+        ``(table, mean)``: one dict per object (sorted by obj_id) and the row of
+        their means.
+    """
     table = []
     for oid, r in sorted(rows.items()):
         table.append({"obj_id": oid, "name": r["name"], "instances": len(r["add"]),
@@ -142,14 +131,15 @@ def evaluate(run, data_paths, out, pnp: str = "uncertainty", device: str = "cpu"
     mean = {"obj_id": "mean", "name": "", "instances": sum(t["instances"] for t in table),
             **{k: float(np.mean([t[k] for t in table])) for k in ("add_s_10", "proj_5px", "cm5_deg5", "add_s_auc")},
             "metric": "", "mean_add_mm": None}
-    result = {"run": str(run), "data": [str(p) for p in data_paths], "pnp": pnp, "objects": table, "mean": mean}
+    return table, mean
+
+
+def _write_results(result: dict, out: Path) -> None:
     (out / "results.json").write_text(json.dumps(result, indent=1) + "\n")
     with open(out / "results.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(table[0]))
+        w = csv.DictWriter(f, fieldnames=list(result["objects"][0]))
         w.writeheader()
-        w.writerows(table + [mean])
-    _plot_curves(rows, out / "curves.png")
-    return result
+        w.writerows(result["objects"] + [result["mean"]])
 
 
 def _plot_curves(rows, path: Path) -> None:
@@ -175,6 +165,7 @@ def _plot_curves(rows, path: Path) -> None:
 
 
 def format_table(result: dict) -> str:
+    """The results of :func:`evaluate` as a text table, one line per object and the mean."""
     lines = [f"{'object':<16} {'n':>5} {'ADD(-S) 10%':>12} {'2D proj 5px':>12} {'5cm 5deg':>9} {'AUC 10cm':>9}"]
     for t in result["objects"] + [result["mean"]]:
         name = t["name"] or "mean"

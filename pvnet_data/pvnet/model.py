@@ -20,6 +20,8 @@ import torch.nn.functional as F
 
 from pvnet_data.errors import PvnetDataError
 
+__all__ = ["BasicBlock", "ResNet18OS8", "PVNet", "normalize", "load_backbone_weights"]
+
 
 class BasicBlock(nn.Module):
     expansion = 1

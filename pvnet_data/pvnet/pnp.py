@@ -6,22 +6,26 @@ no Ceres."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
+from scipy.optimize import least_squares
 
 from pvnet_data.geometry import project_points
 
+__all__ = ["epnp", "whitening", "uncertainty_pnp"]
+
 
 def _rt(rvec, tvec):
-    import cv2
-
     return cv2.Rodrigues(np.asarray(rvec, np.float64).reshape(3, 1))[0], np.asarray(tvec, np.float64).reshape(3)
 
 
 def epnp(points_3d, points_2d, K) -> tuple[np.ndarray, np.ndarray]:
-    """``(R (3, 3), t (3,))`` by EPnP from at least four 3D-2D correspondences;
-    rows with non-finite 2D points are left out."""
-    import cv2
+    """The pose by EPnP from at least four 3D-2D correspondences; rows with
+    non-finite 2D points are left out.
 
+    Returns:
+        ``(R (3, 3), t (3,))``.
+    """
     X = np.asarray(points_3d, np.float64).reshape(-1, 3)
     x = np.asarray(points_2d, np.float64).reshape(-1, 2)
     ok = np.all(np.isfinite(x), axis=1)
@@ -50,10 +54,17 @@ def whitening(cov: np.ndarray, rel_eps: float = 1e-6, abs_eps: float = 1e-6) -> 
 def uncertainty_pnp(points_3d, mean, cov, K, init: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(R, t)`` minimizing the Mahalanobis reprojection error of the keypoint
     distributions ``mean`` (N, 2), ``cov`` (N, 2, 2); keypoints with non-finite
-    mean or covariance are left out."""
-    import cv2
-    from scipy.optimize import least_squares
+    mean or covariance are left out.
 
+    Args:
+        points_3d: the (N, 3) object points.
+        mean, cov: the keypoints' distributions, (N, 2) and (N, 2, 2).
+        K: the (3, 3) intrinsics.
+        init: a starting ``(R, t)``; default: EPnP on the four most certain keypoints.
+
+    Returns:
+        ``(R (3, 3), t (3,))``.
+    """
     X = np.asarray(points_3d, np.float64).reshape(-1, 3)
     mu = np.asarray(mean, np.float64).reshape(-1, 2)
     cov = np.asarray(cov, np.float64).reshape(-1, 2, 2)

@@ -17,6 +17,8 @@ import numpy as np
 
 from pvnet_data.geometry import rotation_about_axis
 
+__all__ = ["symmetry_transforms", "canonical_pose"]
+
 CONTINUOUS_STEPS = 360
 
 
@@ -45,7 +47,11 @@ def symmetry_transforms(discrete=(), continuous=()) -> list[np.ndarray]:
 
 
 def canonical_pose(R: np.ndarray, t: np.ndarray, transforms: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """The equivalent pose ``(R S_R, R S_t + t)`` whose rotation is nearest the identity."""
+    """The equivalent pose ``(R S_R, R S_t + t)`` whose rotation is nearest the identity.
+
+    Returns:
+        ``(R, t)`` of that pose.
+    """
     R = np.asarray(R, np.float64)
     best, best_trace = None, -np.inf
     for S in transforms:

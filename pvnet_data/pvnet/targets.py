@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
+__all__ = ["vector_targets", "class_labels"]
+
 
 def vector_targets(mask: np.ndarray, keypoints_2d: list[np.ndarray]) -> np.ndarray:
     """``(K+1, 2, H, W)`` float32: at each pixel of instance i (``mask == i + 1``),

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+__all__ = ["VoteResult", "ransac_vote", "vote", "instance_masks"]
+
 
 @dataclass
 class VoteResult:
@@ -96,8 +98,21 @@ def ransac_vote(mask, field, num_hypotheses: int = 128, inlier_threshold: float 
     """Vote for N keypoints from ``field`` (N, 2, H, W) (x then y components of unit
     vectors towards each keypoint) over the pixels of ``mask`` (H, W) bool.
 
-    Returns NaN keypoints (and covariances) when the mask has fewer than two
-    pixels: no answer rather than a made-up one."""
+    Args:
+        mask: (H, W) bool, the pixels that vote.
+        field: (N, 2, H, W) the vector field.
+        num_hypotheses: hypotheses drawn per keypoint and round.
+        inlier_threshold: the cosine above which a pixel votes for a hypothesis.
+        seed: the seed of the pixel pairs drawn.
+        confidence: the RANSAC confidence that ends the rounds.
+        max_rounds, min_rounds: bounds on the rounds.
+        max_vote_pixels: the most pixels that score hypotheses.
+        distribution: ``"winner"`` or ``"paper"`` (see the module's notes).
+
+    Returns:
+        A :class:`VoteResult`; NaN keypoints (and covariances) when the mask has
+        fewer than two pixels: no answer rather than a made-up one.
+    """
     device = field.device if isinstance(field, torch.Tensor) else torch.device("cpu")
     field = _as_tensor(field, torch.float32, device)
     mask = _as_tensor(mask, torch.bool, device)
@@ -143,8 +158,18 @@ def ransac_vote(mask, field, num_hypotheses: int = 128, inlier_threshold: float 
         if rounds >= min_rounds and bool((rounds * num_hypotheses >= needed).all()):
             break
     winner = _refine(best, coords, dirs, inlier_threshold)
-    hyps = torch.cat(all_h, 1)
-    votes = torch.cat(all_v, 1).to(torch.float32)
+    mean, cov = _distribution(torch.cat(all_h, 1), torch.cat(all_v, 1).to(torch.float32), winner, best_votes,
+                              distribution)
+    return VoteResult(winner, mean, cov, best_votes.to(torch.float32) / vote_coords.shape[0], rounds)
+
+
+def _distribution(hyps, votes, winner, best_votes, distribution: str):
+    """The keypoints' distributions from all hypotheses (N, H, 2) and their votes
+    (N, H) (Eq. 4; see the module's notes on ``distribution``).
+
+    Returns:
+        ``(mean (N, 2), cov (N, 2, 2))``.
+    """
     if distribution == "paper":
         weights = votes.clamp_min(0.0)  # invalid (parallel) pairs weigh nothing
         total = weights.sum(1, keepdim=True).clamp_min(1e-9)
@@ -157,14 +182,17 @@ def ransac_vote(mask, field, num_hypotheses: int = 128, inlier_threshold: float 
     else:
         raise ValueError(f"distribution: expected 'paper' or 'winner', got {distribution!r}")
     diff = hyps - mean[:, None, :]
-    cov = torch.einsum("nh,nhi,nhj->nij", weights, diff, diff) / total[..., None]
-    return VoteResult(winner, mean, cov, best_votes.to(torch.float32) / vote_coords.shape[0], rounds)
+    return mean, torch.einsum("nh,nhi,nhj->nij", weights, diff, diff) / total[..., None]
 
 
 def vote(mask, field, num_hypotheses: int = 128, inlier_threshold: float = 0.99, seed: int = 0,
          distribution: str = "winner"):
-    """``(mean (N, 2), cov (N, 2, 2))`` of each keypoint's distribution; inputs numpy
-    or torch, outputs numpy. See :func:`ransac_vote`."""
+    """Each keypoint's distribution; inputs numpy or torch, outputs numpy. See
+    :func:`ransac_vote` for the arguments.
+
+    Returns:
+        ``(mean (N, 2), cov (N, 2, 2))``.
+    """
     r = ransac_vote(mask, field, num_hypotheses, inlier_threshold, seed, distribution=distribution)
     return r.mean.cpu().numpy().astype(np.float64), r.cov.cpu().numpy().astype(np.float64)
 
@@ -178,7 +206,20 @@ def instance_masks(mask, center_field, inlier_threshold: float = 0.99, num_hypot
     least ``min_pixels`` pixels vote for a new centre. Then every pixel goes to
     the nearest of the centres it votes for (a ray can pass one object's centre
     on its way to another's), or to the nearest centre when it votes for none
-    (pixels right at a centre). Returns (H, W) bool masks, most votes first."""
+    (pixels right at a centre).
+
+    Args:
+        mask: (H, W) bool, the class's pixels.
+        center_field: (2, H, W) the vectors towards the centre.
+        inlier_threshold: the cosine above which a pixel votes for a centre.
+        num_hypotheses: hypotheses per round of centre voting.
+        min_pixels: the fewest pixels that make an instance.
+        max_instances: the most instances.
+        seed: the seed of the voting.
+
+    Returns:
+        (H, W) bool masks, most votes first.
+    """
     device = center_field.device if isinstance(center_field, torch.Tensor) else torch.device("cpu")
     field = _as_tensor(center_field, torch.float32, device)[None]  # (1, 2, H, W)
     full = _as_tensor(mask, torch.bool, device)
