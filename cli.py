@@ -16,7 +16,7 @@ from pathlib import Path
 
 
 def _render(args) -> int:
-    from pvnet_data.generation.jobs import render_dataset
+    from pvnet_data import render_dataset
     from pvnet_data.spec import load_spec
     from renderers import RendererFactory, default_gl
 
@@ -47,9 +47,8 @@ def _size(text: str):
 
 def _truncate(args) -> int:
 
-    from pvnet_data.store.dataset import read_manifest
+    from pvnet_data import TruncateSettings, read_manifest, truncate_dataset
     from pvnet_data.errors import PvnetDataError
-    from pvnet_data.generation.truncation import TruncateSettings, truncate_dataset
     from renderers import RendererFactory, default_gl
 
     lo, hi = args.visible
@@ -62,69 +61,32 @@ def _truncate(args) -> int:
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     root = truncate_dataset(settings, RendererFactory(gl, llvmpipe_threads=1), workers=workers,
                             progress=not args.quiet, overwrite=args.overwrite, gl=gl)
-    part = read_manifest(root)["parts"]["truncated"]
-    print(f"wrote {root}: {part['count']} truncated samples from {part['planned']} instances of {src}; "
-          f"{part['skipped']} skipped (could not keep {lo:g} to {hi:g} of the object in a window)")
+    part = read_manifest(root).parts["truncated"]
+    print(f"wrote {root}: {part.count} truncated samples from {part.planned} instances of {src}; "
+          f"{part.skipped} skipped (could not keep {lo:g} to {hi:g} of the object in a window)")
     return 0
 
 
 def _train(args) -> int:
-    import json
-
     from pvnet_data.errors import PvnetDataError
-    from pvnet_data.spec import TrainSpec, apply_overrides, load_spec
 
     try:
-        from pvnet_data.pvnet.train import train
+        from pvnet_data.pvnet.train import resume, train_from_spec
     except ImportError as exc:
         raise PvnetDataError(f"training needs torch ({exc}); install it with `pip install -e '.[train]'` "
                              "(on a CPU-only machine: pip install torch==2.13.0 first)") from None
-    out = Path(args.resume or args.out or "")
+    options = {"epochs": args.epochs, "batch_size": args.batch_size, "workers": args.workers,
+               "backbone_weights": args.backbone_weights, "steps_per_epoch": args.steps_per_epoch,
+               "input_size": list(args.input_size)[::-1] if args.input_size else None}
     if args.resume:
-        saved = json.loads((out / "settings.json").read_text()) if (out / "settings.json").is_file() else None
-        if saved is None:
-            raise PvnetDataError(f"{out}: --resume: no settings.json here (not a pvnet-data run folder)")
-        data = saved["train"]
-        if args.epochs:
-            data["epochs"] = args.epochs
-        spec = TrainSpec.model_validate(data)
-        return 0 if train(spec, [Path(p) for p in saved["data"]], [Path(p) for p in saved["val"]], out,
-                          resume=True, device=args.device, progress=not args.quiet) else 1
+        given = {**options, "spec": args.spec, "data": args.data, "val": args.val, "set": args.set,
+                 "out": args.out if args.out and Path(args.out) != Path(args.resume) else None}
+        resume(args.resume, given, device=args.device, progress=not args.quiet)
+        return 0
     if not args.out:
         raise PvnetDataError("train: --out RUN is required (or --resume RUN)")
-    if args.spec:
-        ds_spec = load_spec(args.spec, args.set)
-        base = ds_spec.train.model_dump(mode="json")
-        root = Path(ds_spec.output.dir)
-
-        def where(name):
-            return root / name if "/" not in name and not name.startswith(".") else ds_spec.resolve(Path(name))
-
-        names = [n for n in ds_spec.train.data if not (n == "composites" and ds_spec.composites is None)]
-        data = [where(n) for n in names]
-        val = [where(n) for n in ds_spec.train.val]
-        missing = [str(p) for p in data + val if not p.exists()]
-        if missing:
-            raise PvnetDataError(f"{args.spec}: train.data: {missing[0]} does not exist; make it first with "
-                                 f"`pvnet-data render {args.spec}`")
-    else:
-        base = {}
-        data, val = [Path(p) for p in (args.data or [])], [Path(p) for p in (args.val or [])]
-        if not data:
-            raise PvnetDataError("train: give a spec file or --data DATASET...")
-    for key, value in (("epochs", args.epochs), ("batch_size", args.batch_size), ("workers", args.workers),
-                       ("backbone_weights", args.backbone_weights), ("steps_per_epoch", args.steps_per_epoch)):
-        if value is not None:
-            base[key] = value
-    if args.input_size:
-        base["input_size"] = list(args.input_size)[::-1]
-    if not args.spec:
-        base = apply_overrides(base, args.set)
-    try:
-        spec = TrainSpec.model_validate(base)
-    except Exception as exc:  # pydantic's message names the field
-        raise PvnetDataError(f"train settings: {exc}") from None
-    train(spec, data, val, out, device=args.device, progress=not args.quiet)
+    out = train_from_spec(args.out, args.spec, args.set, args.data, args.val, options, device=args.device,
+                          progress=not args.quiet)
     if int(os.environ.get("RANK", "0")) == 0:
         print(f"wrote {out} (model.pt, metrics.jsonl, loss.png)")
     return 0
@@ -170,8 +132,9 @@ def _predict(args) -> int:
     import numpy as np
 
     from pvnet_data.errors import PvnetDataError
-    from pvnet_data.pvnet.evaluate import draw_poses, predict_poses
-    from pvnet_data.pvnet.train import load_model
+    from pvnet_data.pvnet.checkpoint import load_model
+    from pvnet_data.pvnet.evaluate import draw_poses
+    from pvnet_data.pvnet.predict import predict_poses
 
     device = args.device or "cpu"
     model, classes = load_model(args.model, device)
@@ -206,8 +169,7 @@ def _predict(args) -> int:
 
 
 def _import(args) -> int:
-    from pvnet_data.store.dataset import read_manifest
-    from pvnet_data.formats.real import ImportSettings, import_dataset
+    from pvnet_data import ImportSettings, import_dataset, read_manifest
     from renderers import RendererFactory, default_gl
 
     layout = args.layout
@@ -217,30 +179,39 @@ def _import(args) -> int:
     settings = ImportSettings(layout=layout, source=source, out=Path(args.out), split=args.split,
                               scenes=tuple(args.scenes or ()), objects=tuple(args.objects or ()),
                               classes=tuple(args.classes or ()), shard_size=args.shard_size,
-                              image_format=args.image_format, keypoints=args.keypoints)
+                              image_format=args.image_format, keypoints=args.keypoints,
+                              pixel_convention=args.pixel_convention)
     gl = args.gl or default_gl()
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     root = import_dataset(settings, RendererFactory(gl, llvmpipe_threads=1), workers=workers,
                           progress=not args.quiet, overwrite=args.overwrite, gl=gl)
-    part = read_manifest(root)["parts"][args.split]
-    print(f"wrote {root}/{args.split}: {part['count']} real samples ({layout} layout); "
+    part = read_manifest(root).parts[args.split]
+    print(f"wrote {root}/{args.split}: {part.count} real samples ({layout} layout); "
           f"open it with pvnet_data.open_dataset('{root}')")
     return 0
 
 
 def _export(args) -> int:
-    from pvnet_data.formats.bop import export_bop, export_clean_pvnet
+    from pvnet_data import export_bop, export_clean_pvnet, export_linemod
+    from renderers import RendererFactory, default_gl
 
+    progress = not args.quiet
     if args.format == "bop":
-        out = export_bop(args.dataset, args.out, split=args.split, progress=not args.quiet)
+        gl = args.gl or default_gl()
+        out = export_bop(args.dataset, args.out, RendererFactory(gl, llvmpipe_threads=1), split=args.split,
+                         convention=args.pixel_convention, overwrite=args.overwrite, progress=progress)
+    elif args.format == "clean-pvnet":
+        out = export_clean_pvnet(args.dataset, args.out, obj_id=args.object, data_root=args.data_root,
+                                 overwrite=args.overwrite, progress=progress)
     else:
-        out = export_clean_pvnet(args.dataset, args.out, obj_id=args.object, progress=not args.quiet)
+        out = export_linemod(args.dataset, args.out, obj_id=args.object, cls=args.cls, split=args.split,
+                             overwrite=args.overwrite, progress=progress)
     print(f"wrote {out} ({args.format})")
     return 0
 
 
 def _stats(args) -> int:
-    from pvnet_data.reports.stats import write_report
+    from pvnet_data import write_report
 
     page = write_report(args.dataset, args.out)
     print(f"wrote {page} (and stats.json, plots)")
@@ -269,14 +240,14 @@ def _keypoints(args) -> int:
 
 
 def _inspect(args) -> int:
-    from pvnet_data.reports.inspect import inspect_dataset
+    from pvnet_data import inspect_dataset
 
     print(inspect_dataset(args.dataset, verify=args.verify))
     return 0
 
 
 def _preview(args) -> int:
-    from pvnet_data.reports.preview import write_preview
+    from pvnet_data import write_preview
 
     out = write_preview(args.dataset, args.out, count=args.count, columns=args.columns, seed=args.seed,
                         zoom=args.zoom)
@@ -369,18 +340,32 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--keypoints", type=int, default=8, help="FPS keypoints per model")
     im.add_argument("--shard-size", type=int, default=256)
     im.add_argument("--image-format", choices=["png", "jpg"], default="png")
+    im.add_argument("--pixel-convention", choices=["corner", "opencv"], default="corner",
+                    help="bop: where the data set's K puts pixel centres: corner (BOP's convention: principal point "
+                         "from the top-left pixel's corner; default) or opencv (at integers, as ours)")
     im.add_argument("--workers", type=int, default=None)
     im.add_argument("--gl", choices=["osmesa", "egl"], default=None)
     im.add_argument("--overwrite", action="store_true")
     im.add_argument("--quiet", action="store_true")
     im.set_defaults(func=_import)
 
-    ex = sub.add_parser("export", help="our data sets out: BOP format or clean-pvnet's custom layout")
+    ex = sub.add_parser("export", help="our data sets out: BOP, clean-pvnet's custom layout, or LINEMOD's")
     ex.add_argument("dataset", help="data set folder or part")
-    ex.add_argument("--format", choices=["bop", "clean-pvnet"], required=True)
+    ex.add_argument("--format", choices=["bop", "clean-pvnet", "linemod"], required=True,
+                    help="bop: a BOP data set; clean-pvnet: its custom layout; linemod: LINEMOD as clean-pvnet ships it")
     ex.add_argument("--out", required=True)
-    ex.add_argument("--split", default="train", help="bop: the split folder to write (train, test, ...)")
-    ex.add_argument("--object", type=int, help="clean-pvnet: the object to export (default: the lowest id)")
+    ex.add_argument("--split", default="train",
+                    help="bop: the split folder (train, test, ...; test splits get the BOP 19/24 targets); "
+                         "linemod: the split file (train or test)")
+    ex.add_argument("--object", type=int, help="clean-pvnet, linemod: the object to export (default: the lowest id)")
+    ex.add_argument("--class", dest="cls", help="linemod: the LINEMOD class to file it under (default: its name)")
+    ex.add_argument("--data-root", default="data/custom",
+                    help="clean-pvnet: where clean-pvnet will find the folder (paths in train.json start with it)")
+    ex.add_argument("--pixel-convention", choices=["corner", "opencv"], default="corner",
+                    help="bop: the convention of the written K: corner (BOP's renderers, BlenderProc: principal "
+                         "point from the top-left pixel's corner, ours + 0.5; default) or opencv (as ours)")
+    ex.add_argument("--gl", choices=["osmesa", "egl"], default=None, help="bop: OpenGL platform for the masks")
+    ex.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
     ex.add_argument("--quiet", action="store_true")
     ex.set_defaults(func=_export)
 

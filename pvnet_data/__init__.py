@@ -30,6 +30,7 @@ _PUBLIC = {
     "import_dataset": "pvnet_data.formats.real",
     "export_bop": "pvnet_data.formats.bop",
     "export_clean_pvnet": "pvnet_data.formats.linemod",
+    "export_linemod": "pvnet_data.formats.linemod",
     "inspect_dataset": "pvnet_data.reports.inspect",
     "write_report": "pvnet_data.reports.stats",
     "write_preview": "pvnet_data.reports.preview",

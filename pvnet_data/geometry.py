@@ -121,11 +121,27 @@ def shift_K(K: np.ndarray, dx: float, dy: float) -> np.ndarray:
     return K2
 
 
-def bbox_xywh(mask: np.ndarray) -> list[int]:
-    """BOP-style ``[x, y, w, h]`` of the true pixels of ``mask``; ``[-1, -1, -1, -1]`` if none."""
+def pixel_extent(mask: np.ndarray) -> list[int]:
+    """``[x, y, w, h]`` of the smallest window holding the true pixels of ``mask``
+    (``w`` and ``h`` count pixels: ``mask[y:y + h, x:x + w]`` holds them all);
+    ``[-1, -1, -1, -1]`` if none."""
     rows, cols = np.any(mask, axis=1), np.any(mask, axis=0)
     if not rows.any():
         return [-1, -1, -1, -1]
     y0, y1 = int(np.argmax(rows)), len(rows) - int(np.argmax(rows[::-1]))
     x0, x1 = int(np.argmax(cols)), len(cols) - int(np.argmax(cols[::-1]))
     return [x0, y0, x1 - x0, y1 - y0]
+
+
+def bop_bbox(mask: np.ndarray) -> list[int]:
+    """The box of the true pixels of ``mask`` as BOP defines it
+    (``bop_toolkit_lib.misc.calc_2d_bbox``): ``[x_min, y_min, x_max - x_min,
+    y_max - y_min]``, so one pixel has w = h = 0; ``[-1, -1, -1, -1]`` if none."""
+    x, y, w, h = pixel_extent(mask)
+    return [x, y, w - 1, h - 1] if w > 0 else [-1, -1, -1, -1]
+
+
+def bop_bbox_extent(bbox) -> list[int]:
+    """The window ``[x, y, w, h]`` (w, h counting pixels) of a BOP box."""
+    x, y, w, h = (int(v) for v in bbox)
+    return [x, y, w + 1, h + 1] if w >= 0 else [-1, -1, -1, -1]

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pvnet_data.geometry import bbox_xywh
+from pvnet_data.geometry import bop_bbox, pixel_extent
 
 __all__ = ["Placed", "overlap"]
 
@@ -48,7 +48,7 @@ class Placed:
         if isinstance(image, Placed):
             return image
         image = np.asarray(image)
-        x, y, w, h = bbox_xywh(image != 0)
+        x, y, w, h = pixel_extent(image != 0)
         if w <= 0:
             x, y, w, h = 0, 0, 1, 1
         return cls(image[y:y + h, x:x + w], x, y, image.shape)
@@ -67,10 +67,11 @@ class Placed:
         return int(np.count_nonzero(self.crop))
 
     def bbox(self, dx: int = 0, dy: int = 0) -> list[int]:
-        """``[x, y, w, h]`` of the non-zero pixels in the image, or in a window of
-        it whose top-left pixel is (dx, dy); ``[-1, -1, -1, -1]`` when there are none."""
-        bx, by, bw, bh = bbox_xywh(self.crop)
-        return [bx + self.x - dx, by + self.y - dy, bw, bh] if bw > 0 else [-1, -1, -1, -1]
+        """The box of the non-zero pixels as BOP defines it (w = x_max - x_min), in
+        the image, or in a window of it whose top-left pixel is (dx, dy);
+        ``[-1, -1, -1, -1]`` when there are none."""
+        bx, by, bw, bh = bop_bbox(self.crop)
+        return [bx + self.x - dx, by + self.y - dy, bw, bh] if bw >= 0 else [-1, -1, -1, -1]
 
     def full(self) -> np.ndarray:
         """The whole image of ``shape``, zero outside the crop."""

@@ -17,8 +17,18 @@ import json
 from pathlib import Path
 from typing import Annotated, Any, Literal, Optional
 
+import numpy as np
 import yaml
-from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from pvnet_data.errors import SpecError
 
@@ -74,8 +84,6 @@ class SymmetrySpec(_Frozen):
     @field_validator("discrete")
     @classmethod
     def _rigid(cls, mats):
-        import numpy as np
-
         for m in mats:
             if len(m) != 16:
                 raise ValueError(f"expected 16 numbers (a 4x4 row-major transform), got {len(m)}")
@@ -170,6 +178,22 @@ class CompositeSpec(_Frozen):
     max_redraws: int = Field(20, ge=0, le=1000)
     viewpoints: Optional[ViewpointSpec] = None
     lighting: Optional[LightingSpec] = None
+    #: How instances hide each other: ``depth`` (per pixel, the nearest surface
+    #: shows, as a camera sees it) or ``random`` (the paper's random 2D order:
+    #: later layers in front whatever their depth). None: ``depth`` for
+    #: rendered instances, ``random`` for cut ones, which have no common depth.
+    occlusion: Optional[Literal["depth", "random"]] = None
+
+    @property
+    def occlusion_mode(self) -> str:
+        return self.occlusion or ("depth" if self.source == "render" else "random")
+
+    @model_validator(mode="after")
+    def _occlusion_needs_renders(self):
+        if self.occlusion == "depth" and self.source != "render":
+            raise ValueError("occlusion: depth needs rendered instances (source: render); cut instances each keep "
+                             "their own K, so no common depth order exists: use random")
+        return self
 
     @field_validator("blending")
     @classmethod

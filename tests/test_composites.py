@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from pvnet_data import open_dataset
-from pvnet_data.generation.jobs import render_dataset
+from pvnet_data import render_dataset
 from pvnet_data.assets.models import load_model
 from pvnet_data.spec import load_spec
 from pvnet_data.generation.sampling import pose_from_view
@@ -21,38 +21,40 @@ from raycast import raycast
 
 FACTORY = RendererFactory("osmesa", 1)
 
+pytestmark = pytest.mark.gl
+
+
+def composite_changes(**composites) -> dict:
+    """Spec changes for a composites-only tiny data set on a 200x150 camera."""
+    return {"camera": {"width": 200, "height": 150, "K": [[180.0, 0, 100.2], [0, 181.0, 74.6], [0, 0, 1]]},
+            "renders.count": 0,
+            "composites": {"count": 12, "instances": [2, 4], "scale": [0.9, 1.1], "min_visib_fract": 0.0,
+                           "viewpoints": {"distance_m": [0.3, 0.5]}, **composites}}
+
 
 def composite_spec(tmp, out, **composites):
-    d = tiny_spec_dict(out)
-    d["camera"] = {"width": 200, "height": 150, "K": [[180.0, 0, 100.2], [0, 181.0, 74.6], [0, 0, 1]]}
-    d["renders"]["count"] = 0
-    d["composites"] = {"count": 12, "instances": [2, 4], "scale": [0.9, 1.1], "min_visib_fract": 0.0,
-                       "viewpoints": {"distance_m": [0.3, 0.5]}, **composites}
     path = tmp / f"{out.name}.yaml"
-    path.write_text(yaml.safe_dump(d))
+    path.write_text(yaml.safe_dump(tiny_spec_dict(out, **composite_changes(**composites))))
     return load_spec(path)
 
 
 @pytest.fixture(scope="module")
-def composites(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("comp")
-    spec = composite_spec(tmp, tmp / "out")
-    return open_dataset(render_dataset(spec, FACTORY, workers=1, progress=False) / "composites"), tmp, spec
+def composites(make_dataset):
+    return open_dataset(make_dataset("comp", **composite_changes()) / "composites")
 
 
-def test_visible_masks_are_silhouettes_minus_what_is_in_front(composites):
-    ds, _, _ = composites
+def _visible_masks_check(ds, in_front):
+    """Every instance's mask is its ray-cast silhouette less what ``in_front(k,
+    hits, depths)`` says hides it."""
     mesh = load_model(DEMO_MESH, "m").mesh
     checked = 0
     for s in ds:
         H, W = s["mask"].shape
-        sils = [raycast(mesh, i["R"], i["t"], i["K"], W, H)[0] for i in s["instances"]]
-        assert len(sils) >= 2 and s["kind"] == "composite"
+        cast = [raycast(mesh, i["R"], i["t"], i["K"], W, H) for i in s["instances"]]
+        hits, depths = [c[0] for c in cast], [np.where(c[0], c[1], np.inf) for c in cast]
+        assert len(hits) >= 2 and s["kind"] == "composite"
         for k, inst in enumerate(s["instances"]):
-            front = np.zeros((H, W), bool)
-            for j in range(k + 1, len(sils)):
-                front |= sils[j]
-            expected = sils[k] & ~front
+            expected = hits[k] & ~in_front(k, hits, depths)
             got = s["mask"] == k + 1
             assert np.count_nonzero(expected ^ got) <= max(3, 0.01 * expected.sum()), (s["id"], k)
             assert inst["px_count_visib"] == got.sum()
@@ -61,10 +63,39 @@ def test_visible_masks_are_silhouettes_minus_what_is_in_front(composites):
     assert checked >= 24
 
 
+def test_visible_masks_are_silhouettes_minus_what_is_nearer(composites):
+    """By depth (the default for rendered instances): hidden where another instance is nearer."""
+    def nearer(k, hits, depths):
+        others = [depths[j] for j in range(len(depths)) if j != k]
+        return np.min(others, axis=0) < depths[k]
+
+    _visible_masks_check(composites, nearer)
+
+
+def test_random_order_puts_later_layers_in_front(make_dataset):
+    """The paper's random 2D order, as an explicit option: later layers in front whatever their depth."""
+    ds = open_dataset(make_dataset("comp-random", **composite_changes(occlusion="random")) / "composites")
+    assert ds.manifest.parts["composites"].meta["occlusion"] == "random"
+
+    def later(k, hits, depths):
+        return np.any(hits[k + 1:], axis=0) if k + 1 < len(hits) else np.zeros_like(hits[k])
+
+    # Instances are annotated in layer order, back to front.
+    _visible_masks_check(ds, later)
+
+
+def test_cut_instances_cannot_be_occluded_by_depth(tmp_path):
+    from pvnet_data.errors import SpecError
+
+    with pytest.raises(SpecError, match="occlusion: depth needs rendered instances"):
+        composite_spec(tmp_path, tmp_path / "x", source="elsewhere", occlusion="depth")
+
+
+@pytest.mark.slow  # ray casts every instance on a canvas nine times the image
 def test_whole_silhouette_and_keypoints(composites):
     import cv2
 
-    ds, _, _ = composites
+    ds = composites
     mesh = load_model(DEMO_MESH, "m").mesh
     partial = 0
     for s in ds:
@@ -81,7 +112,7 @@ def test_whole_silhouette_and_keypoints(composites):
 
 
 def test_no_two_composites_are_the_same(composites):
-    ds, _, _ = composites
+    ds = composites
     digests = [hashlib.sha256(s["rgb"].tobytes()).hexdigest() for s in ds]
     assert len(set(digests)) == len(digests)
     layouts = {tuple(np.round(np.concatenate([i["t"] for i in s["instances"]]), 9)) for s in ds}
@@ -106,13 +137,10 @@ def test_minimum_visible_fraction_is_held(tmp_path):
     assert dropped > 0
 
 
-def test_cut_from_a_data_set_keeps_exact_poses(tmp_path):
+def test_cut_from_a_data_set_keeps_exact_poses(make_dataset, tmp_path):
     """Instances cut from renders, scaled, rolled and moved: (K', R', t') of each
     projects the mesh onto its pixels."""
-    src_spec_dict = tiny_spec_dict(tmp_path / "src")
-    src_spec_dict["renders"] = {"count": 6, "viewpoints": {"distance_m": [0.3, 0.45]}}
-    (tmp_path / "src.yaml").write_text(yaml.safe_dump(src_spec_dict))
-    src = render_dataset(load_spec(tmp_path / "src.yaml"), FACTORY, workers=1, progress=False)
+    src = make_dataset("cut-src", renders={"count": 6, "viewpoints": {"distance_m": [0.3, 0.45]}})
     spec = composite_spec(tmp_path, tmp_path / "cut", count=8, instances=[1, 1], source=str(src / "renders"),
                           scale=[0.7, 1.4], inplane_deg=[-60, 60])
     ds = open_dataset(render_dataset(spec, FACTORY, workers=1, progress=False) / "composites")
@@ -168,9 +196,9 @@ def test_distractors_occlude_but_are_not_annotated(tmp_path):
         assert all(not layer["annotated"] for layer in distractors)
         assert len(s["instances"]) == sum(layer["annotated"] for layer in layers)
         assert {i["obj_id"] for i in s["instances"]} <= {1}
-        # Every layer's silhouette, distractors included, from its stored pose.
+        # Every layer's silhouette and depth, distractors included, from its stored pose.
         H, W = s["mask"].shape
-        sils = []
+        depths, k = [], 0
         for layer in layers:
             if layer["obj_id"] is None:  # the box is centred: its centre is the origin
                 d = np.array([np.cos(np.radians(layer["elevation_deg"])) * np.cos(np.radians(layer["azimuth_deg"])),
@@ -178,23 +206,18 @@ def test_distractors_occlude_but_are_not_annotated(tmp_path):
                               np.sin(np.radians(layer["elevation_deg"]))])
                 R, t = pose_from_view(d, layer["inplane_deg"], layer["distance_m"], np.zeros(3), s["K"],
                                       np.array(layer["center_px"]))
-                sils.append(raycast(box, R, t, s["K"], W, H)[0])
+                hit, z = raycast(box, R, t, s["K"], W, H)
             else:
-                sils.append(None)
+                inst = s["instances"][k]
+                hit, z = raycast(mesh, inst["R"], inst["t"], inst["K"], W, H)
+                k += 1
+            depths.append(np.where(hit, z, np.inf))
         k = 0
         for pos, layer in enumerate(layers):
             if not layer["annotated"]:
                 continue
-            inst = s["instances"][k]
-            own = raycast(mesh, inst["R"], inst["t"], inst["K"], W, H)[0]
-            front = np.zeros((H, W), bool)
-            for j in range(pos + 1, len(layers)):
-                if sils[j] is not None:
-                    front |= sils[j]
-                elif layers[j]["annotated"]:
-                    nxt = s["instances"][sum(x["annotated"] for x in layers[:j])]
-                    front |= raycast(mesh, nxt["R"], nxt["t"], nxt["K"], W, H)[0]
-            expected = own & ~front
+            others = [depths[j] for j in range(len(layers)) if j != pos]
+            expected = np.isfinite(depths[pos]) & (depths[pos] <= np.min(others, axis=0))  # the nearest surface
             assert np.count_nonzero(expected ^ (s["mask"] == k + 1)) <= max(3, 0.01 * expected.sum())
             k += 1
     assert n_distractors >= 12
@@ -205,9 +228,10 @@ def test_keypoint_flags_in_image_and_visible(composites):
     through the keypoint must first hit this instance's mesh at the keypoint
     (not hidden by the object itself), and the pixel must show this instance (not
     hidden by an instance pasted above it)."""
+    pytest.importorskip("embreex", reason="ground-truth ray casting needs embreex (the test extra)")
     from trimesh.ray.ray_pyembree import RayMeshIntersector
 
-    ds, _, _ = composites
+    ds = composites
     mesh = load_model(DEMO_MESH, "m").mesh
     caster = RayMeshIntersector(mesh)
     agree = total = n_vis = n_hidden = 0

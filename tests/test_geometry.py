@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from pvnet_data.geometry import (T_GL_FROM_CV, bbox_corners, bbox_xywh, camera_pose_gl_in_obj, invert_T,
+from pvnet_data.geometry import (T_GL_FROM_CV, bbox_corners, bop_bbox, pixel_extent, camera_pose_gl_in_obj, invert_T,
                                  look_at_R_cam_from_obj, make_T, project_points, rotation_about_axis,
                                  rotation_between, shift_K)
 from pvnet_data.generation.sampling import pose_from_view
@@ -98,5 +98,10 @@ def test_shift_K_and_boxes():
     assert c.shape == (8, 3) and set(map(tuple, c)) == {(x, y, z) for x in (0, 1) for y in (0, 2) for z in (0, 3)}
     m = np.zeros((10, 12), bool)
     m[2:5, 3:9] = True
-    assert bbox_xywh(m) == [3, 2, 6, 3]
-    assert bbox_xywh(np.zeros((3, 3), bool)) == [-1, -1, -1, -1]
+    assert pixel_extent(m) == [3, 2, 6, 3]  # m[y:y + h, x:x + w] holds it
+    assert pixel_extent(np.zeros((3, 3), bool)) == [-1, -1, -1, -1]
+    assert bop_bbox(m) == [3, 2, 5, 2]  # BOP: x_max - x_min, as bop_toolkit's misc.calc_2d_bbox
+    one = np.zeros((4, 4), bool)
+    one[1, 2] = True
+    assert bop_bbox(one) == [2, 1, 0, 0]
+    assert bop_bbox(np.zeros((3, 3), bool)) == [-1, -1, -1, -1]

@@ -14,9 +14,11 @@ import yaml
 
 from pvnet_data import open_dataset
 from pvnet_data.errors import DatasetError
-from pvnet_data.formats.bop import export_bop, export_clean_pvnet
-from pvnet_data.formats.real import LINEMOD_K, ImportSettings, check_units, import_dataset
-from pvnet_data.generation.jobs import render_dataset
+from pvnet_data import export_bop, export_clean_pvnet
+from pvnet_data.formats.common import ImportSettings, check_units
+from pvnet_data.formats.linemod import LINEMOD_K
+from pvnet_data.formats.real import import_dataset
+from pvnet_data import render_dataset
 from pvnet_data.spec import load_spec
 from renderers import RendererFactory
 
@@ -24,20 +26,22 @@ from conftest import DEMO_MESH, tiny_spec_dict
 
 FACTORY = RendererFactory("osmesa", 1)
 
+pytestmark = pytest.mark.gl
+
+
+SYMMETRY = {"discrete": [[-1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]]}
+
 
 @pytest.fixture(scope="module")
-def ours(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("io")
-    d = tiny_spec_dict(tmp / "ours")
-    d["renders"] = {"count": 5, "viewpoints": {"distance_m": [0.3, 0.5], "center_jitter_px": 30}}
-    d["objects"][0]["symmetries"] = {"discrete": [[-1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]]}
-    (tmp / "s.yaml").write_text(yaml.safe_dump(d))
-    return render_dataset(load_spec(tmp / "s.yaml"), FACTORY, workers=1, progress=False), tmp
+def ours(make_dataset, tmp_path_factory):
+    root = make_dataset("io", renders={"count": 5, "viewpoints": {"distance_m": [0.3, 0.5], "center_jitter_px": 30}},
+                        **{"objects.0.symmetries": SYMMETRY})
+    return root, tmp_path_factory.mktemp("io-out")
 
 
 def test_bop_round_trip(ours):
     root, tmp = ours
-    bop = export_bop(root, tmp / "bop", split="test", progress=False)
+    bop = export_bop(root, tmp / "bop", FACTORY, split="test", progress=False)
     info = json.loads((bop / "models" / "models_info.json").read_text())["1"]
     a = open_dataset(root)
     assert info["diameter"] == pytest.approx(a.objects[1]["diameter"] * 1000)
@@ -61,11 +65,26 @@ def test_bop_round_trip(ours):
     assert b.objects[1]["symmetric"] and len(b.objects[1]["symmetries_discrete"]) == 1
 
 
-def test_bop_depth_clips_instead_of_wrapping(ours, tmp_path):
-    root, _ = ours
-    out = export_bop(root, tmp_path / "bop", progress=False)
-    d = cv2.imread(str(out / "train" / "000001" / "depth" / "000000.png"), cv2.IMREAD_UNCHANGED)
-    assert d.dtype == np.uint16 and d.max() > 1000
+def test_bop_depth_clips_instead_of_wrapping(make_dataset, tmp_path):
+    """BOP stores depth in uint16 steps of 0.1 mm: 65535 is 6.5535 m. An object
+    centred 6.55 m away (a long lens keeps it large) has its front within the
+    range and its back beyond it: the back must read 65535, not wrap around."""
+    root = make_dataset("far", camera={"width": 160, "height": 120,
+                                       "K": [[2000.0, 0, 80.3], [0, 2000.0, 60.6], [0, 0, 1]]},
+                        renders={"count": 2, "viewpoints": {"distance_m": [6.55, 6.55], "center_jitter_px": 0}})
+    out = export_bop(root, tmp_path / "bop", FACTORY, progress=False)
+    limit = 65535 * 1e-4  # metres
+    beyond = within = 0
+    for s in open_dataset(root):
+        d = cv2.imread(str(out / "train" / "000001" / "depth" / f"{s['index']:06d}.png"), cv2.IMREAD_UNCHANGED)
+        assert d.dtype == np.uint16 and d.shape == s["depth"].shape
+        far, near = s["depth"] > limit, (s["depth"] > 0) & (s["depth"] <= limit)
+        np.testing.assert_array_equal(d[far], 65535)  # clipped at the top of the range
+        np.testing.assert_allclose(d[near], np.round(s["depth"][near] * 1e4), atol=1)  # 0.1 mm steps below it
+        assert (d[s["depth"] == 0] == 0).all()
+        beyond += int(far.sum())
+        within += int(near.sum())
+    assert beyond > 20 and within > 20, (beyond, within)  # both sides of the limit occur
 
 
 def write_linemod(root, cls="cat", n=4):
@@ -136,7 +155,7 @@ def test_clean_pvnet_export_and_custom_import(ours, tmp_path):
 
 def test_malformed_files_are_named(ours, tmp_path):
     root, _ = ours
-    bop = export_bop(root, tmp_path / "bop", split="test", progress=False)
+    bop = export_bop(root, tmp_path / "bop", FACTORY, split="test", progress=False)
     scene = bop / "test" / "000001"
     gt = json.loads((scene / "scene_gt.json").read_text())
     del gt["2"][0]["cam_R_m2c"]

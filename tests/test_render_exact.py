@@ -10,35 +10,26 @@ import scipy.ndimage as ndi
 import trimesh
 
 from pvnet_data import open_dataset
-from pvnet_data.generation.jobs import render_dataset
 from pvnet_data.assets.models import load_model
-from pvnet_data.spec import load_spec
-from renderers import RendererFactory
 
-from conftest import DEMO_MESH
+from conftest import DEMO_MESH, DEMO_OBJECT
 from raycast import raycast
+
+pytestmark = pytest.mark.gl
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    import yaml
-
-    from conftest import tiny_spec_dict
-
-    tmp = tmp_path_factory.mktemp("exact")
+def dataset(make_dataset, tmp_path_factory):
     # Larger images and a ply model in millimetres beside the textured obj.
-    ply = tmp / "blob_mm.ply"
+    ply = tmp_path_factory.mktemp("exact-model") / "blob_mm.ply"
     blob = trimesh.creation.icosphere(subdivisions=4, radius=40.0)
     blob.vertices *= [1.0, 0.7, 0.5]
     blob.visual.vertex_colors = np.tile([200, 120, 40, 255], (len(blob.vertices), 1))
     blob.export(ply)
-    d = tiny_spec_dict(tmp / "out")
-    d["camera"] = {"width": 320, "height": 240, "K": [[286.2, 0, 160.6], [0, 286.8, 121.0], [0, 0, 1]]}
-    d["objects"].append({"id": 2, "name": "blob", "mesh": str(ply), "units": "mm"})
-    d["renders"] = {"count": 6, "viewpoints": {"distance_m": [0.25, 0.5], "center_jitter_px": 120}}
-    (tmp / "s.yaml").write_text(yaml.safe_dump(d))
-    spec = load_spec(tmp / "s.yaml")
-    root = render_dataset(spec, RendererFactory("osmesa", 1), workers=1, progress=False)
+    root = make_dataset("exact",
+                        camera={"width": 320, "height": 240, "K": [[286.2, 0, 160.6], [0, 286.8, 121.0], [0, 0, 1]]},
+                        objects=[DEMO_OBJECT, {"id": 2, "name": "blob", "mesh": str(ply), "units": "mm"}],
+                        renders={"count": 6, "viewpoints": {"distance_m": [0.25, 0.5], "center_jitter_px": 120}})
     return open_dataset(root), {1: load_model(DEMO_MESH, "m").mesh, 2: load_model(ply, "mm").mesh}
 
 
@@ -88,7 +79,7 @@ def test_keypoints_and_annotations_agree_with_projection(dataset):
         mask = s["mask"] == 1
         assert inst["px_count_visib"] == mask.sum()
         ys, xs = np.nonzero(mask)
-        np.testing.assert_array_equal(inst["bbox_visib"], [xs.min(), ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1])
+        np.testing.assert_array_equal(inst["bbox_visib"], [xs.min(), ys.min(), xs.max() - xs.min(), ys.max() - ys.min()])  # as BOP defines it
         assert 0 < inst["visib_fract"] <= 1
 
 
@@ -103,7 +94,7 @@ def test_whole_silhouette_counts_pixels_outside_the_image(dataset):
         hit, _ = raycast(meshes[inst["obj_id"]], inst["R"], inst["t"], inst["K"], 3 * W, 3 * H, x0, y0)
         assert abs(inst["px_count_all"] - hit.sum()) <= max(2, 0.002 * hit.sum())
         ys, xs = np.nonzero(hit)
-        box = [xs.min() + x0, ys.min() + y0, xs.max() - xs.min() + 1, ys.max() - ys.min() + 1]
+        box = [xs.min() + x0, ys.min() + y0, xs.max() - xs.min(), ys.max() - ys.min()]
         assert np.abs(np.subtract(inst["bbox_obj"], box)).max() <= 1
         assert inst["visib_fract"] == pytest.approx(inst["px_count_visib"] / inst["px_count_all"])
 

@@ -7,11 +7,12 @@ import hashlib
 import logging
 from pathlib import Path
 
+import cv2
 import numpy as np
 
+from pvnet_data.assets.synthetic import procedural_background
 from pvnet_data.errors import SpecError
 from pvnet_data.store.files import listing_digest
-from pvnet_data.assets.synthetic import procedural_background
 
 log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
@@ -43,8 +44,6 @@ class Backgrounds:
         if not self.files:
             return procedural_background(rng, width, height), "procedural"
         path = self.files[int(rng.integers(len(self.files)))]
-        import cv2
-
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if image is None or image.shape[0] < 2 or image.shape[1] < 2:
             if path not in self._warned:

@@ -13,13 +13,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import trimesh
+from scipy.spatial import ConvexHull, QhullError
 
 from pvnet_data.errors import ModelError
 from pvnet_data.geometry import bbox_corners
 from pvnet_data.keypoints import surface_keypoints
 
 __all__ = ["UNIT_SCALE", "UNITS", "MESH_SUFFIXES", "ModelInfo", "ObjectModel", "hull_points", "exact_diameter",
-           "load_mesh", "load_model", "spec_models", "write_ply", "model_from_dataset", "scale_symmetries",
+           "load_mesh", "load_model", "spec_models", "vertex_colors", "write_ply", "model_from_dataset", "scale_symmetries",
            "spec_symmetries"]
 
 #: Metres per unit of a mesh file.
@@ -85,8 +87,6 @@ class ObjectModel:
 def hull_points(vertices: np.ndarray) -> np.ndarray:
     """The vertices of the convex hull of ``vertices`` (N, 3); all unique
     vertices when the hull is degenerate (a flat model)."""
-    from scipy.spatial import ConvexHull, QhullError
-
     pts = np.unique(np.asarray(vertices, np.float64), axis=0)
     if len(pts) < 5:
         return pts
@@ -129,8 +129,6 @@ def _appearance_bytes(mesh) -> list[bytes]:
 
 def load_mesh(path: str | Path, units: str):
     """The mesh at ``path`` as one ``trimesh.Trimesh`` in metres (visuals kept)."""
-    import trimesh
-
     path = Path(path)
     if units not in UNIT_SCALE:
         raise ModelError(path, f"expected units m, cm or mm, got {units!r}")
@@ -180,12 +178,28 @@ def _reindex(faces: np.ndarray) -> np.ndarray:
     return inverse.reshape(faces.shape)
 
 
-def write_ply(path: str | Path, vertices: np.ndarray, faces: np.ndarray) -> None:
-    """A binary PLY of the geometry (metres), as the data set's copy of a model."""
-    import trimesh
+def vertex_colors(mesh) -> np.ndarray:
+    """(N, 4) uint8 RGBA per vertex of a mesh: its vertex colours, or its texture
+    sampled at each vertex's UV; mid grey where it has no appearance."""
+    visual = getattr(mesh, "visual", None)
+    try:
+        if getattr(visual, "kind", None) == "texture":
+            visual = visual.to_color()
+        if getattr(visual, "kind", None) in ("vertex", "face"):
+            colors = np.asarray(visual.vertex_colors, np.uint8)
+            if colors.shape == (len(mesh.vertices), 4):
+                return colors
+    except (ValueError, AttributeError, TypeError):  # a texture trimesh cannot sample
+        pass
+    return np.full((len(mesh.vertices), 4), (128, 128, 128, 255), np.uint8)
 
-    mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
-    Path(path).write_bytes(trimesh.exchange.ply.export_ply(mesh, encoding="binary"))
+
+def write_ply(path: str | Path, mesh) -> None:
+    """A binary PLY of a mesh (metres) with vertex normals and colours, as the
+    data set's copy of a model."""
+    out = trimesh.Trimesh(vertices=np.asarray(mesh.vertices), faces=np.asarray(mesh.faces),
+                          vertex_colors=vertex_colors(mesh), process=False)
+    Path(path).write_bytes(trimesh.exchange.ply.export_ply(out, encoding="binary", vertex_normal=True))
 
 
 def model_from_dataset(info_json: dict, ply_path: str | Path) -> ObjectModel:

@@ -18,14 +18,18 @@ import numpy as np
 import trimesh
 from tqdm import tqdm
 
-from pvnet_data.assets.models import UNIT_SCALE, load_mesh, scale_symmetries
+from pvnet_data.assets.models import UNIT_SCALE, load_mesh, model_from_dataset, scale_symmetries, vertex_colors
 from pvnet_data.errors import DatasetError, PvnetDataError
-from pvnet_data.formats.common import ImportSettings, RealContext, json_field, load_checked, read_image, read_json
+from pvnet_data.formats.common import (ImportSettings, RealContext, json_field, k_from_file, k_to_file, load_checked,
+                                       read_image, read_json, staged_output)
 from pvnet_data.generation.annotations import instance_annotation
+from pvnet_data.generation.tiles import render_object
+from pvnet_data.geometry import bop_bbox
 from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import write_json_atomic
 
-__all__ = ["BOP_DEPTH_SCALE", "bop_models", "bop_items", "BopContext", "export_bop"]
+__all__ = ["BOP_DEPTH_SCALE", "BOP_VISIB_DELTA_MM", "bop_models", "bop_items", "BopContext", "distance_image",
+           "bop_visible", "bop_mesh", "check_bop_exportable", "export_bop"]
 
 #: Depth PNG units of the exported BOP depth images: value x 0.1 = millimetres
 #: (uint16 covers 6.5 m); larger depths are clipped, never wrapped.
@@ -110,7 +114,7 @@ class BopContext(RealContext):
         cam = cam_all.get(key)
         if cam is None:
             raise DatasetError(d / "scene_camera.json", f"entry {key}: missing (scene_gt.json has it)")
-        K = json_field(d / "scene_camera.json", cam, key, "cam_K", (3, 3))
+        K = k_from_file(json_field(d / "scene_camera.json", cam, key, "cam_K", (3, 3)), self.settings.pixel_convention)
         rgb_dir = "rgb" if (d / "rgb").is_dir() else "gray"
         rgb = read_image(self._image_path(d, rgb_dir, im), color=True)
         H, W = rgb.shape[:2]
@@ -120,10 +124,11 @@ class BopContext(RealContext):
             raw = read_image(dpath, color=False)
             depth = raw.astype(np.float32) * float(cam.get("depth_scale", 1.0)) / 1000.0
         mask = np.zeros((H, W), np.uint16)
-        instances = []
+        instances, overlap, unknown = [], 0, 0
         for g, gt in enumerate(gt_all[key]):
             obj_id = int(json_field(d / "scene_gt.json", gt, f"{key}[{g}]", "obj_id"))
             if obj_id not in self.models:
+                unknown += 1
                 continue
             R = json_field(d / "scene_gt.json", gt, f"{key}[{g}]", "cam_R_m2c", (3, 3))
             t = json_field(d / "scene_gt.json", gt, f"{key}[{g}]", "cam_t_m2c", (3,)) / 1000.0
@@ -131,7 +136,8 @@ class BopContext(RealContext):
             visible = read_image(mpath, color=False) > 0
             if visible.shape != (H, W):
                 raise DatasetError(mpath, f"mask is {visible.shape[1]}x{visible.shape[0]}, the image {W}x{H}")
-            visible &= mask == 0
+            overlap += int(np.count_nonzero(visible & (mask != 0)))
+            visible &= mask == 0  # a pixel two masks claim stays with the earlier instance (scene_gt order)
             mask[visible] = len(instances) + 1
             gi = info_all.get(key, [])[g] if info_all is not None and len(info_all.get(key, [])) > g else None
             if gi is not None:
@@ -144,77 +150,199 @@ class BopContext(RealContext):
             instances.append(instance_annotation(obj_id, R, t, K, self.models[obj_id].info.keypoints_3d, visible,
                                                  px_all, box))
         return {"index": index, "kind": "real", "rgb": rgb, "depth": depth, "mask": mask, "K": K,
-                "instances": instances, "params": {"source": f"{self.split.name}/{scene}/{im:06d}"}}
+                "instances": instances, "params": {"source": f"{self.split.name}/{scene}/{im:06d}",
+                                                   "mask_visib_overlap_px": overlap, "unknown_objects": unknown}}
 
 
 
 # --- out --------------------------------------------------------------------------
 
-def _models(ds, out_models: Path) -> dict:
-    """Write each model as BOP names it (``obj_{id:06d}.ply``), in millimetres, and
-    return BOP's models_info."""
+#: BOP's visibility tolerance (mm): an object pixel is visible where its own
+#: distance is at most the scene's plus this (``calc_gt_info.py``'s ``delta``).
+BOP_VISIB_DELTA_MM = 15.0
+
+
+def distance_image(depth_mm: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Distance from the camera centre (mm) of each pixel's depth, as BOP's
+    ``misc.depth_im_to_dist_im_fast`` computes it with the K it reads (pixel
+    (u, v) at integer coordinates u, v of that K)."""
+    H, W = depth_mm.shape
+    xs, ys = np.meshgrid(np.arange(W), np.arange(H))
+    X = (xs - K[0, 2]) / np.float64(K[0, 0])
+    Y = (ys - K[1, 2]) / np.float64(K[1, 1])
+    d = depth_mm.astype(np.float64)
+    return np.sqrt((X * d) ** 2 + (Y * d) ** 2 + d ** 2)
+
+
+def bop_visible(depth_obj_mm: np.ndarray, depth_scene_mm: np.ndarray, K_file: np.ndarray,
+                delta: float = BOP_VISIB_DELTA_MM) -> np.ndarray:
+    """BOP's visible mask of an object (``visibility.estimate_visib_mask_gt``,
+    mode bop19): its pixels whose distance is at most the scene's + ``delta``,
+    or where the scene has no depth."""
+    d_obj, d_scene = distance_image(depth_obj_mm, K_file), distance_image(depth_scene_mm, K_file)
+    diff = d_obj.astype(np.float32) - d_scene.astype(np.float32)
+    return ((diff <= delta) | (d_scene == 0)) & (d_obj > 0)
+
+
+def bop_mesh(path: str | Path, scale: float = 1000.0) -> trimesh.Trimesh:
+    """The data set's model (metres) as BOP's models are: millimetres, vertex
+    normals, and vertex colours (sampled from the texture where it has one;
+    mid grey where it has no appearance)."""
+    mesh = load_mesh(path, "m")
+    colors = vertex_colors(mesh)
+    out = trimesh.Trimesh(np.asarray(mesh.vertices) * scale, mesh.faces, vertex_colors=colors, process=False)
+    return out
+
+
+def _models(ds, folder: Path) -> dict:
+    """Each model as BOP names it (``obj_{id:06d}.ply``, millimetres, normals and
+    colours), and BOP's ``models_info.json``; returns the info."""
     info = {}
-    out_models.mkdir(parents=True, exist_ok=True)
+    folder.mkdir(parents=True, exist_ok=True)
+    scale = 1000.0
     for obj_id, o in sorted(ds.objects.items()):
-        mesh = load_mesh(o["model_path"], "m")
-        scale = 1000.0
-        v = np.asarray(mesh.vertices) * scale
-        name = f"obj_{obj_id:06d}.ply"
-        (out_models / name).write_bytes(trimesh.exchange.ply.export_ply(
-            trimesh.Trimesh(v, mesh.faces, process=False), encoding="binary"))
+        ply = trimesh.exchange.ply.export_ply(bop_mesh(o["model_path"], scale), encoding="binary", vertex_normal=True)
+        (folder / f"obj_{obj_id:06d}.ply").write_bytes(ply)
         lo, size = np.asarray(o["bbox_min"]) * scale, np.asarray(o["bbox_size"]) * scale
         entry = {"diameter": o["diameter"] * scale, "min_x": lo[0], "min_y": lo[1], "min_z": lo[2],
                  "size_x": size[0], "size_y": size[1], "size_z": size[2]}
         entry.update(scale_symmetries(o.get("symmetries_discrete"), o.get("symmetries_continuous"), scale))
         info[str(obj_id)] = {k: float(v) if isinstance(v, (np.floating, float)) else v for k, v in entry.items()}
+    write_json_atomic(folder / "models_info.json", info)
     return info
 
 
-def export_bop(path, out, split: str = "train", progress: bool = True) -> Path:
-    """Write the data set at ``path`` in the BOP format under ``out``."""
+def check_bop_exportable(ds) -> None:
+    """Refuse, before anything is written, a data set BOP cannot hold exactly:
+    an instance whose K differs from its image's (cut-and-paste instances)."""
+    for part, start, reader in ds.shards():
+        table, Ks = reader.instance_table(), reader.intrinsics()
+        bad = np.nonzero(~np.all(np.isclose(table["K"], Ks[table["sample"]]), axis=(1, 2)))[0]
+        if len(bad):
+            j = int(table["sample"][bad[0]])
+            raise PvnetDataError(f"{ds.root / part}: sample {part}/{int(reader.indices()[j]):06d} has an instance "
+                                 "with its own intrinsics (a cut-and-paste instance); BOP has one K per image, so "
+                                 "this part cannot be exported exactly")
+
+
+class _Scene:
+    """The files of one BOP scene, gathered as its images are written."""
+
+    def __init__(self, folder: Path):
+        self.folder = folder
+        for d in ("rgb", "depth", "mask", "mask_visib"):
+            (folder / d).mkdir(parents=True, exist_ok=True)
+        self.gt, self.camera, self.info = {}, {}, {}
+
+    def close(self) -> None:
+        write_json_atomic(self.folder / "scene_gt.json", self.gt)
+        write_json_atomic(self.folder / "scene_camera.json", self.camera)
+        write_json_atomic(self.folder / "scene_gt_info.json", self.info)
+
+
+def _export_sample(scene: _Scene, s: dict, renderer, models: dict, convention: str) -> None:
+    """One image: rgb, depth, per-instance masks by BOP's rules, and its entries."""
+    im, key = s["index"], str(s["index"])
+    H, W = s["rgb"].shape[:2]
+    K_file = k_to_file(s["K"], convention)
+    cv2.imwrite(str(scene.folder / "rgb" / f"{im:06d}.png"), s["rgb"][..., ::-1])
+    scene.camera[key] = {"cam_K": K_file.ravel().tolist(), "depth_scale": BOP_DEPTH_SCALE}
+    depth_mm = None
+    if s["depth"] is not None:
+        stored = np.clip(np.round(s["depth"] * 1000.0 / BOP_DEPTH_SCALE), 0, 65535).astype(np.uint16)
+        cv2.imwrite(str(scene.folder / "depth" / f"{im:06d}.png"), stored)
+        depth_mm = stored.astype(np.float32) * BOP_DEPTH_SCALE  # what BOP's scripts will read
+    scene.gt[key], scene.info[key] = [], []
+    for g, inst in enumerate(s["instances"]):
+        scene.gt[key].append({"obj_id": int(inst["obj_id"]), "cam_R_m2c": np.asarray(inst["R"]).ravel().tolist(),
+                              "cam_t_m2c": (np.asarray(inst["t"]) * 1000.0).tolist()})
+        whole = render_object(renderer, models[inst["obj_id"]], inst["R"], inst["t"], s["K"], W, H, None)
+        obj_mm = whole.depth.full() * np.float32(1000.0)
+        silhouette = obj_mm > 0
+        if depth_mm is not None:
+            visible = bop_visible(obj_mm, depth_mm, K_file)
+            valid = int(np.count_nonzero(depth_mm[silhouette] > 0))
+        else:  # no depth to test against: our own visible mask
+            visible, valid = s["mask"] == g + 1, 0
+        px_visib = int(np.count_nonzero(visible))
+        px_all = whole.px_count_all
+        name = f"{im:06d}_{g:06d}.png"
+        cv2.imwrite(str(scene.folder / "mask" / name), silhouette.astype(np.uint8) * 255)
+        cv2.imwrite(str(scene.folder / "mask_visib" / name), visible.astype(np.uint8) * 255)
+        scene.info[key].append({
+            "bbox_obj": [int(v) for v in whole.bbox_obj] if px_visib > 0 else [-1, -1, -1, -1],
+            "bbox_visib": bop_bbox(visible), "px_count_all": int(px_all), "px_count_valid": valid,
+            "px_count_visib": px_visib, "visib_fract": float(px_visib / px_all) if px_all > 0 else 0.0})
+
+
+def _camera_json(K_file: np.ndarray, width: int, height: int) -> dict:
+    return {"cx": float(K_file[0, 2]), "cy": float(K_file[1, 2]), "fx": float(K_file[0, 0]),
+            "fy": float(K_file[1, 1]), "width": int(width), "height": int(height), "depth_scale": BOP_DEPTH_SCALE}
+
+
+def _targets(scenes: dict[int, dict]) -> tuple[list, list]:
+    """BOP 19 targets (per image and object, its instance count) and BOP 24
+    targets (per image) of every exported image."""
+    t19, t24 = [], []
+    for scene_id, gt in scenes.items():
+        for im in sorted(gt, key=int):
+            counts: dict[int, int] = {}
+            for inst in gt[im]:
+                counts[inst["obj_id"]] = counts.get(inst["obj_id"], 0) + 1
+            t19.extend({"im_id": int(im), "inst_count": n, "obj_id": oid, "scene_id": scene_id}
+                       for oid, n in sorted(counts.items()))
+            t24.append({"im_id": int(im), "scene_id": scene_id})
+    return t19, t24
+
+
+def export_bop(path, out, renderer_factory, split: str = "train", convention: str = "corner",
+               overwrite: bool = False, progress: bool = True) -> Path:
+    """Write the data set at ``path`` in the BOP format under ``out``, so that
+    bop_toolkit's own scripts reproduce its annotations.
+
+    Args:
+        path: a data set folder or part; each part becomes one scene (1, 2, ...).
+        out: the BOP data set folder to write (written beside it, then renamed).
+        renderer_factory: renders each instance's depth for ``mask/``, BOP's
+            depth-based ``mask_visib/`` and ``scene_gt_info.json``.
+        split: the split folder (``train``, ``test``, ...); test splits also get
+            ``test_targets_bop19.json`` and ``test_targets_bop24.json``.
+        convention: the pixel convention of the written K: ``corner`` (BOP's
+            renderers and BlenderProc: principal point from the top-left pixel's
+            corner, so ours + 0.5) or ``opencv`` (as ours).
+        overwrite: replace an existing non-empty ``out``.
+        progress: show progress bars.
+    """
     ds = open_dataset(path)
-    out = Path(out)
-    write_json_atomic(out / "models" / "models_info.json", _models(ds, out / "models"))
-    first_K = None
-    for scene_id, part in enumerate(ds.parts, 1):
-        sub = open_dataset(ds.root / part)
-        scene = out / split / f"{scene_id:06d}"
-        for d in ("rgb", "depth", "mask_visib"):
-            (scene / d).mkdir(parents=True, exist_ok=True)
-        gt, cam, info = {}, {}, {}
-        for i in tqdm(range(len(sub)), desc=f"export {part}", disable=not progress, unit="img"):
-            s = sub[i]
-            im = s["index"]
-            ext = ".png"
-            cv2.imwrite(str(scene / "rgb" / f"{im:06d}{ext}"), s["rgb"][..., ::-1])
-            cam[str(im)] = {"cam_K": np.asarray(s["K"]).ravel().tolist(), "depth_scale": BOP_DEPTH_SCALE}
-            first_K = first_K if first_K is not None else s["K"]
-            if s["depth"] is not None:
-                d = np.clip(np.round(s["depth"] * 1000.0 / BOP_DEPTH_SCALE), 0, 65535).astype(np.uint16)
-                cv2.imwrite(str(scene / "depth" / f"{im:06d}.png"), d)
-            gt[str(im)], info[str(im)] = [], []
-            for g, inst in enumerate(s["instances"]):
-                if not np.allclose(inst["K"], s["K"]):
-                    raise PvnetDataError(f"{ds.root / part}: sample {s['id']} instance {g} has its own intrinsics "
-                                         "(a cut-and-paste instance); BOP has one K per image, so this part cannot "
-                                         "be exported exactly")
-                gt[str(im)].append({"obj_id": int(inst["obj_id"]), "cam_R_m2c": np.asarray(inst["R"]).ravel().tolist(),
-                                    "cam_t_m2c": (np.asarray(inst["t"]) * 1000.0).tolist()})
-                visible = s["mask"] == g + 1
-                cv2.imwrite(str(scene / "mask_visib" / f"{im:06d}_{g:06d}.png"), visible.astype(np.uint8) * 255)
-                valid = int(np.count_nonzero(visible & (s["depth"] > 0))) if s["depth"] is not None else 0
-                info[str(im)].append({"bbox_obj": [int(v) for v in inst["bbox_obj"]],
-                                      "bbox_visib": [int(v) for v in inst["bbox_visib"]],
-                                      "px_count_all": int(inst["px_count_all"]), "px_count_valid": valid,
-                                      "px_count_visib": int(inst["px_count_visib"]),
-                                      "visib_fract": float(inst["visib_fract"])})
-        write_json_atomic(scene / "scene_gt.json", gt)
-        write_json_atomic(scene / "scene_camera.json", cam)
-        write_json_atomic(scene / "scene_gt_info.json", info)
-    if first_K is not None:
-        H, W = sub[0]["rgb"].shape[:2]
-        write_json_atomic(out / "camera.json", {"cx": first_K[0, 2], "cy": first_K[1, 2], "fx": first_K[0, 0],
-                                          "fy": first_K[1, 1], "width": W, "height": H, "depth_scale": BOP_DEPTH_SCALE})
-    return out
-
-
+    check_bop_exportable(ds)
+    renderer = renderer_factory()
+    try:
+        models = {}
+        for obj_id, o in ds.objects.items():
+            models[obj_id] = model_from_dataset(o, o["model_path"])
+            renderer.add_object(obj_id, models[obj_id].mesh)
+        with staged_output(out, overwrite) as tmp:
+            _models(ds, tmp / "models")
+            _models(ds, tmp / "models_eval")
+            gts, first = {}, None
+            for scene_id, part in enumerate(ds.parts, 1):
+                sub = open_dataset(ds.root / part)
+                scene = _Scene(tmp / split / f"{scene_id:06d}")
+                for i in tqdm(range(len(sub)), desc=f"export {part}", disable=not progress, unit="img"):
+                    s = sub[i]
+                    _export_sample(scene, s, renderer, models, convention)
+                    if i == 0:
+                        camera = _camera_json(k_to_file(s["K"], convention), s["rgb"].shape[1], s["rgb"].shape[0])
+                        write_json_atomic(tmp / f"camera_{part}.json", camera)
+                        first = first or camera
+                scene.close()
+                gts[scene_id] = scene.gt
+            if first is not None:
+                write_json_atomic(tmp / "camera.json", first)
+            if split.startswith("test"):
+                t19, t24 = _targets(gts)
+                write_json_atomic(tmp / "test_targets_bop19.json", t19)
+                write_json_atomic(tmp / "test_targets_bop24.json", t24)
+    finally:
+        renderer.close()
+    return Path(out)

@@ -6,8 +6,12 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+import shutil
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterator
 
 import cv2
 import numpy as np
@@ -16,7 +20,14 @@ from pvnet_data.assets.models import load_model
 from pvnet_data.errors import DatasetError
 from pvnet_data.generation.tiles import whole_silhouette
 
-__all__ = ["ImportSettings", "read_json", "json_field", "read_image", "check_units", "load_checked", "RealContext"]
+__all__ = ["ImportSettings", "read_json", "json_field", "read_image", "check_units", "load_checked", "RealContext",
+           "PIXEL_CONVENTIONS", "k_from_file", "k_to_file", "staged_output"]
+
+#: Where a file format puts the centre of pixel (u, v), for its K:
+#: ``opencv`` at (u, v), as pvnet-data and OpenCV do; ``corner`` at
+#: (u + 0.5, v + 0.5), the principal point being measured from the top-left
+#: corner of the first pixel, as BOP's renderers and BlenderProc do.
+PIXEL_CONVENTIONS = ("corner", "opencv")
 
 log = logging.getLogger(__name__)
 
@@ -35,11 +46,13 @@ class ImportSettings:
     shard_size: int = 256
     image_format: str = "png"
     keypoints: int = 8
+    pixel_convention: str = "corner"  # bop: where its K puts pixel centres (PIXEL_CONVENTIONS)
 
     def to_dict(self) -> dict:
         return {"layout": self.layout, "source": str(self.source), "split": self.split, "scenes": list(self.scenes),
                 "objects": list(self.objects), "classes": list(self.classes), "shard_size": self.shard_size,
-                "image_format": self.image_format, "keypoints": self.keypoints}
+                "image_format": self.image_format, "keypoints": self.keypoints,
+                "pixel_convention": self.pixel_convention}
 
 
 def read_json(path: Path):
@@ -110,3 +123,51 @@ class RealContext:
         return whole_silhouette(self.renderer, self.models[obj_id], R, t, K)
 
 
+
+
+def k_to_file(K, convention: str) -> np.ndarray:
+    """Our K (pixel centres at integers) as a format of ``convention`` writes it."""
+    K = np.array(K, np.float64)
+    if convention == "corner":
+        K[0, 2] += 0.5
+        K[1, 2] += 0.5
+    elif convention != "opencv":
+        raise ValueError(f"unknown pixel convention {convention!r}; expected one of {PIXEL_CONVENTIONS}")
+    return K
+
+
+def k_from_file(K, convention: str) -> np.ndarray:
+    """A K read from a format of ``convention``, as ours (pixel centres at integers)."""
+    K = np.array(K, np.float64)
+    if convention == "corner":
+        K[0, 2] -= 0.5
+        K[1, 2] -= 0.5
+    elif convention != "opencv":
+        raise ValueError(f"unknown pixel convention {convention!r}; expected one of {PIXEL_CONVENTIONS}")
+    return K
+
+
+@contextmanager
+def staged_output(out: str | Path, overwrite: bool) -> Iterator[Path]:
+    """A fresh folder beside ``out`` to write an export into, renamed to ``out``
+    when the block ends without an error and removed when it raises, so that a
+    refused or failed export leaves nothing behind. An existing non-empty
+    ``out`` is refused unless ``overwrite``, which replaces it whole."""
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
+        raise DatasetError(out, "exists and is not empty; choose another --out or pass --overwrite to replace it")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    try:
+        yield tmp
+        if out.exists():
+            old = out.with_name(f".{out.name}.old-{os.getpid()}")
+            os.replace(out, old)
+            os.replace(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)

@@ -1,26 +1,32 @@
 """LINEMOD as clean-pvnet ships it, and clean-pvnet's custom layout, both
-ways: in as ``kind: real`` data sets of ours, and ours out in clean-pvnet's
-custom layout (``rgb/``, ``mask/``, ``pose/``, ``model.ply``, ``camera.txt``,
-``diameter.txt``)."""
+ways: in as ``kind: real`` data sets of ours, and ours out in either layout,
+written so that clean-pvnet's own code reads them (ASCII PLY, our FPS
+keypoints as ``fps.txt``/``farthest.txt``, its COCO-style ``train.json``).
+Both layouts hold one object and one mask per image."""
 
 from __future__ import annotations
 
+import logging
 import re
-import shutil
 from pathlib import Path
 
 import cv2
 import numpy as np
+import trimesh
 from tqdm import tqdm
 
+from pvnet_data.assets.models import load_mesh, scale_symmetries, vertex_colors
 from pvnet_data.errors import DatasetError, PvnetDataError
-from pvnet_data.formats.common import ImportSettings, RealContext, load_checked, read_image
+from pvnet_data.formats.common import ImportSettings, RealContext, load_checked, read_image, staged_output
 from pvnet_data.generation.annotations import instance_annotation
-from pvnet_data.geometry import bbox_xywh
+from pvnet_data.geometry import bop_bbox, project_points
 from pvnet_data.store.dataset import open_dataset
+from pvnet_data.store.files import write_json_atomic
+
+log = logging.getLogger(__name__)
 
 __all__ = ["LINEMOD_K", "LINEMOD_IDS", "LINEMOD_SYMMETRIC", "linemod_classes", "linemod_models", "linemod_items",
-           "LinemodContext", "export_clean_pvnet"]
+           "LinemodContext", "ascii_model_ply", "export_clean_pvnet", "export_linemod"]
 
 #: LINEMOD's intrinsics (clean-pvnet's LINEMOD has no camera file).
 LINEMOD_K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
@@ -139,7 +145,7 @@ class LinemodContext(RealContext):
         R, t = pose[:3, :3].astype(np.float64), pose[:3, 3].astype(np.float64)
         sil = self.whole(obj_id, R, t, self.K)
         if sil is None:
-            px_all, box = int(visible.sum()), bbox_xywh(visible)
+            px_all, box = int(visible.sum()), bop_bbox(visible)
         else:
             px_all, box = max(sil.count, int(visible.sum())), sil.bbox()
         inst = instance_annotation(obj_id, R, t, self.K, self.models[obj_id].info.keypoints_3d, visible, px_all, box)
@@ -147,45 +153,192 @@ class LinemodContext(RealContext):
                 "K": self.K.copy(), "instances": [inst], "params": {"source": str(img_path.relative_to(self.root))}}
 
 
-
 # --- out --------------------------------------------------------------------------
 
-def _write_model(info: dict, path: Path) -> None:
-    shutil.copyfile(info["model_path"], path)  # our models/ copies are metres already
+def ascii_model_ply(path: str | Path) -> bytes:
+    """The data set's model (metres) as an ASCII PLY with normals and colours,
+    which clean-pvnet's PLY reader (text only under Python 3) reads."""
+    mesh = load_mesh(path, "m")
+    out = trimesh.Trimesh(np.asarray(mesh.vertices), mesh.faces, vertex_colors=vertex_colors(mesh), process=False)
+    return trimesh.exchange.ply.export_ply(out, encoding="ascii", vertex_normal=True)
 
 
-def export_clean_pvnet(path, out, obj_id: int | None = None, progress: bool = True) -> Path:
-    """Write one object's samples of the data set at ``path`` in clean-pvnet's custom
-    layout: ``rgb/{i}.jpg``, ``mask/{i}.png`` (0/255), ``pose/pose{i}.npy`` (3x4,
-    metres), ``model.ply`` (metres), ``camera.txt``, ``diameter.txt``. clean-pvnet
-    has one K for the whole folder: samples whose K differs from the first are
-    refused with an error naming them."""
-    ds = open_dataset(path)
+def _selection(ds, obj_id: int) -> tuple[list[tuple[int, int]], list[tuple[int, str]]]:
+    """The ``(sample, instance)`` of ``obj_id`` to export, one per image, and the
+    images skipped because they hold several instances of it (clean-pvnet's
+    layouts have one mask per image, which would call the others background)."""
+    table = ds.instance_table()
+    keep, skipped = [], []
+    rows = np.nonzero(table["obj_id"] == obj_id)[0]
+    samples, counts = np.unique(table["sample"][rows], return_counts=True)
+    first = {}
+    for r in rows:
+        first.setdefault(int(table["sample"][r]), r)
+    for sample, n in zip(samples.tolist(), counts.tolist()):
+        if n > 1:
+            skipped.append((sample, f"{n} instances of object {obj_id}"))
+            continue
+        r = first[sample]
+        instance = int(r - np.searchsorted(table["sample"], sample))  # its place among its sample's instances
+        keep.append((sample, instance))
+    return keep, skipped
+
+
+def _object(ds, obj_id: int | None) -> int:
     if obj_id is None:
         obj_id = min(ds.objects)
     if obj_id not in ds.objects:
         raise DatasetError(ds.root, f"--object: no object {obj_id}; it has {sorted(ds.objects)}")
-    out = Path(out)
-    for d in ("rgb", "mask", "pose"):
-        (out / d).mkdir(parents=True, exist_ok=True)
-    _write_model(ds.objects[obj_id], out / "model.ply")
-    K0, n = None, 0
-    for i in tqdm(range(len(ds)), desc="export clean-pvnet", disable=not progress, unit="img"):
-        s = ds[i]
-        for g, inst in enumerate(s["instances"]):
-            if inst["obj_id"] != obj_id:
-                continue
-            if K0 is None:
-                K0 = np.asarray(inst["K"])
-            elif not np.allclose(inst["K"], K0):
-                raise PvnetDataError(f"{ds.root}: sample {s['id']}: its K differs from the first sample's; "
-                                     "clean-pvnet's layout has one camera.txt for all images")
-            cv2.imwrite(str(out / "rgb" / f"{n}.jpg"), s["rgb"][..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])
-            cv2.imwrite(str(out / "mask" / f"{n}.png"), (s["mask"] == g + 1).astype(np.uint8) * 255)
-            np.save(out / "pose" / f"pose{n}.npy", np.concatenate([inst["R"], inst["t"][:, None]], 1))
-            n += 1
-    if K0 is None:
-        raise DatasetError(ds.root, f"has no instance of object {obj_id} to export")
-    np.savetxt(out / "camera.txt", K0)
-    (out / "diameter.txt").write_text(f"{ds.objects[obj_id]['diameter']}\n")
-    return out
+    return obj_id
+
+
+def _check_one_K(ds, selection, K_expected=None, why: str = "") -> np.ndarray:
+    """The one K of the selected instances; refuses a data set whose K varies,
+    or differs from ``K_expected``, naming the sample."""
+    K0 = None
+    for sample, instance in selection:
+        K = ds.instance_K(sample, instance)
+        K0 = K if K0 is None else K0
+        if K_expected is not None and not np.allclose(K, K_expected, atol=1e-6):
+            raise PvnetDataError(f"{ds.root}: sample {sample}: its K {np.round(K, 4).tolist()} is not {why}")
+        if not np.allclose(K, K0):
+            raise PvnetDataError(f"{ds.root}: sample {sample}: its K differs from the first sample's; "
+                                 "clean-pvnet's layouts have one camera for all images")
+    return K0
+
+
+def _write_image(ds, sample: int, folder: Path, stem: str) -> str:
+    """Sample's colour image as stored (JPEG bytes copied, PNG for PNG sources)."""
+    data, fmt = ds.encoded_rgb(sample)
+    name = f"{stem}.{'jpg' if fmt == 'jpg' else 'png'}"
+    (folder / name).write_bytes(data)
+    return name
+
+
+def _coco(ds, obj_id: int, entries: list[dict], cls: str, ann_type: str) -> dict:
+    """clean-pvnet's COCO-style annotation file (as its ``custom_to_coco`` and
+    ``linemod_to_coco`` write it), with our keypoints and exact poses."""
+    o = ds.objects[obj_id]
+    corner_3d, center_3d = np.asarray(o["corners_3d"]), np.asarray(o["center_3d"])
+    fps_3d = np.asarray(o["keypoints_3d"])[:-1]
+    images, annotations = [], []
+    for k, e in enumerate(entries, 1):
+        R, t, K = e["R"], e["t"], e["K"]
+        images.append({"file_name": e["file_name"], "height": e["height"], "width": e["width"], "id": k})
+        annotations.append({
+            "mask_path": e["mask_path"], "image_id": k, "category_id": 1, "id": k,
+            "corner_3d": corner_3d.tolist(), "corner_2d": project_points(corner_3d, K, R, t).tolist(),
+            "center_3d": center_3d.tolist(), "center_2d": project_points(center_3d[None], K, R, t)[0].tolist(),
+            "fps_3d": fps_3d.tolist(), "fps_2d": project_points(fps_3d, K, R, t).tolist(),
+            "K": np.asarray(K).tolist(), "pose": np.concatenate([R, t[:, None]], 1).tolist(),
+            "data_root": e["data_root"], "type": ann_type, "cls": cls})
+    return {"images": images, "annotations": annotations,
+            "categories": [{"supercategory": "none", "id": 1, "name": cls}]}
+
+
+def _symmetry(o: dict) -> dict:
+    return {"symmetric": bool(o.get("symmetric")),
+            **scale_symmetries(o.get("symmetries_discrete"), o.get("symmetries_continuous"), 1.0)}
+
+
+def export_clean_pvnet(path, out, obj_id: int | None = None, data_root: str = "data/custom",
+                       overwrite: bool = False, progress: bool = True) -> Path:
+    """Write one object's samples of the data set at ``path`` in clean-pvnet's
+    custom layout, ready for its Dataset without running its conversion.
+
+    ``rgb/{i}.jpg`` (the stored JPEG bytes; ``.png`` for PNG data sets),
+    ``mask/{i}.png`` (0/255), ``pose/pose{i}.npy`` (3x4 [R|t], metres),
+    ``model.ply`` (ASCII, metres, normals and colours), ``camera.txt``,
+    ``diameter.txt`` (metres), ``fps.txt`` (our 8 FPS keypoints, metres),
+    ``train.json`` (COCO style, as clean-pvnet's ``custom_to_coco`` writes it;
+    paths start with ``data_root``, where clean-pvnet expects the folder),
+    ``symmetry.json`` and ``index.json`` (each file's sample id). Images with
+    several instances of the object are skipped and counted in ``index.json``.
+    """
+    ds = open_dataset(path)
+    obj_id = _object(ds, obj_id)
+    selection, skipped = _selection(ds, obj_id)
+    if not selection:
+        raise DatasetError(ds.root, f"has no image with exactly one instance of object {obj_id} to export")
+    K0 = _check_one_K(ds, selection)
+    o = ds.objects[obj_id]
+    with staged_output(out, overwrite) as tmp:
+        for d in ("rgb", "mask", "pose"):
+            (tmp / d).mkdir()
+        (tmp / "model.ply").write_bytes(ascii_model_ply(o["model_path"]))
+        entries, index = [], []
+        for n, (sample, g) in enumerate(tqdm(selection, desc="export clean-pvnet", disable=not progress,
+                                             unit="img")):
+            s = ds[sample]
+            inst = s["instances"][g]
+            name = _write_image(ds, sample, tmp / "rgb", str(n))
+            cv2.imwrite(str(tmp / "mask" / f"{n}.png"), (s["mask"] == g + 1).astype(np.uint8) * 255)
+            np.save(tmp / "pose" / f"pose{n}.npy", np.concatenate([inst["R"], inst["t"][:, None]], 1))
+            H, W = s["rgb"].shape[:2]
+            entries.append({"file_name": f"{data_root}/rgb/{name}", "mask_path": f"{data_root}/mask/{n}.png",
+                            "data_root": f"{data_root}/rgb", "height": H, "width": W, "R": inst["R"],
+                            "t": inst["t"], "K": inst["K"]})
+            index.append({"file": f"rgb/{name}", "mask": f"mask/{n}.png", "pose": f"pose/pose{n}.npy",
+                          "sample": s["id"], "instance": g})
+        np.savetxt(tmp / "camera.txt", K0)
+        (tmp / "diameter.txt").write_text(f"{o['diameter']}\n")
+        np.savetxt(tmp / "fps.txt", np.asarray(o["keypoints_3d"])[:-1])
+        write_json_atomic(tmp / "train.json", _coco(ds, obj_id, entries, "cat", "real"), indent=None)
+        write_json_atomic(tmp / "symmetry.json", _symmetry(o))
+        write_json_atomic(tmp / "index.json", {"object": obj_id, "exported": index,
+                                               "skipped": [{"sample": ds[i]["id"], "why": why} for i, why in skipped]})
+    log.info("exported %d images of object %d; skipped %d with several instances of it", len(selection), obj_id,
+             len(skipped))
+    return Path(out)
+
+
+def export_linemod(path, out, obj_id: int | None = None, cls: str | None = None, split: str = "train",
+                   overwrite: bool = False, progress: bool = True) -> Path:
+    """Write one object's samples of the data set at ``path`` in LINEMOD's layout
+    as clean-pvnet ships it, under ``out/{cls}/``: ``JPEGImages/{i:06d}.jpg``,
+    ``mask/{i:04d}.png`` (3 channels, as its reader takes the first),
+    ``pose/pose{i}.npy``, ``{cls}.ply`` (ASCII, metres), ``farthest.txt`` (our
+    8 FPS keypoints), ``{split}.txt`` (the image paths under data/linemod) and
+    ``index.json``. clean-pvnet's LINEMOD code hard-codes LINEMOD's K and class
+    names, so a K that differs from :data:`LINEMOD_K` is refused, and ``cls``
+    must be one of LINEMOD's classes (default: the object's name, when it is one).
+    """
+    ds = open_dataset(path)
+    obj_id = _object(ds, obj_id)
+    o = ds.objects[obj_id]
+    cls = cls or o["name"]
+    if cls not in LINEMOD_IDS:
+        raise PvnetDataError(f"--class: clean-pvnet's LINEMOD code knows only LINEMOD's classes "
+                             f"({', '.join(sorted(LINEMOD_IDS))}); object {obj_id} is {o['name']!r}: "
+                             "pass --class NAME to file it under one of them")
+    selection, skipped = _selection(ds, obj_id)
+    if len(selection) < 2:
+        raise DatasetError(ds.root, f"has {len(selection)} image(s) with one instance of object {obj_id}; "
+                                    "clean-pvnet's split-file reader needs at least 2")
+    _check_one_K(ds, selection, LINEMOD_K, "LINEMOD's, which clean-pvnet's LINEMOD code hard-codes")
+    with staged_output(out, overwrite) as tmp:
+        d = tmp / cls
+        for sub in ("JPEGImages", "mask", "pose"):
+            (d / sub).mkdir(parents=True)
+        (d / f"{cls}.ply").write_bytes(ascii_model_ply(o["model_path"]))
+        np.savetxt(d / "farthest.txt", np.asarray(o["keypoints_3d"])[:-1])
+        lines, index = [], []
+        for n, (sample, g) in enumerate(tqdm(selection, desc="export linemod", disable=not progress, unit="img")):
+            s = ds[sample]
+            inst = s["instances"][g]
+            data, fmt = ds.encoded_rgb(sample)
+            if fmt == "jpg":
+                (d / "JPEGImages" / f"{n:06d}.jpg").write_bytes(data)
+            else:  # its reader takes .jpg names only
+                cv2.imwrite(str(d / "JPEGImages" / f"{n:06d}.jpg"), s["rgb"][..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 100])
+            m = (s["mask"] == g + 1).astype(np.uint8) * 255
+            cv2.imwrite(str(d / "mask" / f"{n:04d}.png"), np.dstack([m, m, m]))
+            np.save(d / "pose" / f"pose{n}.npy", np.concatenate([inst["R"], inst["t"][:, None]], 1))
+            lines.append(f"data/linemod/{cls}/JPEGImages/{n:06d}.jpg")
+            index.append({"file": f"{cls}/JPEGImages/{n:06d}.jpg", "sample": s["id"], "instance": g,
+                          "reencoded": fmt != "jpg"})
+        (d / f"{split}.txt").write_text("\n".join(lines) + "\n")
+        write_json_atomic(d / "symmetry.json", _symmetry(o))
+        write_json_atomic(tmp / "index.json", {"object": obj_id, "class": cls, "split": split, "exported": index,
+                                               "skipped": [{"sample": ds[i]["id"], "why": why} for i, why in skipped]})
+    return Path(out)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 from pathlib import Path
 
 from pvnet_data.errors import DatasetError
@@ -14,9 +15,12 @@ from pvnet_data.formats.bop import BopContext, bop_items, bop_models
 from pvnet_data.formats.common import ImportSettings
 from pvnet_data.formats.linemod import LinemodContext, linemod_items, linemod_models
 from pvnet_data.generation.jobs import Job, PartPlan, run_job
+from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import listing_digest
 
-__all__ = ["ImportSettings", "import_context", "import_job", "import_dataset"]
+log = logging.getLogger(__name__)
+
+__all__ = ["ImportSettings", "import_context", "import_job", "import_dataset", "import_warnings"]
 
 
 def import_context(settings, renderer_factory):
@@ -54,8 +58,33 @@ def import_job(settings: ImportSettings) -> Job:
 
 def import_dataset(settings: ImportSettings, renderer_factory, workers: int = 1, progress: bool = True,
                    overwrite: bool = False, gl: str | None = None) -> Path:
-    """``pvnet-data import``: the data set at ``settings.source`` into ``settings.out``."""
-    return run_job(settings, (), lambda: import_job(settings), renderer_factory, max(1, int(workers)), progress,
+    """``pvnet-data import``: the data set at ``settings.source`` into ``settings.out``;
+    what the layout had that could not be kept as it is (masks two instances
+    claim, annotations of objects without a model) is warned about and counted."""
+    root = run_job(settings, (), lambda: import_job(settings), renderer_factory, max(1, int(workers)), progress,
                    overwrite, gl)
+    for line in import_warnings(open_dataset(root)):
+        log.warning(line)
+    return root
+
+
+def import_warnings(ds) -> list[str]:
+    """Warnings about an imported data set, from its samples' ``params``."""
+    overlap_px = overlap_images = unknown = unknown_images = 0
+    for _, _, reader in ds.shards():
+        for p in reader.params():
+            n = int(p.get("mask_visib_overlap_px", 0))
+            overlap_px, overlap_images = overlap_px + n, overlap_images + (n > 0)
+            u = int(p.get("unknown_objects", 0))
+            unknown, unknown_images = unknown + u, unknown_images + (u > 0)
+    out = []
+    if overlap_images:
+        out.append(f"{ds.root}: in {overlap_images} of {len(ds)} images, mask_visib masks of two instances overlap "
+                   f"({overlap_px} pixels in all); each such pixel was given to the earlier instance in scene_gt "
+                   "order (see docs/real-data.md)")
+    if unknown_images:
+        out.append(f"{ds.root}: {unknown} annotations in {unknown_images} images are of objects with no model in "
+                   "models/ (or left out by --objects) and were dropped")
+    return out
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pvnet_data.geometry import bbox_xywh, project_points
+from pvnet_data.geometry import bop_bbox, project_points
 from pvnet_data.placed import Placed
 
 __all__ = ["instance_annotation", "projected_window", "keypoint_flags", "add_keypoint_flags"]
@@ -18,12 +18,13 @@ def instance_annotation(obj_id: int, R: np.ndarray, t: np.ndarray, K: np.ndarray
 
     ``visible`` bool: its visible pixels, in the image or in a window of it
     whose top-left pixel is at ``offset`` (x, y) of the image; ``px_count_all``
-    and ``bbox_obj`` (``[x, y, w, h]``, not clipped to the image) describe its
-    whole silhouette, including what lies outside the image or is hidden.
+    and ``bbox_obj`` (``[x, y, w, h]`` as BOP defines it, w = x_max - x_min, not
+    clipped to the image) describe its whole silhouette, including what lies
+    outside the image or is hidden.
     """
     px_visib = int(np.count_nonzero(visible))
-    bx, by, bw, bh = bbox_xywh(visible)
-    bbox_visib = [bx + offset[0], by + offset[1], bw, bh] if bw > 0 else [-1, -1, -1, -1]
+    bx, by, bw, bh = bop_bbox(visible)
+    bbox_visib = [bx + offset[0], by + offset[1], bw, bh] if bw >= 0 else [-1, -1, -1, -1]
     return {
         "obj_id": int(obj_id), "R": np.asarray(R, np.float64), "t": np.asarray(t, np.float64).reshape(3),
         "K": np.asarray(K, np.float64),

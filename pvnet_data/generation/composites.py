@@ -1,5 +1,11 @@
 """Cut-and-Paste composites (Dwibedi et al., 2017): several object instances
-pasted onto a background photo, occluding each other in random depth order.
+pasted onto a background photo, occluding each other.
+
+How they occlude is ``composites.occlusion``: by ``depth`` (the default for
+rendered instances: a z-buffer, so the nearest surface shows at each pixel and
+the stored depth is that surface's, as BOP's depth-based visibility expects) or
+in the paper's ``random`` 2D order (the default, and the only choice, for cut
+instances, which each keep their own K and so have no common depth).
 
 Every instance keeps an exact pose. Instances come from one of two sources:
 
@@ -39,7 +45,7 @@ from pvnet_data.generation.blending import paste
 from pvnet_data.generation.jobs import PartPlan
 from pvnet_data.generation.sampling import pose_from_view, sample_directions, sample_lighting, sample_rng
 from pvnet_data.generation.tiles import render_object
-from pvnet_data.geometry import rotation_about_axis
+from pvnet_data.geometry import bop_bbox_extent, rotation_about_axis
 from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import listing_digest, shards_digest
 
@@ -157,7 +163,7 @@ class CompositeContext:
         sample = self.source[si]
         inst = sample["instances"][ii]
         model = self.by_id[inst["obj_id"]]
-        x, y, w, h = (int(v) for v in inst["bbox_visib"])
+        x, y, w, h = bop_bbox_extent(inst["bbox_visib"])
         sil = sample["mask"][y:y + h, x:x + w] == ii + 1
         rgb = sample["rgb"][y:y + h, x:x + w]
         depth = sample["depth"][y:y + h, x:x + w] if sample["depth"] is not None else None
@@ -217,9 +223,12 @@ class CompositeContext:
             for _ in range(int(rng.integers(comp.distractors.count[0], comp.distractors.count[1] + 1))):
                 layers.append(self._render_layer(rng, self.distractors[int(rng.integers(len(self.distractors)))],
                                                  False))
-        order = rng.permutation(len(layers))  # random depth order: later layers are in front
+        order = rng.permutation(len(layers))  # random 2D order: later layers are in front
         layers = [layers[i] for i in order]
-        occupied = np.zeros((self.spec.camera.height, self.spec.camera.width), bool)
+        shape = (self.spec.camera.height, self.spec.camera.width)
+        if comp.occlusion_mode == "depth":
+            return occlude_by_depth(layers, shape)
+        occupied = np.zeros(shape, bool)
         for layer in reversed(layers):
             h, w = layer.silhouette.shape
             region = occupied[layer.y:layer.y + h, layer.x:layer.x + w]
@@ -248,13 +257,16 @@ class CompositeContext:
         depth = np.zeros((H, W), np.float32)
         mask = np.zeros((H, W), np.uint16)
         instances, layer_params = [], []
+        by_depth = comp.occlusion_mode == "depth"
         for layer in layers:
             mode = comp.blending[int(rng.integers(len(comp.blending)))]
-            blend = paste(image, layer.rgb, layer.silhouette, layer.x, layer.y, mode, rng)
+            # By depth, layers come far to near and each shows only where it is the nearest surface.
+            drawn = layer.visible if by_depth else layer.silhouette
+            blend = paste(image, layer.rgb, drawn, layer.x, layer.y, mode, rng)
             h, w = layer.silhouette.shape
             if layer.depth is not None:
                 region = depth[layer.y:layer.y + h, layer.x:layer.x + w]
-                region[layer.silhouette] = layer.depth[layer.silhouette]
+                region[drawn] = layer.depth[drawn]
             kept = layer.obj_id is not None and not self._too_hidden(layer)
             if kept:
                 region = mask[layer.y:layer.y + h, layer.x:layer.x + w]
@@ -267,7 +279,32 @@ class CompositeContext:
                                  "dropped": layer.obj_id is not None and not kept, "blend": blend})
         return {"index": index, "kind": "composite", "rgb": image, "depth": depth, "mask": mask,
                 "K": np.asarray(spec.camera.K, np.float64), "instances": instances,
-                "params": {"background": background_name, "redraws": redraws, "layers": layer_params}}
+                "params": {"background": background_name, "redraws": redraws, "occlusion": comp.occlusion_mode,
+                           "layers": layer_params}}
+
+
+def occlude_by_depth(layers: list[Layer], shape: tuple[int, int]) -> list[Layer]:
+    """Order ``layers`` far to near (by the median depth of their pixels) and set
+    each one's ``visible`` pixels by a z-buffer: a pixel belongs to the layer
+    whose surface there is nearest (ties to the later, nearer-ranked layer), as a
+    camera sees the scene. Returns the layers in that order."""
+    def median_depth(layer):
+        d = layer.depth[layer.silhouette] if layer.depth is not None else np.zeros(0)
+        return float(np.median(d)) if d.size else np.inf
+
+    layers = sorted(layers, key=median_depth, reverse=True)  # stable: equal depths keep their drawn order
+    zbuf = np.full(shape, np.inf, np.float32)
+    owner = np.full(shape, -1, np.int32)
+    for i, layer in enumerate(layers):
+        h, w = layer.silhouette.shape
+        z = zbuf[layer.y:layer.y + h, layer.x:layer.x + w]
+        nearer = layer.silhouette & (layer.depth <= z)
+        z[nearer] = layer.depth[nearer]
+        owner[layer.y:layer.y + h, layer.x:layer.x + w][nearer] = i
+    for i, layer in enumerate(layers):
+        h, w = layer.silhouette.shape
+        layer.visible = layer.silhouette & (owner[layer.y:layer.y + h, layer.x:layer.x + w] == i)
+    return layers
 
 
 def open_source(spec, models: list[ObjectModel]):
@@ -302,5 +339,7 @@ def composites_plan(spec) -> PartPlan | None:
     """The ``composites`` part of a spec: ``composites.count`` per object; None for none."""
     if spec.composites is None or spec.composites.count <= 0:
         return None
-    return PartPlan("composites", "composite", spec.composites.count * len(spec.objects), spec.output.shard_size,
-                    composite_context, {"per_object": spec.composites.count, "source": spec.composites.source})
+    comp = spec.composites
+    return PartPlan("composites", "composite", comp.count * len(spec.objects), spec.output.shard_size,
+                    composite_context, {"per_object": comp.count, "source": comp.source,
+                                        "occlusion": comp.occlusion_mode})

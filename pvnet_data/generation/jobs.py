@@ -31,7 +31,7 @@ from pvnet_data.errors import DatasetError
 from pvnet_data.generation.executors import ShardResult, ShardTask, create_executor
 from pvnet_data.store.files import file_sha256
 from pvnet_data.store.manifest import MANIFEST, Manifest, PartEntry, ShardRecord, read_manifest, write_manifest
-from pvnet_data.store.shards import read_shard_attrs, shard_name
+from pvnet_data.store.shards import SHARD_FORMAT_VERSION, read_shard_attrs, shard_name
 
 __all__ = ["PartPlan", "Job", "run_job"]
 
@@ -117,15 +117,16 @@ def _verified_shards(root: Path, plan: PartPlan, entry: PartEntry | None, digest
             continue
         expected = len(plan.shard_range(k))
         rec = listed.get(k)
-        if rec is not None and (rec.count == expected or not plan.exact_counts) \
+        attrs = read_shard_attrs(path)
+        current = attrs is not None and attrs.get("format_version") == SHARD_FORMAT_VERSION
+        if current and rec is not None and (rec.count == expected or not plan.exact_counts) \
                 and file_sha256(path) == rec.sha256:
             done[k] = rec
             continue
-        attrs = read_shard_attrs(path)
         count = int(attrs.get("count", -1)) if attrs is not None else -1
-        ok = attrs is not None and (attrs.get("spec_hash") == digest and int(attrs.get("shard_index", -1)) == k
-                                    and attrs.get("part") == plan.name
-                                    and (count == expected or (not plan.exact_counts and "skipped" in attrs)))
+        ok = current and (attrs.get("spec_hash") == digest and int(attrs.get("shard_index", -1)) == k
+                          and attrs.get("part") == plan.name
+                          and (count == expected or (not plan.exact_counts and "skipped" in attrs)))
         skipped = int(attrs.get("skipped", 0)) if attrs is not None else 0
         if ok and rec is None:
             done[k] = _shard_record(plan, k, file_sha256(path), count, skipped)
@@ -185,7 +186,7 @@ def _start_manifest(job: Job, overwrite: bool, gl) -> Manifest:
     manifest.objects = []
     for model, extra in job.objects:
         model_file = f"models/obj_{model.info.obj_id:06d}.ply"
-        write_ply(root / model_file, model.vertices, model.faces)
+        write_ply(root / model_file, model.mesh)
         manifest.objects.append({**model.info.to_json(), "model_file": model_file, "units": "m", **extra})
     write_manifest(root, manifest)
     return manifest

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from pvnet_data.assets.backgrounds import spec_backgrounds
 from pvnet_data.assets.models import spec_models, spec_symmetries
-from pvnet_data.generation.composites import composites_plan, composites_assets
+from pvnet_data.generation.composites import composites_assets, composites_plan
 from pvnet_data.generation.jobs import Job, PartPlan, run_job
 from pvnet_data.generation.renders import renders_plan
 from pvnet_data.spec import DatasetSpec, spec_hash

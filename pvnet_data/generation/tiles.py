@@ -15,7 +15,7 @@ import numpy as np
 
 from pvnet_data.assets.models import ObjectModel
 from pvnet_data.generation.annotations import projected_window
-from pvnet_data.geometry import bbox_xywh, shift_K
+from pvnet_data.geometry import bop_bbox, shift_K
 from pvnet_data.placed import Placed
 
 __all__ = ["TILE_SIZES", "ObjectRender", "render_tile", "whole_silhouette", "render_object"]
@@ -90,7 +90,7 @@ def render_object(renderer, model: ObjectModel, R, t, K, width: int, height: int
         rgb = out.rgb if out.rgb is not None else np.zeros((height, width, 3), np.uint8)
         shape = (height, width)
         return ObjectRender(Placed(rgb, 0, 0, shape), Placed(out.depth, 0, 0, shape), int(np.count_nonzero(visible)),
-                            bbox_xywh(visible))
+                            bop_bbox(visible))
     out, x0, y0 = tiled
     whole = Placed(out.mask, x0, y0)
     depth = Placed(out.depth, x0, y0).inside(width, height)

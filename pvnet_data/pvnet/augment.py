@@ -117,8 +117,9 @@ def augment(rng: np.random.Generator, sample: dict, keypoints: list[np.ndarray],
     insts = sample["instances"]
     if focus is None:
         focus = int(rng.integers(len(insts))) if insts else 0
-    if insts and insts[focus]["bbox_visib"][2] > 0:
+    if insts and insts[focus]["bbox_visib"][2] >= 0:  # BOP's box: w = x_max - x_min
         x, y, w, h = insts[focus]["bbox_visib"]
+        w, h = w + 1, h + 1
         center, size = np.array([x + w / 2.0, y + h / 2.0]), float(max(w, h))
     else:
         center, size = np.array([rgb.shape[1] / 2.0, rgb.shape[0] / 2.0]), 0.0

@@ -5,9 +5,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
-from pvnet_data.geometry import BBOX_EDGES, project_points
+from pvnet_data.errors import DatasetError, PvnetDataError
+from pvnet_data.geometry import BBOX_EDGES, bop_bbox_extent, project_points
+from pvnet_data.store.dataset import open_dataset
 
 #: Per-instance colours (RGB), cycled.
 PALETTE = [(255, 64, 64), (64, 160, 255), (255, 200, 0), (200, 64, 255), (0, 220, 160), (255, 128, 0)]
@@ -17,8 +20,6 @@ def draw_sample(sample: dict, objects: dict, box_color=(0, 255, 0)) -> np.ndarra
     """The sample's RGB image with, per instance, its visible mask tinted and
     outlined, the 3D box of (R, t, K) in ``box_color`` and the keypoints:
     filled where visible, a ring where hidden, the centre as a white ring."""
-    import cv2
-
     img = sample["rgb"].copy()
     mask = sample["mask"]
     for i, inst in enumerate(sample["instances"]):
@@ -55,7 +56,7 @@ def zoom_window(sample: dict, margin: float = 0.4, minimum: int = 96) -> tuple[i
     """A window (x0, y0, x1, y1) around the sample's instances (their visible
     boxes, grown by ``margin``), inside the image, with the image's aspect ratio."""
     H, W = sample["mask"].shape
-    boxes = [i["bbox_visib"] for i in sample["instances"] if i["bbox_visib"][2] > 0]
+    boxes = [bop_bbox_extent(i["bbox_visib"]) for i in sample["instances"] if i["bbox_visib"][2] >= 0]
     if not boxes:
         return 0, 0, W, H
     b = np.array(boxes)
@@ -76,8 +77,6 @@ def _pt(p) -> tuple[int, int]:
 
 
 def contact_sheet(tiles: list[np.ndarray], labels: list[str], columns: int, tile_width: int = 320) -> np.ndarray:
-    import cv2
-
     rows = -(-len(tiles) // columns)
     tile_height = max(int(round(t.shape[0] * tile_width / t.shape[1])) for t in tiles)
     sheet = np.full((rows * (tile_height + 4) + 4, columns * (tile_width + 4) + 4, 3), 32, np.uint8)
@@ -97,14 +96,8 @@ def write_preview(dataset_path, out: str | Path, count: int = 16, columns: int =
                   zoom: bool = False) -> Path:
     """Draw ``count`` samples (chosen at random with ``seed``) into a PNG contact
     sheet; with ``zoom`` each tile is cut to the window around its instances."""
-    import cv2
-
-    from pvnet_data.store.dataset import open_dataset
-
     ds = open_dataset(dataset_path)
     if len(ds) == 0:
-        from pvnet_data.errors import DatasetError
-
         raise DatasetError(dataset_path, "has no samples to preview")
     rng = np.random.default_rng(seed)
     picks = np.sort(rng.choice(len(ds), size=min(count, len(ds)), replace=False))
@@ -122,7 +115,5 @@ def write_preview(dataset_path, out: str | Path, count: int = 16, columns: int =
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out), sheet[..., ::-1]):
-        from pvnet_data.errors import PvnetDataError
-
         raise PvnetDataError(f"{out}: cannot write the preview image (expected a .png path in a writable folder)")
     return out

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pvnet_data.store.dataset import open_dataset
 from pvnet_data.geometry import look_at_R_cam_from_obj
+from pvnet_data.store.dataset import open_dataset
 
 
 def instance_table(ds) -> dict:

@@ -71,6 +71,10 @@ class Dataset(Sequence):
     def __getitem__(self, i):
         if isinstance(i, slice):
             return [self[j] for j in range(*i.indices(len(self)))]
+        part, reader, j = self._locate(i)
+        return reader.read(j, part)
+
+    def _locate(self, i: int) -> tuple[str, ShardReader, int]:
         i = int(i)
         if i < 0:
             i += self._len
@@ -78,7 +82,20 @@ class Dataset(Sequence):
             raise IndexError(f"sample {i} out of range for a data set of {self._len}")
         k = bisect.bisect_right(self._starts, i) - 1
         part, reader = self._readers[k]
-        return reader.read(i - self._starts[k], part)
+        return part, reader, i - self._starts[k]
+
+    def instance_K(self, i: int, instance: int) -> np.ndarray:
+        """The K of instance ``instance`` of sample ``i``, read without decoding images."""
+        _, reader, j = self._locate(i)
+        table = reader.instance_table()
+        rows = np.nonzero(table["sample"] == j)[0]
+        return np.asarray(table["K"][rows[instance]], np.float64)
+
+    def encoded_rgb(self, i: int) -> tuple[bytes, str]:
+        """Sample ``i``'s colour image as stored (encoded bytes and 'jpg' or 'png'),
+        for writers that copy it without decoding and encoding it again."""
+        _, reader, j = self._locate(i)
+        return reader.encoded_rgb(j)
 
     def shards(self) -> list[tuple[str, int, ShardReader]]:
         """``(part, first sample, reader)`` of every shard, in order."""

@@ -12,6 +12,8 @@ import json
 import os
 from pathlib import Path
 
+import cv2
+import h5py
 import numpy as np
 
 from pvnet_data.errors import DatasetError
@@ -22,7 +24,9 @@ __all__ = ["SHARD_FORMAT", "SHARD_FORMAT_VERSION", "INSTANCE_FIELDS", "FLAG_FIEL
            "decode_image", "write_shard", "read_shard_attrs", "ShardReader"]
 
 SHARD_FORMAT = "pvnet-data/shard"
-SHARD_FORMAT_VERSION = 1
+#: 2: boxes as BOP defines them (w = x_max - x_min); 1: w counted pixels (read, converted).
+SHARD_FORMAT_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 INSTANCE_FIELDS = {  # name: (dtype, trailing shape or None for per-keypoint)
     "obj_id": ("i4", ()), "R": ("f8", (3, 3)), "t": ("f8", (3,)), "K": ("f8", (3, 3)),
     "keypoints_2d": ("f8", None), "visib_fract": ("f8", ()), "px_count_all": ("i8", ()),
@@ -38,8 +42,6 @@ def shard_name(index: int) -> str:
 
 def encode_image(image: np.ndarray, fmt: str, jpeg_quality: int = 95) -> np.ndarray:
     """Encoded bytes (as a uint8 array) of an RGB or single-channel image."""
-    import cv2
-
     if image.ndim == 3:
         image = image[..., ::-1]  # OpenCV writes BGR
     params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if fmt == "jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 3]
@@ -50,8 +52,6 @@ def encode_image(image: np.ndarray, fmt: str, jpeg_quality: int = 95) -> np.ndar
 
 
 def decode_image(data: np.ndarray, color: bool) -> np.ndarray:
-    import cv2
-
     flags = cv2.IMREAD_COLOR if color else cv2.IMREAD_UNCHANGED
     image = cv2.imdecode(np.asarray(data, np.uint8), flags)
     if image is None:
@@ -66,8 +66,6 @@ def write_shard(path: Path, samples: list[dict], attrs: dict, image_format: str 
     :class:`~pvnet_data.placed.Placed`) to ``path`` atomically; returns the
     file's sha256. The bytes depend only on the samples and ``attrs`` (no
     timestamps), so a shard is reproducible."""
-    import h5py
-
     path = Path(path)
     n = len(samples)
     n_kp = int(attrs["num_keypoints"])
@@ -118,8 +116,6 @@ def write_shard(path: Path, samples: list[dict], attrs: dict, image_format: str 
 def read_shard_attrs(path: str | Path) -> dict | None:
     """The attributes of the shard file at ``path``; None when it cannot be read
     as a shard (damaged, truncated, not HDF5)."""
-    import h5py
-
     try:
         with h5py.File(path, "r") as f:
             return dict(f.attrs)
@@ -138,13 +134,15 @@ class ShardReader:
         self._instances = None
 
     def _open(self):
-        import h5py
-
         if self._file is None or self._pid != os.getpid():
             try:
                 self._file = h5py.File(self.path, "r")
             except (OSError, FileNotFoundError) as exc:
                 raise DatasetError(self.path, f"cannot open this shard ({exc})") from None
+            version = self._file.attrs.get("format_version")
+            if version is None or int(version) not in READABLE_VERSIONS:
+                raise DatasetError(self.path, f"format_version: expected one of {READABLE_VERSIONS}, got {version!r} "
+                                              "(made by a newer pvnet-data?)")
             self._pid = os.getpid()
             self._instances = None
         return self._file
@@ -160,9 +158,25 @@ class ShardReader:
         """The shard's instance annotations as arrays (``sample`` is the index of
         each instance's sample in this shard)."""
         if self._instances is None:
-            g = self._open()["instances"]
-            self._instances = {k: g[k][()] for k in g.keys()}
+            f = self._open()
+            g = f["instances"]
+            table = {k: g[k][()] for k in g.keys()}
+            if int(f.attrs.get("format_version", SHARD_FORMAT_VERSION)) == 1:
+                for name in ("bbox_obj", "bbox_visib"):  # version 1 counted pixels: w = x_max - x_min + 1
+                    box = table[name].copy()
+                    some = box[:, 2] > 0
+                    box[some, 2:] -= 1
+                    table[name] = box
+            self._instances = table
         return self._instances
+
+    def intrinsics(self) -> np.ndarray:
+        """(n, 3, 3): each sample's K."""
+        return self._open()["K"][()]
+
+    def indices(self) -> np.ndarray:
+        """(n,): each sample's index in its part."""
+        return self._open()["index"][()]
 
     def sizes(self) -> np.ndarray:
         """(n, 2) int: each sample's image (height, width)."""
@@ -190,6 +204,11 @@ class ShardReader:
             d["visib_fract"] = float(d["visib_fract"])
             out.append(d)
         return out
+
+    def encoded_rgb(self, i: int) -> tuple[bytes, str]:
+        """Sample ``i``'s colour image as stored: its encoded bytes and format (jpg or png)."""
+        f = self._open()
+        return bytes(np.asarray(f["rgb"][i], np.uint8)), str(f["rgb"].attrs.get("format", "jpg"))
 
     def read(self, i: int, prefix: str) -> dict:
         f = self._open()
