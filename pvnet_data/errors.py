@@ -1,11 +1,16 @@
 """Errors that are the user's to fix: each names the file, the field and what was expected.
 
 The CLI prints them as one line without a traceback; everything else is a bug.
+Every class survives pickling (``__reduce__`` gives its own arguments back), so
+an error raised in a worker process reaches the user exactly as it does in one
+process.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+
+__all__ = ["PvnetDataError", "SpecError", "ModelError", "DatasetError", "MissingDependencyError", "WorkerError"]
 
 
 class PvnetDataError(Exception):
@@ -20,22 +25,44 @@ class SpecError(PvnetDataError):
         where = f"{file}: " if file is not None else ""
         super().__init__(f"{where}{field}: {message}" if field else f"{where}{message}")
 
+    def __reduce__(self):
+        return type(self), (self.file, self.field, self.message)
+
 
 class ModelError(PvnetDataError):
     """An object model cannot be used: ``FILE: ...``."""
 
     def __init__(self, file: str | Path, message: str):
-        self.file = file
+        self.file, self.message = file, message
         super().__init__(f"{file}: {message}")
+
+    def __reduce__(self):
+        return type(self), (self.file, self.message)
 
 
 class DatasetError(PvnetDataError):
     """A data set on disk is missing, incomplete or damaged: ``PATH: ...``."""
 
     def __init__(self, path: str | Path, message: str):
-        self.path = path
+        self.path, self.message = path, message
         super().__init__(f"{path}: {message}")
+
+    def __reduce__(self):
+        return type(self), (self.path, self.message)
 
 
 class MissingDependencyError(PvnetDataError):
     """An optional dependency is not installed; the message names the extra."""
+
+
+class WorkerError(PvnetDataError):
+    """A sample could not be made in a worker, for a reason that is not one of the
+    errors above (a crash in a renderer, a bug): ``WHERE: sample ID: what``, with
+    the worker's traceback kept in ``traceback``."""
+
+    def __init__(self, where: str, sample: str, message: str, traceback: str = ""):
+        self.where, self.sample, self.message, self.traceback = where, sample, message, traceback
+        super().__init__(f"{where}: sample {sample}: {message}")
+
+    def __reduce__(self):
+        return type(self), (self.where, self.sample, self.message, self.traceback)

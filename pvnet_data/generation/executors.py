@@ -13,12 +13,17 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import multiprocessing.util
+import os
 import queue
+import signal
+import traceback
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, NamedTuple
 
-from pvnet_data.errors import DatasetError, MissingDependencyError
+from pvnet_data.errors import DatasetError, MissingDependencyError, PvnetDataError, WorkerError
 from pvnet_data.generation.annotations import add_keypoint_flags
 from pvnet_data.store.shards import shard_name, write_shard
 
@@ -71,6 +76,8 @@ def _init_worker(payload, renderer_factory, progress_queue, warm: tuple = ()):
     _WORKER.update(payload=payload, factory=renderer_factory, queue=progress_queue, contexts={}, errors={})
     if mp.parent_process() is not None:  # a pool worker: free OpenGL before the interpreter shuts down
         mp.util.Finalize(None, _close_worker, exitpriority=10)
+        if progress_queue is not None:  # Ctrl-C is the main process's to handle: it stops the workers
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
     for part, make_context in warm:
         try:
             _context(part, make_context)
@@ -89,22 +96,46 @@ def _context(part: str, make_context):
     return ctx
 
 
+def _report(*message) -> None:
+    q = _WORKER.get("queue")
+    if q is not None:
+        q.put(message)
+
+
+def _as_user_error(exc: Exception, task: ShardTask, sample: str) -> PvnetDataError:
+    """``exc`` as an error the user can read: our own errors as they are, others
+    (a renderer crash, a bug) with the part and sample they happened at."""
+    if isinstance(exc, PvnetDataError):
+        return exc
+    return WorkerError(str(Path(task.root) / task.part), sample, f"{type(exc).__name__}: {exc}",
+                       traceback.format_exc())
+
+
 def make_shard(task: ShardTask) -> ShardResult:
     """Make, annotate and write one shard in this worker."""
-    q = _WORKER["queue"]
-    context = _context(task.part, task.make_context)
+    _report("start", os.getpid(), task.part, task.shard)
+    try:
+        context = _context(task.part, task.make_context)
+    except Exception as exc:
+        raise _as_user_error(exc, task, "(worker set-up)") from None
     samples, skipped = [], 0
     for index in range(task.first, task.stop):
-        sample = context.make_sample(index)
+        try:
+            sample = context.make_sample(index)
+        except Exception as exc:
+            raise _as_user_error(exc, task, f"{task.part}/{index:06d}") from None
         if sample is None:
             skipped += 1
         else:
             add_keypoint_flags(sample, task.keypoints_3d)
             samples.append(sample)
-        if q is not None:
-            q.put(1)
+        _report("tick", 1)
     attrs = {**task.attrs, "shard_index": task.shard, "first_index": task.first, "skipped": skipped}
-    sha = write_shard(task.path, samples, attrs, task.image_format, task.jpeg_quality)
+    try:
+        sha = write_shard(task.path, samples, attrs, task.image_format, task.jpeg_quality)
+    except OSError as exc:
+        raise DatasetError(task.path, f"cannot write this shard ({exc}); is the disk full? Free some room and run "
+                                      "the same command again: the finished shards are kept") from None
     return ShardResult(task.part, task.shard, sha, len(samples), skipped)
 
 
@@ -124,26 +155,54 @@ class _Tick:
     def __init__(self):
         self.callback = None
 
-    def put(self, n: int) -> None:
-        if self.callback is not None:
-            self.callback(n)
+    def put(self, message: tuple) -> None:
+        if message[0] == "tick" and self.callback is not None:
+            self.callback(message[1])
+
+
+def _ping() -> int:
+    return os.getpid()
 
 
 class LocalExecutor:
     """Runs shard tasks in this process (``workers == 1``) or in a pool of spawned
-    processes, reporting per-sample progress to a callback."""
+    processes, reporting per-sample progress to a callback.
 
-    def __init__(self, payload, renderer_factory, workers: int, warm: tuple):
-        self.workers = workers
+    A worker that dies (killed by the OOM killer, a crash in OpenGL) breaks the
+    pool within moments; the shard it was making is made again in a fresh pool,
+    up to ``retries`` times, after which the job stops with an error naming the
+    shard and the signal. Shards the other workers had not finished are made
+    again without counting against them. An error raised in a worker reaches
+    the caller as it is (every error class of ours pickles)."""
+
+    def __init__(self, payload, renderer_factory, workers: int, warm: tuple, retries: int = 2):
+        self.workers, self.retries = workers, retries
+        self.pool = None
         if workers == 1:
             self._tick = _Tick()
             _init_worker(payload, renderer_factory, self._tick)
-            self.pool = None
-        else:
-            ctx = mp.get_context("spawn")  # a fresh interpreter per worker: OpenGL must not cross a fork
-            self.queue = ctx.Queue()
-            self.pool = ctx.Pool(workers, initializer=_init_worker,
-                                 initargs=(payload, renderer_factory, self.queue, warm))
+            return
+        self._ctx = mp.get_context("spawn")  # a fresh interpreter per worker: OpenGL must not cross a fork
+        self.queue = self._ctx.Queue()
+        self._initargs = (payload, renderer_factory, self.queue, warm)
+        self._new_pool()
+
+    def _new_pool(self) -> None:
+        self.pool = ProcessPoolExecutor(self.workers, mp_context=self._ctx, initializer=_init_worker,
+                                        initargs=self._initargs)
+        for _ in range(self.workers):  # start every worker now, so that they warm up while the job plans
+            self.pool.submit(_ping)
+
+    def _drain(self, tick, started: dict) -> None:
+        while True:
+            try:
+                message = self.queue.get_nowait()
+            except queue.Empty:
+                return
+            if message[0] == "tick":
+                tick(message[1])
+            elif message[0] == "start":
+                started[message[1]] = (message[2], message[3])
 
     def run(self, tasks: list[ShardTask], tick: Callable[[int], None],
             record: Callable[[ShardResult], None]) -> None:
@@ -152,31 +211,67 @@ class LocalExecutor:
             for task in tasks:
                 record(make_shard(task))
             return
-        pending = {self.pool.apply_async(make_shard, (task,)) for task in tasks}
-        while pending:
-            try:
-                tick(self.queue.get(timeout=0.2))
-                continue
-            except queue.Empty:
-                pass
-            for res in [r for r in pending if r.ready()]:
-                pending.discard(res)
-                record(res.get())  # re-raises a worker's exception here
-        while True:
-            try:
-                tick(self.queue.get_nowait())
-            except queue.Empty:
-                break
+        todo, tries = list(tasks), {}
+        while todo:
+            processes = dict(getattr(self.pool, "_processes", None) or {})
+            futures = {self.pool.submit(make_shard, task): task for task in todo}
+            todo, started, pending = [], {}, set(futures)
+            while pending:
+                done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                self._drain(tick, started)
+                processes.update(getattr(self.pool, "_processes", None) or {})
+                for future in done:
+                    try:
+                        record(future.result())
+                    except BrokenProcessPool:
+                        todo.append(futures[future])
+            self._drain(tick, started)
+            if todo:
+                self._recover(todo, tries, started, processes)
+
+    def _recover(self, todo: list[ShardTask], tries: dict, started: dict, processes: dict) -> None:
+        """After a worker died: count the lost shards' tries, clean up after the
+        dead workers and start a fresh pool (or stop, past ``retries``)."""
+        codes = {}
+        for pid, proc in processes.items():
+            proc.join(timeout=5)
+            codes[pid] = proc.exitcode
+        dead = {pid for pid, code in codes.items() if code not in (0, None, -signal.SIGTERM)}
+        lost = {started[pid] for pid in dead if pid in started}
+        by_key = {(t.part, t.shard): t for t in todo}
+        folders = {Path(task.root) / task.part for task in by_key.values()}
+        for pid in codes:  # the dead worker, and those the broken pool terminated, leave temporary files behind
+            for folder in folders:
+                for tmp in folder.glob(f"*.tmp-{pid}"):
+                    tmp.unlink(missing_ok=True)
+        for key in lost or set(by_key):
+            tries[key] = tries.get(key, 0) + 1
+            if tries[key] > self.retries:
+                task = by_key.get(key)
+                sig = [-codes[p] for p in dead if started.get(p) == key] or ["?"]
+                name = signal.Signals(sig[0]).name if isinstance(sig[0], int) and sig[0] > 0 else str(sig[0])
+                raise DatasetError(Path(task.root) / task.part if task else key[0],
+                                   f"shard {key[1]}: its worker died {tries[key]} times (last by {name}); the other "
+                                   "shards are kept: run the same command again to resume")
+        log.warning("a worker died (%s) making shard(s) %s; making them again in a fresh pool",
+                    ", ".join(f"pid {p}: exit {codes[p]}" for p in sorted(dead)) or "?",
+                    ", ".join(f"{part}/{k}" for part, k in sorted(lost)) or "?")
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        self._new_pool()
 
     def close(self, failed: bool) -> None:
         if self.pool is None:
             _close_worker()
             return
-        if failed:
-            self.pool.terminate()
-        else:
-            self.pool.close()
-        self.pool.join()
+        processes = list((getattr(self.pool, "_processes", None) or {}).values())
+        if failed:  # stop now: an error or Ctrl-C, nothing more to wait for
+            for proc in processes:
+                proc.terminate()
+        self.pool.shutdown(wait=not failed, cancel_futures=True)
+        for proc in processes:
+            proc.join(timeout=5)
+            if proc.is_alive():
+                proc.kill()
 
 
 class RayExecutor:

@@ -30,6 +30,7 @@ from pvnet_data.assets.models import write_ply
 from pvnet_data.errors import DatasetError
 from pvnet_data.generation.executors import ShardResult, ShardTask, create_executor
 from pvnet_data.store.files import file_sha256
+from pvnet_data.store.lock import LOCK_FILE, DatasetLock
 from pvnet_data.store.manifest import MANIFEST, Manifest, PartEntry, ShardRecord, read_manifest, write_manifest
 from pvnet_data.store.shards import SHARD_FORMAT_VERSION, read_shard_attrs, shard_name
 
@@ -96,7 +97,7 @@ def _check_existing(root: Path, digest: str, overwrite: bool) -> Manifest | None
         shutil.rmtree(root / "models", ignore_errors=True)
         (root / MANIFEST).unlink()
         return None
-    if any(root.iterdir()):
+    if any(p.name != LOCK_FILE for p in root.iterdir()):
         raise DatasetError(root, f"exists, is not empty and has no {MANIFEST}: not a pvnet-data output "
                                  "folder; refusing to write into it")
     return None
@@ -186,9 +187,12 @@ def _start_manifest(job: Job, overwrite: bool, gl) -> Manifest:
     manifest.objects = []
     for model, extra in job.objects:
         model_file = f"models/obj_{model.info.obj_id:06d}.ply"
-        write_ply(root / model_file, model.mesh)
+        try:
+            write_ply(root / model_file, model.mesh)
+        except OSError as exc:
+            raise DatasetError(root / model_file, f"cannot write the model ({exc}); is the disk full?") from None
         manifest.objects.append({**model.info.to_json(), "model_file": model_file, "units": "m", **extra})
-    write_manifest(root, manifest)
+    _write_manifest(root, manifest)
     return manifest
 
 
@@ -221,7 +225,7 @@ class _PartRun:
         if not self.plan.exact_counts:
             entry.skipped = sum(s.skipped or 0 for s in entry.shards)
         entry.complete = final and len(self.done) == self.plan.num_shards
-        write_manifest(self.root, self.manifest)
+        _write_manifest(self.root, self.manifest)
 
     def record(self, result: ShardResult) -> None:
         self.done[result.shard] = _shard_record(self.plan, result.shard, result.sha256, result.count, result.skipped)
@@ -229,7 +233,20 @@ class _PartRun:
         self.update()
 
 
+def _write_manifest(root: Path, manifest: Manifest) -> None:
+    try:
+        write_manifest(root, manifest)
+    except OSError as exc:
+        raise DatasetError(root / MANIFEST, f"cannot write the manifest ({exc}); is the disk full? Free some room and "
+                                            "run the same command again: the finished shards are kept") from None
+
+
 def _run(job: Job, runner, progress: bool, overwrite: bool, gl) -> Path:
+    with DatasetLock(job.root):
+        return _run_locked(job, runner, progress, overwrite, gl)
+
+
+def _run_locked(job: Job, runner, progress: bool, overwrite: bool, gl) -> Path:
     manifest = _start_manifest(job, overwrite, gl)
     for plan in job.plans:
         part = _PartRun(job, manifest, plan, progress)

@@ -44,7 +44,7 @@ def inspect_dataset(path: str | Path, verify: bool = False) -> str:
         sym = ", symmetric" if o.get("symmetric") else ""
         lines.append(f"  {obj_id:>4}  {o['name']:<20} diameter {o['diameter'] * 1000:8.2f} mm, "
                      f"{len(o['keypoints_3d']) - 1} keypoints + centre{sym}")
-    bad = []
+    bad, unreadable = [], []
     readers = {}
     for part, _, reader in ds.shards():
         readers.setdefault(part, []).append(reader)
@@ -60,10 +60,14 @@ def inspect_dataset(path: str | Path, verify: bool = False) -> str:
         sizes = set()
         visib = []
         for reader in readers.get(part, []):
-            table = reader.instance_table()
+            try:
+                table = reader.instance_table()
+                sizes.update(tuple(int(v) for v in s) for s in reader.sizes())
+            except DatasetError:  # damaged or truncated: counted below, and named by --verify
+                unreadable.append(str(reader.path))
+                continue
             for oid in table["obj_id"]:
                 per_obj[int(oid)] = per_obj.get(int(oid), 0) + 1
-            sizes.update(tuple(int(v) for v in s) for s in reader.sizes())
             visib.extend(table["visib_fract"].tolist())
         size_txt = ", ".join(f"{w}x{h}" for h, w in sorted(sizes))
         lines.append(f"part {part}: kind {entry.kind}, {made} samples in {len(files)} shards "
@@ -77,8 +81,12 @@ def inspect_dataset(path: str | Path, verify: bool = False) -> str:
             for s, f in zip(entry.shards, files):
                 if not f.exists() or file_sha256(f) != s.sha256:
                     bad.append(str(f))
+    if unreadable and not verify:
+        lines.append(f"UNREADABLE {len(unreadable)} shard(s): {', '.join(unreadable)}; run with --verify, and rerun "
+                     "the command that made the data set to make them again")
     if verify:
         if bad:
-            raise DatasetError(ds.root, f"{len(bad)} shard(s) fail their checksum: {', '.join(bad)}")
+            raise DatasetError(ds.root, f"{len(bad)} shard(s) fail their checksum: {', '.join(bad)}; rerun the command "
+                                        "that made the data set: it makes them again")
         lines.append("verify     every shard matches its checksum")
     return "\n".join(lines)

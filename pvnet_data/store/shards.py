@@ -8,6 +8,7 @@ when complete, so a shard file that exists is whole. The layout is in
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -18,7 +19,7 @@ import numpy as np
 
 from pvnet_data.errors import DatasetError
 from pvnet_data.placed import Placed
-from pvnet_data.store.files import atomic_path, file_sha256
+from pvnet_data.store.files import atomic_path
 
 __all__ = ["SHARD_FORMAT", "SHARD_FORMAT_VERSION", "INSTANCE_FIELDS", "FLAG_FIELDS", "shard_name", "encode_image",
            "decode_image", "write_shard", "read_shard_attrs", "ShardReader"]
@@ -69,48 +70,58 @@ def write_shard(path: Path, samples: list[dict], attrs: dict, image_format: str 
     path = Path(path)
     n = len(samples)
     n_kp = int(attrs["num_keypoints"])
+    # The shard is built in memory and written with plain file I/O: a full disk is
+    # then an OSError here, where HDF5 writing to the disk itself can crash the
+    # process. The bytes are the same as those HDF5 writes to a file.
+    f = h5py.File(path.name, "w", libver=("earliest", "v110"), track_order=False, driver="core",
+                  backing_store=False)
+    try:
+        for key, value in {"format": SHARD_FORMAT, "format_version": SHARD_FORMAT_VERSION,
+                           "count": n, **attrs}.items():
+            f.attrs[key] = value
+        opts = dict(track_times=False)
+        f.create_dataset("index", data=np.array([s["index"] for s in samples], np.int64), **opts)
+        f.create_dataset("kind", data=np.array([s["kind"] for s in samples], dtype=h5py.string_dtype()), **opts)
+        f.create_dataset("K", data=np.array([s["K"] for s in samples], np.float64).reshape(n, 3, 3), **opts)
+        f.create_dataset("size", data=np.array([s["rgb"].shape[:2] for s in samples], np.int32).reshape(n, 2), **opts)
+        params = [json.dumps(s.get("params", {}), sort_keys=True) for s in samples]
+        f.create_dataset("params", data=np.array(params, dtype=h5py.string_dtype()), **opts)
+        vlen = h5py.vlen_dtype(np.uint8)
+        rgb = f.create_dataset("rgb", (n,), dtype=vlen, **opts)
+        rgb.attrs["format"] = image_format
+        masks = f.create_dataset("mask", (n,), dtype=vlen, **opts)
+        mask_origin = np.zeros((n, 2), np.int32)
+        depth = f.create_group("depth", track_order=False)
+        for i, s in enumerate(samples):
+            rgb[i] = encode_image(s["rgb"], image_format, jpeg_quality)
+            # Mask and depth are stored as a box holding their non-zero pixels.
+            mask = Placed.tight(s["mask"])
+            crop = mask.crop.astype(np.uint8) if mask.crop.max(initial=0) < 256 else mask.crop.astype(np.uint16)
+            masks[i] = encode_image(crop, "png")
+            mask_origin[i] = (mask.x, mask.y)
+            if s.get("depth") is not None:
+                d = Placed.tight(s["depth"])
+                ds = depth.create_dataset(f"{i:06d}", data=np.asarray(d.crop, np.float32), compression="gzip",
+                                          compression_opts=1, shuffle=True, **opts)
+                ds.attrs["origin_xy"] = np.array([d.x, d.y], np.int32)
+        f.create_dataset("mask_origin", data=mask_origin, **opts)
+        inst = [(i, x) for i, s in enumerate(samples) for x in s["instances"]]
+        g = f.create_group("instances", track_order=False)
+        g.create_dataset("sample", data=np.array([i for i, _ in inst], np.int32), **opts)
+        for name, (dtype, shape) in INSTANCE_FIELDS.items():
+            shape = (n_kp, 2) if shape is None else shape
+            values = np.array([x[name] for _, x in inst], dtype=dtype).reshape((len(inst),) + shape)
+            g.create_dataset(name, data=values, **opts)
+        for name in FLAG_FIELDS:
+            values = np.array([x[name] for _, x in inst], dtype=bool).reshape(len(inst), n_kp)
+            g.create_dataset(name, data=values, **opts)
+        f.flush()
+        image = f.id.get_file_image()
+    finally:
+        f.close()
     with atomic_path(path) as tmp:
-        with h5py.File(tmp, "w", libver=("earliest", "v110"), track_order=False) as f:
-            for key, value in {"format": SHARD_FORMAT, "format_version": SHARD_FORMAT_VERSION,
-                               "count": n, **attrs}.items():
-                f.attrs[key] = value
-            opts = dict(track_times=False)
-            f.create_dataset("index", data=np.array([s["index"] for s in samples], np.int64), **opts)
-            f.create_dataset("kind", data=np.array([s["kind"] for s in samples], dtype=h5py.string_dtype()), **opts)
-            f.create_dataset("K", data=np.array([s["K"] for s in samples], np.float64).reshape(n, 3, 3), **opts)
-            f.create_dataset("size", data=np.array([s["rgb"].shape[:2] for s in samples], np.int32).reshape(n, 2), **opts)
-            params = [json.dumps(s.get("params", {}), sort_keys=True) for s in samples]
-            f.create_dataset("params", data=np.array(params, dtype=h5py.string_dtype()), **opts)
-            vlen = h5py.vlen_dtype(np.uint8)
-            rgb = f.create_dataset("rgb", (n,), dtype=vlen, **opts)
-            rgb.attrs["format"] = image_format
-            masks = f.create_dataset("mask", (n,), dtype=vlen, **opts)
-            mask_origin = np.zeros((n, 2), np.int32)
-            depth = f.create_group("depth", track_order=False)
-            for i, s in enumerate(samples):
-                rgb[i] = encode_image(s["rgb"], image_format, jpeg_quality)
-                # Mask and depth are stored as a box holding their non-zero pixels.
-                mask = Placed.tight(s["mask"])
-                crop = mask.crop.astype(np.uint8) if mask.crop.max(initial=0) < 256 else mask.crop.astype(np.uint16)
-                masks[i] = encode_image(crop, "png")
-                mask_origin[i] = (mask.x, mask.y)
-                if s.get("depth") is not None:
-                    d = Placed.tight(s["depth"])
-                    ds = depth.create_dataset(f"{i:06d}", data=np.asarray(d.crop, np.float32), compression="gzip",
-                                              compression_opts=1, shuffle=True, **opts)
-                    ds.attrs["origin_xy"] = np.array([d.x, d.y], np.int32)
-            f.create_dataset("mask_origin", data=mask_origin, **opts)
-            inst = [(i, x) for i, s in enumerate(samples) for x in s["instances"]]
-            g = f.create_group("instances", track_order=False)
-            g.create_dataset("sample", data=np.array([i for i, _ in inst], np.int32), **opts)
-            for name, (dtype, shape) in INSTANCE_FIELDS.items():
-                shape = (n_kp, 2) if shape is None else shape
-                values = np.array([x[name] for _, x in inst], dtype=dtype).reshape((len(inst),) + shape)
-                g.create_dataset(name, data=values, **opts)
-            for name in FLAG_FIELDS:
-                values = np.array([x[name] for _, x in inst], dtype=bool).reshape(len(inst), n_kp)
-                g.create_dataset(name, data=values, **opts)
-    return file_sha256(path)
+        tmp.write_bytes(image)
+    return hashlib.sha256(image).hexdigest()
 
 
 def read_shard_attrs(path: str | Path) -> dict | None:
