@@ -85,30 +85,26 @@ def _summary(x) -> dict:
             "p95": float(np.percentile(x, 95)), "max": float(x.max()), "mean": float(x.mean())}
 
 
-def write_report(path, out) -> Path:
-    """Write ``out/index.html``, its PNG plots and ``out/stats.json``."""
-    import matplotlib
+class _Figures:
+    """Saves matplotlib figures beside the page and remembers their captions."""
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    def __init__(self, out: Path, plt):
+        self.out, self.plt, self.saved = out, plt, []
 
-    stats, tab, (el, az, dist, roll), ds = compute_stats(path)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    figures = []
-
-    def save(fig, name, caption):
+    def save(self, fig, name: str, caption: str) -> None:
         fig.tight_layout()
-        fig.savefig(out / name, dpi=90)
-        plt.close(fig)
-        figures.append((name, caption))
+        fig.savefig(self.out / name, dpi=90)
+        self.plt.close(fig)
+        self.saved.append((name, caption))
 
+
+def _plot_views(figs: _Figures, ds, tab, el, az) -> None:
     for oid in sorted(ds.objects):
         sel = tab["obj_id"] == oid
         if not sel.any():
             continue
         name = ds.objects[oid]["name"]
-        fig, ax = plt.subplots(1, 2, figsize=(11, 3.8))
+        fig, ax = figs.plt.subplots(1, 2, figsize=(11, 3.8))
         # Equal-area bins: uniform in azimuth and in sin(elevation).
         h = ax[0].hist2d(az[sel], np.sin(np.radians(el[sel])), bins=[36, 18], range=[[0, 360], [-1, 1]], cmap="viridis")
         fig.colorbar(h[3], ax=ax[0], label="views")
@@ -116,17 +112,23 @@ def write_report(path, out) -> Path:
         ax[1].scatter(az[sel], el[sel], s=2, alpha=0.4)
         ax[1].set(xlabel="azimuth (deg)", ylabel="elevation (deg)", xlim=(0, 360), ylim=(-90, 90),
                   title=f"{name}: every view")
-        save(fig, f"views_{oid}.png", f"{html.escape(name)}: camera directions seen from the object")
-    fig, ax = plt.subplots(1, 3, figsize=(14, 3.6))
+        figs.save(fig, f"views_{oid}.png", f"{html.escape(name)}: camera directions seen from the object")
+
+
+def _plot_poses(figs: _Figures, tab, dist, roll) -> None:
+    fig, ax = figs.plt.subplots(1, 3, figsize=(14, 3.6))
     ax[0].hist(dist, bins=40)
     ax[0].set(xlabel="distance (m)", ylabel="instances", title="distance to the camera")
     ax[1].hist(roll, bins=36, range=(-180, 180))
     ax[1].set(xlabel="in-plane angle (deg)", title="roll about the optical axis")
     ax[2].hist(tab["visib_fract"], bins=40, range=(0, 1))
     ax[2].set(xlabel="visib_fract", title="visible fraction")
-    save(fig, "poses.png", "distances, in-plane angles and visible fractions of all instances")
+    figs.save(fig, "poses.png", "distances, in-plane angles and visible fractions of all instances")
+
+
+def _plot_counts(figs: _Figures, ds, tab) -> None:
     has_flags = len(tab["keypoints_in_image"]) > 0
-    fig, ax = plt.subplots(1, 3 if has_flags else 2, figsize=(14 if has_flags else 9.5, 3.6))
+    fig, ax = figs.plt.subplots(1, 3 if has_flags else 2, figsize=(14 if has_flags else 9.5, 3.6))
     counts = np.bincount(tab["per_image"]) if len(tab["per_image"]) else np.zeros(1)
     ax[0].bar(np.arange(len(counts)), counts)
     ax[0].set(xlabel="annotated instances", ylabel="images", title="instances per image")
@@ -143,14 +145,16 @@ def write_report(path, out) -> Path:
         ax[2].set(xlabel="keypoint (last: centre)", ylabel="fraction of instances", ylim=(0, 1.05),
                   title="keypoints in the image / visible")
         ax[2].legend()
-    save(fig, "counts.png", "instances per image and per object; keypoints in the image and visible")
+    figs.save(fig, "counts.png", "instances per image and per object; keypoints in the image and visible")
     if len(tab["in_window_fract"]):
-        fig, ax = plt.subplots(figsize=(6, 3.6))
+        fig, ax = figs.plt.subplots(figsize=(6, 3.6))
         ax.hist(tab["in_window_fract"], bins=40, range=(0, 1))
         ax.set(xlabel="share of the whole silhouette inside the window", ylabel="samples",
                title="truncation: in-window fraction")
-        save(fig, "truncation.png", "truncated samples: the share of each target object kept in its crop")
-    (out / "stats.json").write_text(json.dumps(stats, indent=1) + "\n")
+        figs.save(fig, "truncation.png", "truncated samples: the share of each target object kept in its crop")
+
+
+def _page(ds, stats: dict, figures: list) -> str:
     def cell(o, key, sub=None):
         v = o.get(key)
         v = v.get(sub) if isinstance(v, dict) and sub else v
@@ -160,7 +164,7 @@ def write_report(path, out) -> Path:
                    f"<td>{cell(o, 'visib_fract', 'median')}</td><td>{cell(o, 'keypoints_in_image_fract')}</td>"
                    f"<td>{cell(o, 'keypoints_visible_fract')}</td></tr>" for o in stats["objects"].values())
     imgs = "".join(f'<figure><img src="{n}" alt="{c}"><figcaption>{c}</figcaption></figure>' for n, c in figures)
-    page = f"""<!doctype html><html><head><meta charset="utf-8"><title>pvnet-data: {html.escape(str(ds.root))}</title>
+    return f"""<!doctype html><html><head><meta charset="utf-8"><title>pvnet-data: {html.escape(str(ds.root))}</title>
 <style>body{{font-family:sans-serif;margin:2em;max-width:1400px}} table{{border-collapse:collapse}}
 td,th{{border:1px solid #ccc;padding:4px 10px;text-align:right}} img{{max-width:100%}} figure{{margin:1em 0}}</style>
 </head><body><h1>{html.escape(ds.manifest.name)}</h1>
@@ -169,5 +173,22 @@ td,th{{border:1px solid #ccc;padding:4px 10px;text-align:right}} img{{max-width:
 The numbers are in <a href="stats.json">stats.json</a>.</p>
 <table><tr><th>object</th><th>instances</th><th>median visib_fract</th><th>keypoints in image</th>
 <th>keypoints visible</th></tr>{rows}</table>{imgs}</body></html>"""
-    (out / "index.html").write_text(page)
+
+
+def write_report(path, out) -> Path:
+    """Write ``out/index.html``, its PNG plots and ``out/stats.json``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    stats, tab, (el, az, dist, roll), ds = compute_stats(path)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    figs = _Figures(out, plt)
+    _plot_views(figs, ds, tab, el, az)
+    _plot_poses(figs, tab, dist, roll)
+    _plot_counts(figs, ds, tab)
+    (out / "stats.json").write_text(json.dumps(stats, indent=1) + "\n")
+    (out / "index.html").write_text(_page(ds, stats, figs.saved))
     return out / "index.html"

@@ -60,16 +60,71 @@ def decode_image(data: np.ndarray, color: bool) -> np.ndarray:
     return np.ascontiguousarray(image[..., ::-1]) if color else image
 
 
+_OPTS = dict(track_times=False)  # no timestamps: the same samples give the same bytes
+
+
+def _write_images(f, samples: list[dict], image_format: str, jpeg_quality: int) -> None:
+    """The per-sample datasets: index, kind, K, size, params, rgb, boxed mask and depth."""
+    n = len(samples)
+    f.create_dataset("index", data=np.array([s["index"] for s in samples], np.int64), **_OPTS)
+    f.create_dataset("kind", data=np.array([s["kind"] for s in samples], dtype=h5py.string_dtype()), **_OPTS)
+    f.create_dataset("K", data=np.array([s["K"] for s in samples], np.float64).reshape(n, 3, 3), **_OPTS)
+    f.create_dataset("size", data=np.array([s["rgb"].shape[:2] for s in samples], np.int32).reshape(n, 2), **_OPTS)
+    params = [json.dumps(s.get("params", {}), sort_keys=True) for s in samples]
+    f.create_dataset("params", data=np.array(params, dtype=h5py.string_dtype()), **_OPTS)
+    vlen = h5py.vlen_dtype(np.uint8)
+    rgb = f.create_dataset("rgb", (n,), dtype=vlen, **_OPTS)
+    rgb.attrs["format"] = image_format
+    masks = f.create_dataset("mask", (n,), dtype=vlen, **_OPTS)
+    mask_origin = np.zeros((n, 2), np.int32)
+    depth = f.create_group("depth", track_order=False)
+    for i, s in enumerate(samples):
+        rgb[i] = encode_image(s["rgb"], image_format, jpeg_quality)
+        # Mask and depth are stored as a box holding their non-zero pixels.
+        mask = Placed.tight(s["mask"])
+        crop = mask.crop.astype(np.uint8) if mask.crop.max(initial=0) < 256 else mask.crop.astype(np.uint16)
+        masks[i] = encode_image(crop, "png")
+        mask_origin[i] = (mask.x, mask.y)
+        if s.get("depth") is not None:
+            d = Placed.tight(s["depth"])
+            ds = depth.create_dataset(f"{i:06d}", data=np.asarray(d.crop, np.float32), compression="gzip",
+                                      compression_opts=1, shuffle=True, **_OPTS)
+            ds.attrs["origin_xy"] = np.array([d.x, d.y], np.int32)
+    f.create_dataset("mask_origin", data=mask_origin, **_OPTS)
+
+
+def _write_instances(f, samples: list[dict], n_kp: int) -> None:
+    """The ``instances/`` table: one row per instance, in sample order."""
+    inst = [(i, x) for i, s in enumerate(samples) for x in s["instances"]]
+    g = f.create_group("instances", track_order=False)
+    g.create_dataset("sample", data=np.array([i for i, _ in inst], np.int32), **_OPTS)
+    for name, (dtype, shape) in INSTANCE_FIELDS.items():
+        shape = (n_kp, 2) if shape is None else shape
+        values = np.array([x[name] for _, x in inst], dtype=dtype).reshape((len(inst),) + shape)
+        g.create_dataset(name, data=values, **_OPTS)
+    for name in FLAG_FIELDS:
+        values = np.array([x[name] for _, x in inst], dtype=bool).reshape(len(inst), n_kp)
+        g.create_dataset(name, data=values, **_OPTS)
+
+
 def write_shard(path: Path, samples: list[dict], attrs: dict, image_format: str = "jpg",
                 jpeg_quality: int = 95) -> str:
-    """Write ``samples`` (dicts as :func:`pvnet_data.open_dataset` returns them,
-    each instance with its :data:`FLAG_FIELDS`; ``mask`` and ``depth`` may also be
-    :class:`~pvnet_data.placed.Placed`) to ``path`` atomically; returns the
-    file's sha256. The bytes depend only on the samples and ``attrs`` (no
-    timestamps), so a shard is reproducible."""
+    """Write ``samples`` to the shard file ``path`` atomically; returns its sha256.
+
+    Args:
+        path: the shard file (``PART/shard-XXXXX.h5``).
+        samples: dicts as :func:`pvnet_data.open_dataset` returns them, each
+            instance with its :data:`FLAG_FIELDS`; ``mask`` and ``depth`` may also
+            be :class:`~pvnet_data.placed.Placed`.
+        attrs: the shard's attributes (``part``, ``spec_hash``, ``num_keypoints``, ...).
+        image_format: ``jpg`` or ``png`` for the colour images.
+        jpeg_quality: JPEG quality.
+
+    Returns:
+        The file's sha256. The bytes depend only on the samples and ``attrs`` (no
+        timestamps), so a shard is reproducible.
+    """
     path = Path(path)
-    n = len(samples)
-    n_kp = int(attrs["num_keypoints"])
     # The shard is built in memory and written with plain file I/O: a full disk is
     # then an OSError here, where HDF5 writing to the disk itself can crash the
     # process. The bytes are the same as those HDF5 writes to a file.
@@ -77,44 +132,10 @@ def write_shard(path: Path, samples: list[dict], attrs: dict, image_format: str 
                   backing_store=False)
     try:
         for key, value in {"format": SHARD_FORMAT, "format_version": SHARD_FORMAT_VERSION,
-                           "count": n, **attrs}.items():
+                           "count": len(samples), **attrs}.items():
             f.attrs[key] = value
-        opts = dict(track_times=False)
-        f.create_dataset("index", data=np.array([s["index"] for s in samples], np.int64), **opts)
-        f.create_dataset("kind", data=np.array([s["kind"] for s in samples], dtype=h5py.string_dtype()), **opts)
-        f.create_dataset("K", data=np.array([s["K"] for s in samples], np.float64).reshape(n, 3, 3), **opts)
-        f.create_dataset("size", data=np.array([s["rgb"].shape[:2] for s in samples], np.int32).reshape(n, 2), **opts)
-        params = [json.dumps(s.get("params", {}), sort_keys=True) for s in samples]
-        f.create_dataset("params", data=np.array(params, dtype=h5py.string_dtype()), **opts)
-        vlen = h5py.vlen_dtype(np.uint8)
-        rgb = f.create_dataset("rgb", (n,), dtype=vlen, **opts)
-        rgb.attrs["format"] = image_format
-        masks = f.create_dataset("mask", (n,), dtype=vlen, **opts)
-        mask_origin = np.zeros((n, 2), np.int32)
-        depth = f.create_group("depth", track_order=False)
-        for i, s in enumerate(samples):
-            rgb[i] = encode_image(s["rgb"], image_format, jpeg_quality)
-            # Mask and depth are stored as a box holding their non-zero pixels.
-            mask = Placed.tight(s["mask"])
-            crop = mask.crop.astype(np.uint8) if mask.crop.max(initial=0) < 256 else mask.crop.astype(np.uint16)
-            masks[i] = encode_image(crop, "png")
-            mask_origin[i] = (mask.x, mask.y)
-            if s.get("depth") is not None:
-                d = Placed.tight(s["depth"])
-                ds = depth.create_dataset(f"{i:06d}", data=np.asarray(d.crop, np.float32), compression="gzip",
-                                          compression_opts=1, shuffle=True, **opts)
-                ds.attrs["origin_xy"] = np.array([d.x, d.y], np.int32)
-        f.create_dataset("mask_origin", data=mask_origin, **opts)
-        inst = [(i, x) for i, s in enumerate(samples) for x in s["instances"]]
-        g = f.create_group("instances", track_order=False)
-        g.create_dataset("sample", data=np.array([i for i, _ in inst], np.int32), **opts)
-        for name, (dtype, shape) in INSTANCE_FIELDS.items():
-            shape = (n_kp, 2) if shape is None else shape
-            values = np.array([x[name] for _, x in inst], dtype=dtype).reshape((len(inst),) + shape)
-            g.create_dataset(name, data=values, **opts)
-        for name in FLAG_FIELDS:
-            values = np.array([x[name] for _, x in inst], dtype=bool).reshape(len(inst), n_kp)
-            g.create_dataset(name, data=values, **opts)
+        _write_images(f, samples, image_format, jpeg_quality)
+        _write_instances(f, samples, int(attrs["num_keypoints"]))
         f.flush()
         image = f.id.get_file_image()
     finally:
