@@ -14,14 +14,26 @@ from pvnet_data.geometry import project_points, transform_points
 
 
 def add(R_est, t_est, R_gt, t_gt, points) -> float:
-    """ADD: mean distance between the model points under the two poses."""
+    """ADD: mean distance between the model points under the two poses (metres).
+
+    Args:
+        R_est, t_est: the estimated object-to-camera pose ((3, 3), (3,) metres).
+        R_gt, t_gt: the ground-truth pose.
+        points: (N, 3) model points in the object frame, metres.
+    """
     return float(np.linalg.norm(transform_points(R_est, t_est, points) - transform_points(R_gt, t_gt, points),
                                 axis=1).mean())
 
 
 def adds(R_est, t_est, R_gt, t_gt, points) -> float:
     """ADD-S: mean over the ground-truth-posed points of the distance to the nearest
-    estimate-posed point (for symmetric objects)."""
+    estimate-posed point (for symmetric objects), metres.
+
+    Args:
+        R_est, t_est: the estimated object-to-camera pose ((3, 3), (3,) metres).
+        R_gt, t_gt: the ground-truth pose.
+        points: (N, 3) model points in the object frame, metres.
+    """
     est = transform_points(R_est, t_est, points)
     gt = transform_points(R_gt, t_gt, points)
     d, _ = cKDTree(est).query(gt, k=1)
@@ -29,11 +41,26 @@ def adds(R_est, t_est, R_gt, t_gt, points) -> float:
 
 
 def add_or_adds(R_est, t_est, R_gt, t_gt, points, symmetric: bool) -> float:
+    """ADD-S for a symmetric object, ADD otherwise (the paper's ADD(-S)).
+
+    Args:
+        R_est, t_est: the estimated object-to-camera pose ((3, 3), (3,) metres).
+        R_gt, t_gt: the ground-truth pose.
+        points: (N, 3) model points in the object frame, metres.
+        symmetric: whether the object is symmetric.
+    """
     return (adds if symmetric else add)(R_est, t_est, R_gt, t_gt, points)
 
 
 def proj2d(R_est, t_est, R_gt, t_gt, K, points) -> float:
-    """Mean distance in pixels between the model points projected with the two poses."""
+    """Mean distance in pixels between the model points projected with the two poses.
+
+    Args:
+        R_est, t_est: the estimated object-to-camera pose ((3, 3), (3,) metres).
+        R_gt, t_gt: the ground-truth pose.
+        points: (N, 3) model points in the object frame, metres.
+        K: (3, 3) intrinsics.
+    """
     return float(np.linalg.norm(project_points(points, K, R_est, t_est) - project_points(points, K, R_gt, t_gt),
                                 axis=1).mean())
 

@@ -254,6 +254,14 @@ def export_clean_pvnet(path, out, obj_id: int | None = None, data_root: str = "d
     paths start with ``data_root``, where clean-pvnet expects the folder),
     ``symmetry.json`` and ``index.json`` (each file's sample id). Images with
     several instances of the object are skipped and counted in ``index.json``.
+
+    Args:
+        path: a data set folder or part.
+        out: the folder to write (written beside it, then renamed).
+        obj_id: the object to export (default: the lowest id).
+        data_root: where clean-pvnet will find the folder; paths in train.json start with it.
+        overwrite: replace an existing non-empty ``out``.
+        progress: show a progress bar.
     """
     ds = open_dataset(path)
     obj_id = _object(ds, obj_id)
@@ -302,6 +310,15 @@ def export_linemod(path, out, obj_id: int | None = None, cls: str | None = None,
     ``index.json``. clean-pvnet's LINEMOD code hard-codes LINEMOD's K and class
     names, so a K that differs from :data:`LINEMOD_K` is refused, and ``cls``
     must be one of LINEMOD's classes (default: the object's name, when it is one).
+
+    Args:
+        path: a data set folder or part.
+        out: the folder to write; the class folder goes under it.
+        obj_id: the object to export (default: the lowest id).
+        cls: the LINEMOD class to file it under.
+        split: the split file to write (``train`` or ``test``).
+        overwrite: replace an existing non-empty ``out``.
+        progress: show a progress bar.
     """
     ds = open_dataset(path)
     obj_id = _object(ds, obj_id)
