@@ -18,7 +18,7 @@ from pathlib import Path
 def _render(args) -> int:
     from pvnet_data import render_dataset
     from pvnet_data.spec import load_spec
-    from renderers import RendererFactory, default_gl
+    from pvnet_data.renderers import RendererFactory, default_gl
 
     spec = load_spec(args.spec, args.set)
     gl = args.gl or default_gl()
@@ -49,7 +49,7 @@ def _truncate(args) -> int:
 
     from pvnet_data import TruncateSettings, read_manifest, truncate_dataset
     from pvnet_data.errors import PvnetDataError
-    from renderers import RendererFactory, default_gl
+    from pvnet_data.renderers import RendererFactory, default_gl
 
     lo, hi = args.visible
     if not 0.0 < lo <= hi <= 1.0:
@@ -170,7 +170,7 @@ def _predict(args) -> int:
 
 def _import(args) -> int:
     from pvnet_data import ImportSettings, import_dataset, read_manifest
-    from renderers import RendererFactory, default_gl
+    from pvnet_data.renderers import RendererFactory, default_gl
 
     layout = args.layout
     source = Path(args.source).resolve()
@@ -193,7 +193,7 @@ def _import(args) -> int:
 
 def _export(args) -> int:
     from pvnet_data import export_bop, export_clean_pvnet, export_linemod
-    from renderers import RendererFactory, default_gl
+    from pvnet_data.renderers import RendererFactory, default_gl
 
     progress = not args.quiet
     if args.format == "bop":

@@ -68,7 +68,7 @@ def make_dataset(tmp_path_factory):
     modify what it gets; write outputs elsewhere. The spec file the data set
     was made from is ``root.parent / "spec.yaml"``.
     """
-    import cli
+    from pvnet_data_app import cli
 
     cache: dict[str, Path] = {}
 

@@ -154,11 +154,16 @@ def test_no_import_cycles():
 
 def test_library_imports_without_opengl_or_torch():
     """Every module but the PVNet trainer's (pvnet_data.pvnet) imports in a fresh
-    process without loading OpenGL, pyrender, torch or the renderers package."""
+    process without loading OpenGL, pyrender, torch or the renderers package.
+
+    The repository's renderers/ and cli.py, installed as pvnet_data.renderers and
+    pvnet_data_app.cli (see pyproject.toml), lie outside ROOT and so are not
+    imported here; they must stay unloaded."""
     code = ("import sys, importlib, pvnet_data\n"
             f"names = {sorted(m for m in module_files() if not m.startswith(PACKAGE + '.pvnet'))!r}\n"
             "for n in names: importlib.import_module(n)\n"
-            "bad = [m for m in ('OpenGL', 'pyrender', 'torch', 'renderers') if m in sys.modules]\n"
+            "bad = [m for m in ('OpenGL', 'pyrender', 'torch', 'renderers', 'pvnet_data.renderers', 'cli',\n"
+            "                   'pvnet_data_app') if m in sys.modules]\n"
             "print(bad); sys.exit(1 if bad else 0)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr

@@ -63,7 +63,7 @@ def test_renders_use_the_folder(write_spec, tmp_path):
     from pvnet_data import open_dataset
     from pvnet_data import render_dataset
     from pvnet_data.spec import load_spec
-    from renderers import RendererFactory
+    from pvnet_data.renderers import RendererFactory
 
     photos = tmp_path / "photos"
     make_photos(photos)

@@ -64,7 +64,7 @@ def test_egl_and_osmesa_render_the_same_pixels(tmp_path):
     code = r'''
 import sys, numpy as np
 sys.path.insert(0, sys.argv[2])
-from renderers import create_renderer
+from pvnet_data.renderers import create_renderer
 from pvnet_data.assets.models import load_model
 from pvnet_data.generation.sampling import pose_from_view
 m = load_model(sys.argv[3], "m")

@@ -14,7 +14,7 @@ from pvnet_data import render_dataset
 from pvnet_data.assets.models import load_model
 from pvnet_data.spec import load_spec
 from pvnet_data.generation.sampling import pose_from_view
-from renderers import RendererFactory
+from pvnet_data.renderers import RendererFactory
 
 from conftest import DEMO_MESH, tiny_spec_dict
 from raycast import raycast

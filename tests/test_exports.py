@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 import trimesh
 
-import cli
+from pvnet_data_app import cli
 from pvnet_data import DatasetError, PvnetDataError, export_bop, export_clean_pvnet, export_linemod, open_dataset
 from pvnet_data.assets.models import load_model
-from renderers import RendererFactory
+from pvnet_data.renderers import RendererFactory
 
 from conftest import DEMO_MESH, LINEMOD_K
 from raycast import raycast

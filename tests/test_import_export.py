@@ -20,7 +20,7 @@ from pvnet_data.formats.linemod import LINEMOD_K
 from pvnet_data.formats.real import import_dataset
 from pvnet_data import render_dataset
 from pvnet_data.spec import load_spec
-from renderers import RendererFactory
+from pvnet_data.renderers import RendererFactory
 
 from conftest import DEMO_MESH, tiny_spec_dict
 
@@ -91,7 +91,7 @@ def write_linemod(root, cls="cat", n=4):
     """LINEMOD as clean-pvnet ships it, from its description."""
     from pvnet_data.assets.models import load_model
     from pvnet_data.generation.sampling import pose_from_view
-    from renderers import create_renderer
+    from pvnet_data.renderers import create_renderer
 
     d = root / cls
     for sub in ("JPEGImages", "mask", "pose"):

@@ -13,7 +13,7 @@ from pvnet_data.errors import DatasetError
 from pvnet_data import render_dataset
 from pvnet_data.store.shards import file_sha256
 from pvnet_data.spec import load_spec
-from renderers import RendererFactory, create_renderer
+from pvnet_data.renderers import RendererFactory, create_renderer
 
 FACTORY = RendererFactory("osmesa", 1)
 

@@ -16,7 +16,7 @@ ray = pytest.importorskip("ray", reason="the Ray executor needs the ray extra")
 from pvnet_data import render_dataset  # noqa: E402
 from pvnet_data.store.shards import file_sha256  # noqa: E402
 from pvnet_data.spec import load_spec  # noqa: E402
-from renderers import RendererFactory, create_renderer  # noqa: E402
+from pvnet_data.renderers import RendererFactory, create_renderer  # noqa: E402
 
 from conftest import tiny_spec_dict  # noqa: E402
 

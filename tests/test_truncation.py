@@ -13,7 +13,7 @@ import pytest
 from pvnet_data import open_dataset
 from pvnet_data.assets.models import load_model
 from pvnet_data.generation.truncation import TruncateSettings, in_window_fractions, truncate_dataset
-from renderers import RendererFactory
+from pvnet_data.renderers import RendererFactory
 
 from conftest import DEMO_MESH
 from raycast import raycast
