@@ -2,17 +2,22 @@
 truncation samples per second, each end to end into shards (worker start-up
 included), with plain renders measured in the same run as the reference.
 
-    .venv/bin/python benchmarks/composite_throughput.py [--count 200] [--workers 2] [--gl osmesa]
+    .venv/bin/python benchmarks/composite_throughput.py [--count 200] [--workers 2] [--gl osmesa] [--repeat 3]
 
 Rows: renders (the demo recipe's renders part, the reference, 1.0x); composites
-with every blending mode drawn at random, then with one mode each; truncation
-of the renders into 256x256 windows keeping 40 to 60 % of the object.
+with every blending mode drawn at random, then with one mode each, then all
+modes with ``renders.shading=phong``; truncation of the renders into 256x256
+windows keeping 40 to 60 % of the object. Each repetition measures every row
+in turn; each ratio is against the renders of its own repetition, and the
+median over the repetitions is printed. ``render_throughput.py --composites N``
+runs the quick set (renders, composites all modes, truncation) in its own run.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import sys
 import tempfile
 import time
@@ -21,57 +26,86 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+MODES = [("all modes at random", "[none, gaussian, box, motion, poisson]"),
+         ("none", "[none]"), ("gaussian", "[gaussian]"), ("box", "[box]"), ("motion", "[motion]"),
+         ("poisson", "[poisson]")]
+
+
+def composite_rows(count: int, workers: int, gl: str, tmp: Path, quick: bool = False) -> list[dict]:
+    """One repetition: every row timed end to end, ratios against its renders row."""
+    from pvnet_data import render_dataset
+    from pvnet_data.generation.truncation import TruncateSettings, truncate_dataset
+    from pvnet_data.spec import load_spec
+    from renderers import RendererFactory
+
+    factory = RendererFactory(gl, 1)
+    recipe = REPO / "recipes" / "demo.yaml"
+    tmp.mkdir(parents=True, exist_ok=True)
+    rows = []
+
+    def timed(label, fn, n):
+        t0 = time.perf_counter()
+        fn()
+        dt = time.perf_counter() - t0
+        rows.append({"row": label, "images": n, "seconds": dt, "img_per_s": n / dt})
+        print(f"  {label}: {n / dt:.1f} img/s", file=sys.stderr)
+
+    shard = max(8, count // (4 * workers))
+    base = [f"output.shard_size={shard}", f"renders.count={count}"]
+    renders = load_spec(recipe, base + [f"output.dir={tmp / 'renders'}", "composites.count=0"])
+    timed("renders (reference)", lambda: render_dataset(renders, factory, workers, progress=False), count)
+    modes = MODES[:1] if quick else MODES + [("all modes, shading phong", "[none, gaussian, box, motion, poisson]")]
+    for label, blending in modes:
+        extra = ["renders.shading=phong"] if "phong" in label else []
+        spec = load_spec(recipe, [f"output.shard_size={shard}", "renders.count=0",
+                                  f"composites.count={count}", "composites.instances=[3, 5]",
+                                  f"composites.blending={blending}", *extra,
+                                  f"output.dir={tmp / ('c-' + label.replace(' ', '_').replace(',', ''))}"])
+        timed(f"composites, 3-5 instances, {label}",
+              lambda spec=spec: render_dataset(spec, factory, workers, progress=False), count)
+    settings = TruncateSettings(tmp / "renders", tmp / "trunc", (0.4, 0.6), (256, 256), shard_size=shard)
+    timed("truncation of the renders, 256x256", lambda: truncate_dataset(settings, factory, workers, progress=False),
+          count)
+    ref = rows[0]["img_per_s"]
+    for r in rows:
+        r["ratio"] = r["img_per_s"] / ref
+    return rows
+
+
+def summarize(reps: list[list[dict]]) -> list[dict]:
+    """The median of each row's img/s and ratio over the repetitions."""
+    out = []
+    for k, first in enumerate(reps[0]):
+        per = [rep[k] for rep in reps]
+        out.append({"row": first["row"], "images": first["images"],
+                    "img_per_s": statistics.median(p["img_per_s"] for p in per),
+                    "ratio": statistics.median(p["ratio"] for p in per),
+                    "repeats": [{"img_per_s": p["img_per_s"], "ratio": p["ratio"]} for p in per]})
+    return out
+
+
+def print_rows(rows: list[dict], count: int, workers: int, gl: str, repeat: int) -> None:
+    print(f"{'row':<46} {'img/s':>7} {'x renders':>10}")
+    for r in rows:
+        print(f"{r['row']:<46} {r['img_per_s']:7.1f} {r['ratio']:10.2f}")
+    print(f"({count} images of 640x480 per row, {workers} workers, {gl}; median of {repeat} repetitions, "
+          "each ratio against the renders of its own repetition)")
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--count", type=int, default=200, help="images per row")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--gl", default="osmesa")
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--quick", action="store_true", help="renders, composites with all modes, truncation only")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
-
-    from pvnet_data import render_dataset
-    from pvnet_data.spec import load_spec
-    from pvnet_data.generation.truncation import TruncateSettings, truncate_dataset
-    from renderers import RendererFactory
-
-    factory = RendererFactory(args.gl, 1)
-    recipe = REPO / "recipes" / "demo.yaml"
-    rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-
-        def timed(label, fn, n):
-            t0 = time.perf_counter()
-            fn()
-            dt = time.perf_counter() - t0
-            rows.append({"row": label, "images": n, "seconds": dt, "img_per_s": n / dt})
-            print(f"  {label}: {n / dt:.1f} img/s", file=sys.stderr)
-
-        shard = max(8, args.count // (4 * args.workers))
-        base = [f"output.shard_size={shard}", f"renders.count={args.count}"]
-        renders = load_spec(recipe, base + [f"output.dir={tmp / 'renders'}", "composites.count=0"])
-        timed("renders (reference)", lambda: render_dataset(renders, factory, args.workers, progress=False),
-              args.count)
-        modes = [("all modes at random", "[none, gaussian, box, motion, poisson]"),
-                 ("none", "[none]"), ("gaussian", "[gaussian]"), ("box", "[box]"), ("motion", "[motion]"),
-                 ("poisson", "[poisson]")]
-        for label, blending in modes:
-            spec = load_spec(recipe, [f"output.shard_size={shard}", "renders.count=0",
-                                      f"composites.count={args.count}", "composites.instances=[3, 5]",
-                                      f"composites.blending={blending}",
-                                      f"output.dir={tmp / ('c-' + label.split()[0])}"])
-            timed(f"composites, 3-5 instances, {label}",
-                  lambda spec=spec: render_dataset(spec, factory, args.workers, progress=False), args.count)
-        settings = TruncateSettings(tmp / "renders", tmp / "trunc", (0.4, 0.6), (256, 256), shard_size=shard)
-        timed("truncation of the renders, 256x256",
-              lambda: truncate_dataset(settings, factory, args.workers, progress=False), args.count)
-    ref = rows[0]["img_per_s"]
-    print(f"{'row':<46} {'img/s':>7} {'x renders':>10}")
-    for r in rows:
-        r["ratio"] = r["img_per_s"] / ref
-        print(f"{r['row']:<46} {r['img_per_s']:7.1f} {r['ratio']:10.2f}")
-    print(f"({args.count} images of 640x480 per row, {args.workers} workers, {args.gl})")
+        reps = [composite_rows(args.count, args.workers, args.gl, Path(tmp) / f"rep-{k}", args.quick)
+                for k in range(args.repeat)]
+    rows = summarize(reps)
+    print_rows(rows, args.count, args.workers, args.gl, args.repeat)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
 

@@ -32,7 +32,7 @@ def main() -> None:
 
     from pvnet_data import render_dataset
     from pvnet_data.spec import load_spec
-    from renderers import RendererFactory
+    from pvnet_data.renderers import RendererFactory
 
     first = {}
 

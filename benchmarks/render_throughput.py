@@ -2,6 +2,7 @@
 plain single-process pyrender loop measured in the same run on the same mesh.
 
     .venv/bin/python benchmarks/render_throughput.py [--count 600] [--workers 2] [--gl osmesa]
+        [--repeat 3] [--startup-count 400] [--composites 300]
 
 Rows (all at the spec's size, 640x480 by default, on the demo object's 12,096
 triangles, two point lights):
@@ -15,6 +16,18 @@ triangles, two point lights):
                   lighting, backgrounds, annotations, HDF5 shards, manifest.
                   Timed end to end (worker start-up included) and in steady
                   state (from the first finished sample).
+* pipeline, phong the same with ``renders.shading=phong`` (the lighter shader).
+* start-up        the pipeline on ``--startup-count`` images: end to end, and
+                  the time from launching its process to the first finished
+                  image (interpreter, imports, models, workers, OpenGL).
+* composites, truncation (``--composites N``): the rows of
+                  ``composite_throughput.py`` (renders as the reference,
+                  composites with every blending mode at random, truncation),
+                  so that one command gives every figure of docs/benchmarks.md.
+
+Every row is measured ``--repeat`` times, in turn (plain, depth, pipeline, ...
+then again), each ratio against the baseline of the same repetition, and the
+median of each figure over the repetitions is printed.
 
 Each row runs in its own process, so that every one of them picks its OpenGL
 platform afresh. Figures go to stdout as a table and, with --json, to a file.
@@ -25,13 +38,17 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 PLAIN = r'''
 import os, sys, time, json
@@ -67,11 +84,12 @@ print(json.dumps({"total_s": t_end - t_start, "steady_s": t_end - t_first, "stea
 
 PIPELINE = r'''
 import sys, time, json
+T_START = time.perf_counter()
 sys.path.insert(0, sys.argv[1])
 from pvnet_data.spec import load_spec
 from pvnet_data import render_dataset
 from pvnet_data.generation import jobs as engine
-from renderers import RendererFactory
+from pvnet_data.renderers import RendererFactory
 spec = load_spec(sys.argv[2], json.loads(sys.argv[3]))
 workers, gl = int(sys.argv[4]), sys.argv[5]
 first = {}
@@ -86,7 +104,8 @@ t0 = time.perf_counter()
 render_dataset(spec, RendererFactory(gl, 1), workers=workers, progress=True, gl=gl)
 t1 = time.perf_counter()
 n = spec.renders.count * len(spec.objects)
-print(json.dumps({"total_s": t1 - t0, "steady_s": t1 - first["t"], "steady_n": n - 1}))
+print(json.dumps({"total_s": t1 - t0, "steady_s": t1 - first["t"], "steady_n": n - 1,
+                  "first_epoch": time.time() - (t1 - first["t"]), "import_s": t0 - T_START}))
 '''
 
 
@@ -109,10 +128,47 @@ def poses_file(path: Path, count: int) -> Path:
 
 
 def run(cmd: list[str], env=None) -> dict:
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    launched = time.time()
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
     if r.returncode != 0:
         raise SystemExit(f"benchmark step failed:\n{r.stderr[-3000:]}")
-    return json.loads(r.stdout.strip().splitlines()[-1])
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    out["wall_s"] = time.time() - launched
+    if "first_epoch" in out:
+        out["first_s"] = out["first_epoch"] - launched  # launch to first finished image
+    return out
+
+
+def median(values):
+    return float(statistics.median(values))
+
+
+def render_rows(args, cam, poses, tmp: Path, gl: str, rep: int) -> dict:
+    """One repetition of the render rows on ``gl``: raw timings per row."""
+    rows = {}
+    for mode, threads in (("plain", "0"), ("depth", "0")):
+        out = tmp / f"{gl}-{mode}-{rep}"
+        out.mkdir()
+        rows[mode] = run([sys.executable, "-c", PLAIN, gl, str(args.count), str(out), mode, threads,
+                          json.dumps(cam), str(poses)])
+        shutil.rmtree(out)
+
+    def pipeline(name, count, extra):
+        folder = tmp / f"{gl}-{name}-{rep}"
+        overrides = [f"renders.count={count}", f"output.dir={folder}",
+                     f"output.shard_size={max(8, count // (4 * args.workers))}",
+                     "renders.lighting.count=[2, 2]", "composites.count=0", *extra]
+        rows[name] = run([sys.executable, "-c", PIPELINE, str(REPO), str(REPO / "recipes" / "demo.yaml"),
+                          json.dumps(overrides), str(args.workers), gl])
+        rows[name]["count"] = count
+        shutil.rmtree(folder, ignore_errors=True)
+
+    pipeline("pipeline", args.count, [])
+    if args.phong:
+        pipeline("phong", args.count, ["renders.shading=phong"])
+    if args.startup_count:
+        pipeline("startup", args.startup_count, [])
+    return rows
 
 
 def main() -> None:
@@ -120,6 +176,11 @@ def main() -> None:
     ap.add_argument("--count", type=int, default=600, help="images per row")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--gl", default="osmesa", help="osmesa, egl, or osmesa,egl for both")
+    ap.add_argument("--repeat", type=int, default=3, help="repetitions; the median is printed")
+    ap.add_argument("--startup-count", type=int, default=400, help="images of the start-up row (0: none)")
+    ap.add_argument("--no-phong", dest="phong", action="store_false", help="leave out the phong row")
+    ap.add_argument("--composites", type=int, default=0,
+                    help="also run the composite and truncation rows with this many images (0: none)")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = ap.parse_args()
 
@@ -128,37 +189,57 @@ def main() -> None:
     spec = load_spec(REPO / "recipes" / "demo.yaml")
     cam = {"width": spec.camera.width, "height": spec.camera.height, "K": [list(r) for r in spec.camera.K],
            "mesh": str(spec.resolve(spec.objects[0].mesh))}
-    results = []
+    labels = {"plain": "plain pyrender loop, 1 process", "depth": "depth alone, 1 process",
+              "pipeline": f"pvnet-data pipeline, {args.workers} workers",
+              "phong": f"pipeline, shading phong, {args.workers} workers",
+              "startup": f"pipeline, {args.startup_count} images, {args.workers} workers"}
+    results, comp_reps = [], []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         poses = poses_file(tmp / "poses.npy", min(args.count, 1000))
         for gl in args.gl.split(","):
-            rows = {}
-            for mode, threads in (("plain", "0"), ("depth", "0")):
-                out = tmp / f"{gl}-{mode}"
-                out.mkdir()
-                rows[mode] = run([sys.executable, "-c", PLAIN, gl, str(args.count), str(out), mode, threads,
-                                  json.dumps(cam), str(poses)])
-            overrides = [f"renders.count={args.count}", f"output.dir={tmp / f'{gl}-pipeline'}",
-                         f"output.shard_size={max(8, args.count // (4 * args.workers))}",
-                         "renders.lighting.count=[2, 2]", "composites.count=0"]
-            rows["pipeline"] = run([sys.executable, "-c", PIPELINE, str(REPO), str(REPO / "recipes" / "demo.yaml"),
-                                    json.dumps(overrides), str(args.workers), gl])
-            base = args.count / rows["plain"]["total_s"]
-            base_steady = rows["plain"]["steady_n"] / rows["plain"]["steady_s"]
-            for mode, label in (("plain", "plain pyrender loop, 1 process"), ("depth", "depth alone, 1 process"),
-                                ("pipeline", f"pvnet-data pipeline, {args.workers} workers")):
-                r = rows[mode]
-                total = args.count / r["total_s"]
-                steady = r["steady_n"] / r["steady_s"]
-                results.append({"gl": gl, "row": mode, "label": label, "images": args.count,
-                                "img_per_s": total, "img_per_s_steady": steady,
-                                "ratio": total / base, "ratio_steady": steady / base_steady})
-    print(f"{'platform':<8} {'row':<36} {'img/s':>7} {'x plain':>8} {'img/s steady':>13} {'x plain':>8}")
+            reps = []
+            for rep in range(args.repeat):
+                rows = render_rows(args, cam, poses, tmp, gl, rep)
+                reps.append(rows)
+                if args.composites and gl == args.gl.split(",")[0]:
+                    from composite_throughput import composite_rows
+
+                    comp_reps.append(composite_rows(args.composites, args.workers, gl, tmp / f"comp-{rep}",
+                                                    quick=True))
+                print(f"  {gl} repetition {rep + 1}/{args.repeat} done", file=sys.stderr)
+            for mode in labels:
+                if mode not in reps[0]:
+                    continue
+                per = []
+                for rows in reps:
+                    r, base = rows[mode], rows["plain"]
+                    n = r.get("count", args.count)
+                    total, steady = n / r["total_s"], r["steady_n"] / r["steady_s"]
+                    b_total, b_steady = args.count / base["total_s"], base["steady_n"] / base["steady_s"]
+                    per.append({"img_per_s": total, "img_per_s_steady": steady, "ratio": total / b_total,
+                                "ratio_steady": steady / b_steady, "first_s": r.get("first_s"),
+                                "wall_s": r["wall_s"]})
+                row = {"gl": gl, "row": mode, "label": labels[mode], "images": reps[0][mode].get("count", args.count),
+                       "repeats": per}
+                for key in ("img_per_s", "img_per_s_steady", "ratio", "ratio_steady", "wall_s"):
+                    row[key] = median([p[key] for p in per])
+                row["first_s"] = median([p["first_s"] for p in per]) if per[0]["first_s"] is not None else None
+                results.append(row)
+    print(f"{'platform':<8} {'row':<40} {'images':>6} {'img/s':>7} {'x plain':>8} {'img/s steady':>13} "
+          f"{'x plain':>8} {'1st image s':>11}")
     for r in results:
-        print(f"{r['gl']:<8} {r['label']:<36} {r['img_per_s']:7.1f} {r['ratio']:8.2f} "
-              f"{r['img_per_s_steady']:13.1f} {r['ratio_steady']:8.2f}")
-    print(f"({args.count} images of {cam['width']}x{cam['height']} per row, {os.cpu_count()} CPUs)")
+        first = f"{r['first_s']:11.2f}" if r["first_s"] is not None else f"{'':>11}"
+        print(f"{r['gl']:<8} {r['label']:<40} {r['images']:6d} {r['img_per_s']:7.1f} {r['ratio']:8.2f} "
+              f"{r['img_per_s_steady']:13.1f} {r['ratio_steady']:8.2f} {first}")
+    print(f"(median of {args.repeat} repetitions, each ratio against the plain loop of its own repetition; "
+          f"{cam['width']}x{cam['height']}, {os.cpu_count()} CPUs)")
+    if comp_reps:
+        from composite_throughput import print_rows, summarize
+
+        comp = summarize(comp_reps)
+        print_rows(comp, args.composites, args.workers, args.gl.split(",")[0], args.repeat)
+        results.append({"composites": comp})
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
 

@@ -149,10 +149,16 @@ class LightingSpec(_Frozen):
     color_jitter: float = Field(0.1, ge=0.0, le=1.0)
 
 
+#: Colour shading of rendered objects: pyrender's PBR shader (the default) or a
+#: lighter Lambert + Blinn-Phong one; silhouettes and depth are the same.
+SHADINGS = ("pbr", "phong")
+
+
 class RenderSpec(_Frozen):
     count: int = Field(ge=0, le=10_000_000, description="renders per object")
     viewpoints: ViewpointSpec = ViewpointSpec()
     lighting: LightingSpec = LightingSpec()
+    shading: Literal["pbr", "phong"] = "pbr"
 
 
 BLEND_MODES = ("none", "gaussian", "box", "motion", "poisson")
@@ -287,8 +293,14 @@ class DatasetSpec(_Frozen):
         return path if path.is_absolute() else (self.base_dir / path).resolve()
 
     def to_dict(self) -> dict[str, Any]:
-        """The resolved spec as plain data (paths as written), as saved with the output."""
-        return self.model_dump(mode="json", by_alias=True)
+        """The resolved spec as plain data (paths as written), as saved with the output.
+        ``renders.shading`` is left out when it is the default ('pbr'), so that the
+        manifests and spec hashes of data sets made before the option existed stay
+        what they were; a spec without it means 'pbr'."""
+        data = self.model_dump(mode="json", by_alias=True)
+        if data["renders"].get("shading") == "pbr":
+            del data["renders"]["shading"]
+        return data
 
 
 def _format_loc(loc: tuple) -> str:

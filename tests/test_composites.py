@@ -170,7 +170,7 @@ def test_same_composites_whatever_the_worker_count(tmp_path):
     one = render_dataset(spec, FACTORY, workers=1, progress=False)
     spec2 = composite_spec(tmp_path, tmp_path / "two", count=8)
     two = render_dataset(spec2, FACTORY, workers=2, progress=False)
-    from pvnet_data.store.shards import file_sha256
+    from pvnet_data.store.files import file_sha256
 
     a = sorted(file_sha256(p) for p in (one / "composites").glob("*.h5"))
     b = sorted(file_sha256(p) for p in (two / "composites").glob("*.h5"))

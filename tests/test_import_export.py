@@ -10,7 +10,6 @@ import cv2
 import numpy as np
 import pytest
 import trimesh
-import yaml
 
 from pvnet_data import open_dataset
 from pvnet_data.errors import DatasetError
@@ -18,11 +17,9 @@ from pvnet_data import export_bop, export_clean_pvnet
 from pvnet_data.formats.common import ImportSettings, check_units
 from pvnet_data.formats.linemod import LINEMOD_K
 from pvnet_data.formats.real import import_dataset
-from pvnet_data import render_dataset
-from pvnet_data.spec import load_spec
 from pvnet_data.renderers import RendererFactory
 
-from conftest import DEMO_MESH, tiny_spec_dict
+from conftest import DEMO_MESH
 
 FACTORY = RendererFactory("osmesa", 1)
 

@@ -11,7 +11,7 @@ import pytest
 from pvnet_data import open_dataset
 from pvnet_data.errors import DatasetError
 from pvnet_data import render_dataset
-from pvnet_data.store.shards import file_sha256
+from pvnet_data.store.files import file_sha256
 from pvnet_data.spec import load_spec
 from pvnet_data.renderers import RendererFactory, create_renderer
 

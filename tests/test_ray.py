@@ -14,7 +14,7 @@ import yaml
 ray = pytest.importorskip("ray", reason="the Ray executor needs the ray extra")
 
 from pvnet_data import render_dataset  # noqa: E402
-from pvnet_data.store.shards import file_sha256  # noqa: E402
+from pvnet_data.store.files import file_sha256  # noqa: E402
 from pvnet_data.spec import load_spec  # noqa: E402
 from pvnet_data.renderers import RendererFactory, create_renderer  # noqa: E402
 

@@ -91,7 +91,7 @@ def test_deterministic_and_resumable(source):
     a = truncate_dataset(settings, FACTORY, workers=2, progress=False)
     b = truncate_dataset(TruncateSettings(src, tmp / "d2", (0.4, 0.6), (96, 80), seed=5, shard_size=3), FACTORY,
                          workers=1, progress=False)
-    from pvnet_data.store.shards import file_sha256
+    from pvnet_data.store.files import file_sha256
 
     assert [file_sha256(p) for p in sorted((a / "truncated").glob("*.h5"))] == \
         [file_sha256(p) for p in sorted((b / "truncated").glob("*.h5"))]

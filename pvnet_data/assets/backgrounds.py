@@ -40,7 +40,9 @@ class Backgrounds:
     def sample(self, rng: np.random.Generator, width: int, height: int) -> tuple[np.ndarray, str]:
         """An RGB (height, width, 3) uint8 background and its name ('procedural' or
         the photo's path relative to the folder): a random crop of a random
-        photo, scaled so that the crop keeps the photo's aspect ratio."""
+        photo, scaled so that the crop keeps the photo's aspect ratio. The
+        array is an RGB view (``[..., ::-1]``) of a C-contiguous BGR buffer, so
+        that OpenCV encodes the finished image without a reordering copy."""
         if not self.files:
             return procedural_background(rng, width, height), "procedural"
         path = self.files[int(rng.integers(len(self.files)))]
@@ -50,15 +52,15 @@ class Backgrounds:
                 log.warning("%s: cannot decode this background photo; a procedural background is used instead", path)
                 self._warned.add(path)
             return procedural_background(rng, width, height), "procedural"
-        image = image[..., ::-1]
         h, w = image.shape[:2]
         scale = max(width / w, height / h) * rng.uniform(1.0, 1.5)
         new_w, new_h = max(width, int(np.ceil(w * scale))), max(height, int(np.ceil(h * scale)))
         interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
-        image = cv2.resize(np.ascontiguousarray(image), (new_w, new_h), interpolation=interp)
+        image = cv2.resize(image, (new_w, new_h), interpolation=interp)  # BGR: resizing works per channel
         x0 = int(rng.integers(0, new_w - width + 1))
         y0 = int(rng.integers(0, new_h - height + 1))
-        return np.ascontiguousarray(image[y0:y0 + height, x0:x0 + width]), str(path.relative_to(self.folder))
+        crop = np.ascontiguousarray(image[y0:y0 + height, x0:x0 + width])
+        return crop[..., ::-1], str(path.relative_to(self.folder))
 
 
 def spec_backgrounds(spec) -> Backgrounds:

@@ -19,6 +19,7 @@ from scipy.spatial import ConvexHull, QhullError
 from pvnet_data.errors import ModelError
 from pvnet_data.geometry import bbox_corners
 from pvnet_data.keypoints import surface_keypoints
+from pvnet_data.store.files import atomic_path
 
 __all__ = ["UNIT_SCALE", "UNITS", "MESH_SUFFIXES", "ModelInfo", "ObjectModel", "hull_points", "exact_diameter",
            "load_mesh", "load_model", "spec_models", "vertex_colors", "write_ply", "model_from_dataset", "scale_symmetries",
@@ -98,14 +99,28 @@ def hull_points(vertices: np.ndarray) -> np.ndarray:
 
 def exact_diameter(vertices: np.ndarray) -> float:
     """Largest distance between two of ``vertices`` (N, 3); exact (the pair lies
-    on the convex hull, searched exhaustively)."""
+    on the convex hull, searched exhaustively among the hull vertices that can
+    still belong to it).
+
+    A distance is found first (a, the farthest point from the centroid; b, the
+    farthest from a). Around c, the midpoint of a and b, a point p at distance
+    r_p from c is at most r_p + r_max from any other, so points with r_p + r_max
+    below |a - b| cannot belong to the farthest pair and are left out; the rest
+    are compared pair by pair with the same arithmetic as a full search, so the
+    result is the same float."""
     pts = hull_points(vertices)
     if len(pts) < 2:
         return 0.0
+    a = pts[int(np.argmax(((pts - pts.mean(axis=0)) ** 2).sum(-1)))]
+    b = pts[int(np.argmax(((pts - a) ** 2).sum(-1)))]
+    found = float(np.sqrt(((a - b) ** 2).sum()))
+    r = np.sqrt(((pts - 0.5 * (a + b)) ** 2).sum(-1))
+    keep = r + r.max() >= found * (1.0 - 1e-9) - 1e-12  # generous: rounding never drops a candidate
+    cand = pts[keep]
     best = 0.0
-    for start in range(0, len(pts), 1024):
-        block = pts[start:start + 1024]
-        d2 = ((block[:, None, :] - pts[None, :, :]) ** 2).sum(-1)
+    for start in range(0, len(cand), 1024):
+        block = cand[start:start + 1024]
+        d2 = ((block[:, None, :] - cand[None, :, :]) ** 2).sum(-1)
         best = max(best, float(d2.max()))
     return float(np.sqrt(best))
 
@@ -199,7 +214,8 @@ def write_ply(path: str | Path, mesh) -> None:
     data set's copy of a model."""
     out = trimesh.Trimesh(vertices=np.asarray(mesh.vertices), faces=np.asarray(mesh.faces),
                           vertex_colors=vertex_colors(mesh), process=False)
-    Path(path).write_bytes(trimesh.exchange.ply.export_ply(out, encoding="binary", vertex_normal=True))
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(trimesh.exchange.ply.export_ply(out, encoding="binary", vertex_normal=True))
 
 
 def model_from_dataset(info_json: dict, ply_path: str | Path) -> ObjectModel:

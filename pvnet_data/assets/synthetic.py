@@ -99,28 +99,35 @@ def write_demo_object(folder: str | Path) -> Path:
 
 
 def procedural_background(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
-    """A random cluttered background (height, width, 3) uint8, drawn from ``rng``.
+    """A random cluttered background (height, width, 3) uint8 RGB, drawn from ``rng``.
 
     A grainy colour gradient with random rectangles, ellipses and lines: enough
     texture and colour variety that a network cannot learn the object from a
     plain backdrop. Used when a spec gives no background folder. Drawn at half
-    the size and scaled up (which also softens it), about a millisecond at
-    640x480.
+    the size and scaled up (which also softens it), about 3 ms at 640x480.
+
+    The image is drawn in BGR order (every step works per channel, so the
+    pixels are those of an RGB drawing) and returned as an RGB *view* of that
+    buffer (``bgr[..., ::-1]``): encoding it with OpenCV then needs no
+    channel-reordering copy. Copy it for a C-contiguous RGB array.
     """
     sw, sh = max(2, (width + 1) // 2), max(2, (height + 1) // 2)
     gw, gh = max(2, sw // 8), max(2, sh // 8)  # a linear gradient scales up exactly
     xx = np.arange(gw, dtype=np.float32)[None, :] / gw
     yy = np.arange(gh, dtype=np.float32)[:, None] / gh
-    c0, c1 = rng.uniform(0, 255, size=(2, 3)).astype(np.float32)
+    c0, c1 = rng.uniform(0, 255, size=(2, 3)).astype(np.float32)[:, ::-1]  # BGR
     angle = rng.uniform(0, 2 * np.pi)
     ramp = np.float32(np.cos(angle)) * xx + np.float32(np.sin(angle)) * yy
     ramp = (ramp - ramp.min()) / max(float(np.ptp(ramp)), 1e-6)
     gradient = cv2.resize(c0 + (c1 - c0) * ramp[..., None], (sw, sh), interpolation=cv2.INTER_LINEAR)
     grain = rng.standard_normal((max(1, sh // 2), max(1, sw // 2), 3), dtype=np.float32)
-    grain = cv2.resize(grain * np.float32(rng.uniform(2, 12)), (sw, sh), interpolation=cv2.INTER_NEAREST)
-    img = np.clip(gradient + grain, 0, 255).astype(np.uint8)
+    grain *= np.float32(rng.uniform(2, 12))
+    grain = cv2.resize(np.ascontiguousarray(grain[..., ::-1]), (sw, sh), interpolation=cv2.INTER_NEAREST)
+    gradient += grain
+    np.clip(gradient, 0, 255, out=gradient)
+    img = gradient.astype(np.uint8)
     for _ in range(int(rng.integers(8, 25))):
-        color = tuple(int(c) for c in rng.integers(0, 256, size=3))
+        color = tuple(int(c) for c in rng.integers(0, 256, size=3)[::-1])  # BGR
         kind = int(rng.integers(0, 3))
         x0, y0 = int(rng.integers(-sw // 4, sw)), int(rng.integers(-sh // 4, sh))
         if kind == 0:
@@ -132,7 +139,7 @@ def procedural_background(rng: np.random.Generator, width: int, height: int) -> 
         else:
             x1, y1 = int(rng.integers(0, sw)), int(rng.integers(0, sh))
             cv2.line(img, (x0, y0), (x1, y1), color, int(rng.integers(1, 5)))
-    return cv2.resize(img, (width, height), interpolation=cv2.INTER_LINEAR)
+    return cv2.resize(img, (width, height), interpolation=cv2.INTER_LINEAR)[..., ::-1]
 
 
 if __name__ == "__main__":

@@ -70,12 +70,23 @@ def paste(canvas: np.ndarray, rgb: np.ndarray, silhouette: np.ndarray, x: int, y
     return params
 
 
+def _reflect(index: np.ndarray, size: int) -> np.ndarray:
+    """OpenCV's BORDER_REFLECT (``fedcba|abcdef|fedcba``) of integer ``index`` into [0, size)."""
+    return np.array([cv2.borderInterpolate(int(i), size, cv2.BORDER_REFLECT) for i in index], np.intp)
+
+
 def _poisson(canvas, rgb, silhouette, x, y) -> dict:
     """Seamless cloning, placed exactly: OpenCV centres the bounding box of the
     mask (less its one-pixel border) on the given point, so the point is chosen
-    for the box to land where the silhouette belongs; the canvas is padded so
-    that objects at its border clone too."""
+    for the box to land where the silhouette belongs; the canvas is treated as
+    padded by reflection, so that objects at its border clone too.
+
+    ``cv2.seamlessClone`` reads and writes only the destination's window under
+    that box (``dst(roi)``), so the destination handed to it is that window
+    alone, cut from the reflected canvas: the pixels are those of cloning into
+    the whole padded canvas, for a fraction of the copying."""
     h, w = silhouette.shape
+    H, W = canvas.shape[:2]
     border = PAD + 2
     src = np.zeros((h + 2 * border, w + 2 * border, 3), np.uint8)
     src[border:border + h, border:border + w] = rgb
@@ -83,11 +94,13 @@ def _poisson(canvas, rgb, silhouette, x, y) -> dict:
     mask[border:border + h, border:border + w] = silhouette.astype(np.uint8) * 255
     mask = cv2.dilate(mask, np.ones((3, 3), np.uint8))  # a pixel of context for the gradients
     bx, by, bw, bh = cv2.boundingRect(mask)
-    pad = max(h, w) + 2 * border
-    dst = cv2.copyMakeBorder(canvas, pad, pad, pad, pad, cv2.BORDER_REFLECT)
-    # Destination of the box's top-left: where the silhouette's crop sits, in the padded canvas.
-    X, Y = x - border + bx + pad, y - border + by + pad
-    center = (X + bw // 2, Y + bh // 2)
-    out = cv2.seamlessClone(src, dst, mask, center, cv2.NORMAL_CLONE)
-    canvas[:] = out[pad:pad + canvas.shape[0], pad:pad + canvas.shape[1]]
+    # The box's top-left in the canvas (it may lie outside: reflected pixels are cloned into, then dropped).
+    X, Y = x - border + bx, y - border + by
+    rows, cols = _reflect(np.arange(Y, Y + bh), H), _reflect(np.arange(X, X + bw), W)
+    dst = np.ascontiguousarray(canvas[rows[:, None], cols[None, :]])
+    out = cv2.seamlessClone(src, dst, mask, (bw // 2, bh // 2), cv2.NORMAL_CLONE)
+    x0, y0 = max(0, X), max(0, Y)
+    x1, y1 = min(W, X + bw), min(H, Y + bh)
+    if x1 > x0 and y1 > y0:
+        canvas[y0:y1, x0:x1] = out[y0 - Y:y1 - Y, x0 - X:x1 - X]
     return {"mode": "poisson"}

@@ -14,11 +14,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from pvnet_data.assets.models import ObjectModel
+from pvnet_data.errors import PvnetDataError
 from pvnet_data.generation.annotations import projected_window
 from pvnet_data.geometry import bop_bbox, shift_K
 from pvnet_data.placed import Placed
 
-__all__ = ["TILE_SIZES", "ObjectRender", "render_tile", "whole_silhouette", "render_object"]
+__all__ = ["TILE_SIZES", "ObjectRender", "use_shading", "render_tile", "whole_silhouette", "render_object"]
 
 #: Square tile sizes for window rendering; a larger window renders the full image.
 TILE_SIZES = (64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048)
@@ -52,6 +53,17 @@ class ObjectRender:
         """Draw the object's pixels over ``image`` (H, W, 3) in place."""
         m = self.visible
         self.rgb.region(image)[m] = self.rgb.crop[m]
+
+
+def use_shading(renderer, shading: str):
+    """Set the renderer's colour shading (``renders.shading``); 'pbr' is every
+    renderer's default and needs nothing. Returns the renderer."""
+    if shading != "pbr":
+        setter = getattr(renderer, "set_shading", None)
+        if setter is None:
+            raise PvnetDataError(f"renders.shading: {shading}: this renderer has only pbr shading")
+        setter(shading)
+    return renderer
 
 
 def render_tile(renderer, model: ObjectModel, R, t, K, lighting):
