@@ -81,12 +81,13 @@ def _train(args) -> int:
     if args.resume:
         given = {**options, "spec": args.spec, "data": args.data, "val": args.val, "set": args.set,
                  "out": args.out if args.out and Path(args.out) != Path(args.resume) else None}
-        resume(args.resume, given, device=args.device, progress=not args.quiet)
+        resume(args.resume, given, device=args.device, progress=not args.quiet, compile=args.compile,
+               prefetch_factor=args.prefetch_factor)
         return 0
     if not args.out:
         raise PvnetDataError("train: --out RUN is required (or --resume RUN)")
     out = train_from_spec(args.out, args.spec, args.set, args.data, args.val, options, device=args.device,
-                          progress=not args.quiet)
+                          progress=not args.quiet, compile=args.compile, prefetch_factor=args.prefetch_factor)
     if int(os.environ.get("RANK", "0")) == 0:
         print(f"wrote {out} (model.pt, metrics.jsonl, loss.png)")
     return 0
@@ -304,6 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--input-size", type=_size, help="training crop WIDTHxHEIGHT (multiples of 8)")
     tr.add_argument("--workers", type=int, help="DataLoader workers")
     tr.add_argument("--backbone-weights", help="torchvision ResNet-18 weights (a local .pth file)")
+    tr.add_argument("--compile", action="store_true", help="train through torch.compile (a GPU run's speed-up)")
+    tr.add_argument("--prefetch-factor", type=int, default=4, help="batches each DataLoader worker makes ahead")
     tr.add_argument("--device", help="cpu, cuda, cuda:1 (default: cuda when there is one)")
     tr.add_argument("--quiet", action="store_true")
     tr.set_defaults(func=_train)

@@ -3,6 +3,12 @@ images per second (decode, augment, targets, collate, with the DataLoader's
 workers), at 480x640 and at 256x256, on the demo data set. Says whether loading
 keeps up with the model.
 
+Loading is measured twice in the same run, so that a machine loaded by others
+slows both alike: ``reference`` (each sample made by ``PVNetData[i]`` and
+batched by the default collate, as before) and ``trainer`` (the trainer's
+loader, ``pvnet.loader.make_loader``: whole batches filled in the workers), and
+their ratio is printed.
+
     .venv/bin/python benchmarks/train_throughput.py [--data out/demo] [--batch-size 4] [--device cpu]
 
 Make the data first: `pvnet-data render recipes/demo.yaml`.
@@ -28,12 +34,15 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--sizes", default="480x640,256x256", help="HxW,... to measure")
+    ap.add_argument("--no-train", action="store_true", help="measure loading only")
     args = ap.parse_args()
 
     import torch
 
     from pvnet_data import open_dataset
     from pvnet_data.pvnet.data import PVNetData, class_table
+    from pvnet_data.pvnet.loader import make_loader
     from pvnet_data.pvnet.model import PVNet, normalize
     from pvnet_data.pvnet.train import pvnet_loss
     from pvnet_data.spec import AugmentSpec
@@ -42,15 +51,29 @@ def main() -> None:
     ds = open_dataset(args.data)
     classes = class_table([ds])
     rows = []
-    for hw in ((480, 640), (256, 256)):
+    for hw in [tuple(int(v) for v in s.split("x")) for s in args.sizes.split(",")]:
         data = PVNetData([ds], [(0, j) for j in range(len(ds))], classes, hw, AugmentSpec())
-        loader = torch.utils.data.DataLoader(data, batch_size=args.batch_size, num_workers=args.workers,
-                                             sampler=list(range(0, len(ds), 7)))
-        it = iter(loader)
-        next(it)  # workers started
-        t0 = time.perf_counter()
-        batches = [next(it) for _ in range(args.batches)]
-        load = args.batches * args.batch_size / (time.perf_counter() - t0)
+        picks = list(range(0, len(ds), 7))
+        need = (args.batches + 1) * args.batch_size
+        picks = (picks * (need // max(len(picks), 1) + 1))[:need]
+
+        def rate(loader):
+            it = iter(loader)
+            next(it)  # workers started
+            t0 = time.perf_counter()
+            got = [next(it) for _ in range(args.batches)]
+            return args.batches * args.batch_size / (time.perf_counter() - t0), got
+
+        ref, _ = rate(torch.utils.data.DataLoader(data, batch_size=args.batch_size, num_workers=args.workers,
+                                                  sampler=picks))
+        batches = [picks[k:k + args.batch_size] for k in range(0, len(picks), args.batch_size)]
+        load, batches = rate(make_loader(data, args.batch_size, args.workers, batches=batches))
+        print(f"{hw[0]}x{hw[1]}: loading {load:.1f} img/s (trainer's loader) vs {ref:.1f} img/s (reference), "
+              f"x{load / ref:.2f}, {args.workers} workers, batch {args.batch_size}")
+        if args.no_train:
+            rows.append({"size": f"{hw[0]}x{hw[1]}", "load_img_per_s": load, "reference_load_img_per_s": ref,
+                         "workers": args.workers, "batch_size": args.batch_size})
+            continue
         model = PVNet(classes.num_classes, classes.num_keypoints).to(dev)
         opt = torch.optim.Adam(model.parameters(), 1e-3)
 
@@ -69,7 +92,7 @@ def main() -> None:
             step(b)
         train = args.batches * args.batch_size / (time.perf_counter() - t0)
         rows.append({"size": f"{hw[0]}x{hw[1]}", "train_img_per_s": train, "load_img_per_s": load,
-                     "loading_keeps_up": load >= train, "workers": args.workers, "device": str(dev),
+                     "reference_load_img_per_s": ref, "loading_keeps_up": load >= train, "workers": args.workers, "device": str(dev),
                      "threads": torch.get_num_threads(), "batch_size": args.batch_size})
         print(f"{hw[0]}x{hw[1]}: training {train:.2f} img/s, loading {load:.2f} img/s with {args.workers} workers "
               f"({'keeps up' if load >= train else 'does NOT keep up'})")

@@ -50,7 +50,7 @@ def data(tmp_path_factory):
 
     from pvnet_data import render_dataset
     from pvnet_data.spec import load_spec
-    from renderers import RendererFactory
+    from pvnet_data.renderers import RendererFactory
 
     from conftest import tiny_spec_dict
 

@@ -118,7 +118,7 @@ def tiny_data(tmp_path_factory):
 
     from pvnet_data import render_dataset
     from pvnet_data.spec import load_spec
-    from renderers import RendererFactory
+    from pvnet_data.renderers import RendererFactory
 
     from conftest import tiny_spec_dict
 
@@ -151,6 +151,48 @@ def test_a_few_steps_lower_the_loss(tiny_data):
     assert losses[-1] < 0.5 * losses[0], losses
 
 
+def test_fast_targets_equal_the_reference():
+    from pvnet_data.pvnet.targets import vector_targets_into
+
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        mask = np.zeros((48, 64), np.uint16)
+        mask[5:30, 8:40] = 1
+        mask[rng.random(mask.shape) < 0.3] = 0
+        mask[33:47, 40:63] = 2
+        kps = [rng.uniform(-500, 500, (9, 2)), rng.uniform(0, 64, (9, 2))]
+        ref = vector_targets(mask, kps)
+        np.testing.assert_allclose(vector_targets_into(np.zeros_like(ref), mask, kps), ref, atol=3e-7, rtol=0)
+
+
+def test_loader_gives_the_datasets_crops_in_the_epochs_order(tiny_data):
+    """The trainer's loader (batches filled in a persistent worker) gives, epoch
+    after epoch, the unbatched data set's crops in the order of one DataLoader
+    per epoch over a (seed, epoch) permutation, as before."""
+    from pvnet_data import open_dataset
+    from pvnet_data.pvnet.data import PVNetData, class_table
+    from pvnet_data.pvnet.loader import make_loader
+
+    ds = open_dataset(tiny_data)
+    classes = class_table([ds])
+    data = PVNetData([ds], [(0, j) for j in range(len(ds))], classes, (64, 64), AugmentSpec(), seed=5)
+    loader = make_loader(data, 3, 1, seed=5, steps_per_epoch=2)
+    for epoch in (0, 1):
+        loader.batch_sampler.set_epoch(epoch)
+        old = np.random.default_rng([5, epoch]).permutation(len(data))[:2 * 3].tolist()  # as before
+        data.epoch = epoch
+        want = torch.utils.data.default_collate([data[i] for i in old])
+        got = list(loader)
+        assert len(got) == 2
+        for key in want:
+            a = torch.cat([b[key] for b in got])
+            assert a.dtype == want[key].dtype and a.shape == want[key].shape, key
+            if key == "vertex":
+                torch.testing.assert_close(a, want[key], atol=3e-7, rtol=0)
+            else:
+                torch.testing.assert_close(a, want[key], atol=0, rtol=0, equal_nan=True)
+
+
 def test_resumed_run_continues_from_the_same_state(tiny_data, tmp_path):
     spec = TrainSpec(epochs=2, batch_size=2, input_size=(64, 64), steps_per_epoch=2, workers=0, val_fraction=0.2,
                      val_samples=2, log_every=1)
@@ -164,7 +206,8 @@ def test_resumed_run_continues_from_the_same_state(tiny_data, tmp_path):
         torch.testing.assert_close(a["model"][k], b["model"][k], rtol=1e-5, atol=1e-6)
     rows = [json.loads(x) for x in (straight / "metrics.jsonl").read_text().splitlines()]
     train_rows = [r for r in rows if r["kind"] == "train"]
-    assert {"epoch", "step", "loss", "loss_vote", "loss_seg"} <= set(train_rows[0])
+    assert {"epoch", "step", "loss", "loss_vote", "loss_seg", "img_per_s", "data_wait_pct"} <= set(train_rows[0])
+    assert all(r["img_per_s"] > 0 and 0 <= r["data_wait_pct"] <= 100 for r in train_rows)
     assert any(r["kind"] == "val" and "val_kp_err_px" in r and "val_iou" in r for r in rows)
     assert (straight / "loss.png").stat().st_size > 1000
     settings = json.loads((straight / "settings.json").read_text())

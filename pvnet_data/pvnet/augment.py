@@ -12,7 +12,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-__all__ = ["crop_transform", "warp_points", "warp_sample", "color_jitter", "augment"]
+__all__ = ["crop_transform", "warp_points", "warp_sample", "color_jitter", "augment", "augment_stored"]
 
 
 def crop_transform(rng: np.random.Generator, center: np.ndarray, box_size: float, out_hw: tuple[int, int],
@@ -95,6 +95,31 @@ def color_jitter(rng: np.random.Generator, rgb: np.ndarray, brightness: float, c
     return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
 
+def _crop_map(rng, instances, image_hw, out_hw, spec, focus):
+    """The sample's (2, 3) crop map; draws from ``rng`` in a fixed order."""
+    if focus is None:
+        focus = int(rng.integers(len(instances))) if instances else 0
+    if instances and instances[focus]["bbox_visib"][2] >= 0:  # BOP's box: w = x_max - x_min
+        x, y, w, h = instances[focus]["bbox_visib"]
+        w, h = w + 1, h + 1
+        center, size = np.array([x + w / 2.0, y + h / 2.0]), float(max(w, h))
+    else:
+        center, size = np.array([image_hw[1] / 2.0, image_hw[0] / 2.0]), 0.0
+    if spec is None:
+        return crop_transform(rng, center, size, out_hw)
+    return crop_transform(rng, center, size, out_hw, spec.crop_scale, spec.rotate_deg, spec.rotate_p)
+
+
+def _photometric(rng, img, spec):
+    """Colour jitter and blur (after the warp), drawing from ``rng`` after the crop map."""
+    if spec is not None:
+        if rng.random() < spec.color_p:
+            img = color_jitter(rng, img, *spec.color_jitter)
+        if rng.random() < spec.blur_p:
+            img = cv2.GaussianBlur(img, (0, 0), float(rng.uniform(*spec.blur_sigma)))
+    return img
+
+
 def augment(rng: np.random.Generator, sample: dict, keypoints: list[np.ndarray], out_hw, spec=None,
             focus: int | None = None):
     """Crop (and, with ``spec``, rotate, rescale, jitter, blur) a sample to
@@ -112,26 +137,32 @@ def augment(rng: np.random.Generator, sample: dict, keypoints: list[np.ndarray],
         ``(rgb, mask, keypoints, M)``: keypoints warped like the pixels, and the
         (2, 3) affine map.
     """
-
     rgb, mask = sample["rgb"], sample["mask"]
-    insts = sample["instances"]
-    if focus is None:
-        focus = int(rng.integers(len(insts))) if insts else 0
-    if insts and insts[focus]["bbox_visib"][2] >= 0:  # BOP's box: w = x_max - x_min
-        x, y, w, h = insts[focus]["bbox_visib"]
-        w, h = w + 1, h + 1
-        center, size = np.array([x + w / 2.0, y + h / 2.0]), float(max(w, h))
-    else:
-        center, size = np.array([rgb.shape[1] / 2.0, rgb.shape[0] / 2.0]), 0.0
-    if spec is None:
-        M = crop_transform(rng, center, size, out_hw)
-    else:
-        M = crop_transform(rng, center, size, out_hw, spec.crop_scale, spec.rotate_deg, spec.rotate_p)
+    M = _crop_map(rng, sample["instances"], rgb.shape[:2], out_hw, spec, focus)
     img, m = warp_sample(M, rgb, mask, out_hw)
     kps = [warp_points(M, k) for k in keypoints]
-    if spec is not None:
-        if rng.random() < spec.color_p:
-            img = color_jitter(rng, img, *spec.color_jitter)
-        if rng.random() < spec.blur_p:
-            img = cv2.GaussianBlur(img, (0, 0), float(rng.uniform(*spec.blur_sigma)))
-    return img, m, kps, M
+    return _photometric(rng, img, spec), m, kps, M
+
+
+def augment_stored(rng: np.random.Generator, bgr: np.ndarray, mask_crop: np.ndarray, mask_origin, instances,
+                   keypoints: list[np.ndarray], out_hw, spec=None, focus: int | None = None):
+    """:func:`augment` on a sample as stored, with the same result: the image
+    still in OpenCV's BGR order (the channel swap is done on the small crop, not
+    the whole image) and the mask as its crop at ``mask_origin`` (x, y) (only the
+    crop is warped, not a whole-image mask).
+
+    Returns:
+        ``(rgb, mask, keypoints, M)`` as :func:`augment`.
+    """
+    H, W = out_hw
+    M = _crop_map(rng, instances, bgr.shape[:2], out_hw, spec, focus)
+    img = cv2.cvtColor(cv2.warpAffine(bgr, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT),
+                       cv2.COLOR_BGR2RGB)
+    # The whole-image warp samples the source at M^-1 x; shifting that inverse by
+    # the crop's origin samples the crop at the same points.
+    inv = cv2.invertAffineTransform(M)
+    inv[:, 2] -= np.asarray(mask_origin, np.float64)
+    m = cv2.warpAffine(np.ascontiguousarray(mask_crop, np.uint16), inv, (W, H),
+                       flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT)
+    kps = [warp_points(M, k) for k in keypoints]
+    return _photometric(rng, img, spec), m, kps, M

@@ -3,16 +3,18 @@ augmented crops with PVNet targets."""
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import torch
 
 from pvnet_data.errors import DatasetError
 from pvnet_data.geometry import project_points
-from pvnet_data.pvnet.augment import augment
+from pvnet_data.pvnet.augment import augment, augment_stored
 from pvnet_data.pvnet.symmetry import canonical_pose, symmetry_transforms
-from pvnet_data.pvnet.targets import class_labels, vector_targets
+from pvnet_data.pvnet.targets import class_labels, vector_targets, vector_targets_into
 
 __all__ = ["ClassTable", "class_table", "PVNetData", "split_items"]
 
@@ -83,6 +85,7 @@ class PVNetData(torch.utils.data.Dataset):
         self.datasets, self.items, self.classes = datasets, list(items), classes
         self.input_size, self.augment_spec, self.seed = tuple(input_size), augment_spec, seed
         self.epoch = 0
+        self._handles: dict = {}  # per shard reader: its rgb and mask datasets and mask origins
         self._symmetries = {}
         for ds in datasets:
             for obj_id, info in ds.objects.items():
@@ -94,6 +97,9 @@ class PVNetData(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.items)
 
+    def __getstate__(self):  # open HDF5 objects stay in the process that opened them
+        return {**self.__dict__, "_handles": {}}
+
     def keypoints(self, inst) -> np.ndarray:
         """The instance's 2D keypoints, from its canonical pose when the object is symmetric."""
         transforms = self._symmetries.get(inst["obj_id"])
@@ -103,22 +109,24 @@ class PVNetData(torch.utils.data.Dataset):
         kp3 = self.classes.keypoints_3d[self.classes.index(inst["obj_id"])]
         return project_points(kp3, inst["K"], R, t)
 
+    def _epoch_item(self, i):
+        """``i`` or an ``(epoch, i)`` pair (what the trainer's sampler yields, so
+        that persistent workers need not be told the epoch)."""
+        if isinstance(i, (tuple, list)):
+            return int(i[0]), int(i[1])
+        return self.epoch, int(i)
+
     def __getitem__(self, i):
+        """One crop and its targets, made the straightforward way (the
+        reference the batched path of :meth:`fill` is tested against)."""
+        epoch, i = self._epoch_item(i)
         d, j = self.items[i]
         sample = self.datasets[d][j]
-        rng = np.random.default_rng([self.seed, self.epoch, i])
-        insts = [x for x in sample["instances"] if x["obj_id"] in self.classes.obj_ids]
+        rng = np.random.default_rng([self.seed, epoch, i])
         kps = [self.keypoints(x) for x in sample["instances"]]
         focus = None if self.augment_spec is not None else 0
         img, mask, kps, M = augment(rng, sample, kps, self.input_size, self.augment_spec, focus=focus)
-        keep = [k for k, x in enumerate(sample["instances"]) if x["obj_id"] in self.classes.obj_ids]
-        # Instances of objects the model does not know become background.
-        remap = np.zeros(len(sample["instances"]) + 1, np.uint16)
-        for new, old in enumerate(keep):
-            remap[old + 1] = new + 1
-        mask = remap[mask]
-        kps = [kps[k] for k in keep]
-        classes = [self.classes.index(x["obj_id"]) for x in insts]
+        mask, kps, classes = self._known(sample["instances"], mask, kps)
         return {
             "image": torch.from_numpy(np.ascontiguousarray(img)),
             "label": torch.from_numpy(class_labels(mask, classes)),
@@ -129,6 +137,65 @@ class PVNetData(torch.utils.data.Dataset):
                                                      np.float32)),
             "class": torch.tensor(classes[0] if classes else -1),
         }
+
+    def _known(self, instances, mask, kps):
+        """Instances of objects the model does not know become background."""
+        keep = [k for k, x in enumerate(instances) if x["obj_id"] in self.classes.obj_ids]
+        if len(keep) == len(instances):
+            return mask, kps, [self.classes.index(x["obj_id"]) for x in instances]
+        remap = np.zeros(len(instances) + 1, np.uint16)
+        for new, old in enumerate(keep):
+            remap[old + 1] = new + 1
+        return remap[mask], [kps[k] for k in keep], [self.classes.index(instances[k]["obj_id"]) for k in keep]
+
+    def _stored(self, d: int, j: int):
+        """Sample ``j`` of data set ``d`` as stored: ``(bgr, mask crop, origin,
+        instances)``, or None where the data set is not read from shards."""
+        try:
+            _, reader, k = self.datasets[d]._locate(j)
+            key = (id(reader), os.getpid())  # opened once per process: a forked worker opens its own
+            handles = self._handles.get(key)
+            if handles is None:
+                f = reader._open()
+                handles = self._handles[key] = (f["rgb"], f["mask"], f["mask_origin"][()])
+        except (AttributeError, KeyError, TypeError):
+            return None
+        rgb, mask, origins = handles
+        bgr = cv2.imdecode(np.asarray(rgb[k], np.uint8), cv2.IMREAD_COLOR)
+        crop = cv2.imdecode(np.asarray(mask[k], np.uint8), cv2.IMREAD_UNCHANGED)
+        return bgr, crop, origins[k], reader.instances(k)
+
+    def fill(self, i, out: dict, b: int) -> None:
+        """Crop ``i`` (an index or ``(epoch, i)``) into row ``b`` of the batch
+        tensors ``out`` (as :func:`pvnet_data.pvnet.loader.empty_batch` makes
+        them; ``vertex`` zero): equal to ``self[i]`` within float32 rounding of
+        the vectors, without whole-image colour swaps and masks, float64
+        targets or per-sample copies."""
+        epoch, i = self._epoch_item(i)
+        d, j = self.items[i]
+        stored = self._stored(d, j)
+        if stored is None:
+            for key, value in self[(epoch, i)].items():
+                out[key][b] = value
+            return
+        bgr, crop, origin, instances = stored
+        if bgr is None or crop is None:
+            raise DatasetError(self.datasets[d].root, f"sample {j}: undecodable image bytes")
+        rng = np.random.default_rng([self.seed, epoch, i])
+        kps = [self.keypoints(x) for x in instances]
+        focus = None if self.augment_spec is not None else 0
+        img, mask, kps, _ = augment_stored(rng, bgr, crop, origin, instances, kps, self.input_size,
+                                           self.augment_spec, focus=focus)
+        mask, kps, classes = self._known(instances, mask, kps)
+        out["image"][b].numpy()[...] = img
+        lut = np.zeros(len(classes) + 1, np.int64)
+        lut[1:] = np.asarray(classes, np.int64) + 1
+        np.take(lut, mask, out=out["label"][b].numpy())
+        if kps:
+            vector_targets_into(out["vertex"][b].numpy(), mask, kps)
+        out["mask"][b].numpy()[...] = mask
+        out["keypoints"][b] = torch.from_numpy(np.asarray(kps[0], np.float32)) if kps else float("nan")
+        out["class"][b] = classes[0] if classes else -1
 
 
 def split_items(datasets, val_fraction: float, seed: int):

@@ -11,8 +11,9 @@ around :class:`pvnet_data.pvnet.train.Trainer`'s loop, which calls
 A hook reads the trainer's state: ``model`` (unwrapped), ``optimizer``,
 ``scheduler``, ``scaler``, ``device``, ``epoch`` (0-based), ``epochs``,
 ``step`` (optimizer steps so far), ``world`` (processes), ``last`` (the last
-step's ``loss``, ``loss_vote``, ``loss_seg`` as floats) and ``batch_images``
-(images in the last step's batch, on this process).
+step's ``loss``, ``loss_vote``, ``loss_seg`` as floats), ``batch_images``
+(images in the last step's batch, on this process), ``data_wait`` and
+``step_time`` (the last step's seconds waiting for its batch, and in all).
 
 Rank 0 alone gets the hooks that write the run folder.
 """
@@ -30,6 +31,7 @@ import torch
 from pvnet_data import metrics as pose_metrics
 from pvnet_data.pvnet import checkpoint
 from pvnet_data.pvnet.data import ClassTable, PVNetData
+from pvnet_data.pvnet.loader import make_loader
 from pvnet_data.pvnet.model import normalize
 from pvnet_data.pvnet.predict import instance_errors, predict_poses
 from pvnet_data.pvnet.voting import ransac_vote
@@ -72,27 +74,32 @@ class CheckpointHook(Hook):
 class MetricsLog(Hook):
     """RUN/metrics.jsonl, appended to: a ``train`` row at step 1 and every
     ``log_every`` steps (losses, learning rate, images per second over all
-    processes since the last row); other hooks add rows with :meth:`write`."""
+    processes since the last row; ``data_wait_pct``: the share of the steps' time
+    since the last row spent waiting for batches, ``step_s``: the last step's
+    seconds); other hooks add rows with :meth:`write`."""
 
     def __init__(self, path: Path, log_every: int):
         self.path, self.log_every = Path(path), log_every
         self.file = None
-        self._t_last, self._seen = time.perf_counter(), 0
+        self._t_last, self._seen, self._wait, self._busy = time.perf_counter(), 0, 0.0, 0.0
 
     def before_train(self, trainer) -> None:
         self.file = open(self.path, "a")
 
     def before_epoch(self, trainer) -> None:
-        self._t_last, self._seen = time.perf_counter(), 0
+        self._seen, self._wait, self._busy = 0, 0.0, 0.0
 
     def after_step(self, trainer) -> None:
         self._seen += trainer.batch_images
+        self._wait += trainer.data_wait
+        self._busy += trainer.step_time
         if trainer.step % self.log_every == 0 or trainer.step == 1:
-            now = time.perf_counter()
             self.write({"kind": "train", "epoch": trainer.epoch, "step": trainer.step, **trainer.last,
                         "lr": trainer.optimizer.param_groups[0]["lr"],
-                        "img_per_s": self._seen * trainer.world / max(now - self._t_last, 1e-9)})
-            self._t_last, self._seen = now, 0
+                        "img_per_s": self._seen * trainer.world / max(self._busy, 1e-9),
+                        "data_wait_pct": 100.0 * self._wait / max(self._busy, 1e-9),
+                        "step_s": trainer.step_time})
+            self._seen, self._wait, self._busy = 0, 0.0, 0.0
 
     def write(self, row: dict) -> None:
         """Append one JSON row and flush it."""
@@ -112,19 +119,30 @@ class ValidationHook(Hook):
 
     def __init__(self, val_data: PVNetData, classes: ClassTable, train_spec, log: MetricsLog, progress: bool):
         self.val_data, self.classes, self.spec, self.log, self.progress = val_data, classes, train_spec, log, progress
+        self.loader = None  # made once: its workers persist across validations
 
     def after_epoch(self, trainer) -> None:
         epoch, spec = trainer.epoch, self.spec
         if (epoch + 1) % spec.val_every != 0 and epoch + 1 != trainer.epochs:
             return
-        loader = torch.utils.data.DataLoader(self.val_data, batch_size=spec.batch_size, num_workers=spec.workers)
-        result = validate(trainer.model, loader, self.classes, trainer.device, spec.val_samples)
+        if self.loader is None:
+            n, bs = min(len(self.val_data), spec.val_samples), spec.batch_size
+            self.loader = make_loader(self.val_data, bs, spec.workers, pin_memory=trainer.device.type == "cuda",
+                                      batches=[list(range(k, min(k + bs, n))) for k in range(0, n, bs)])
+        result = validate(trainer.model, self.loader, self.classes, trainer.device, spec.val_samples,
+                          getattr(trainer, "amp_dtype", None))
         if spec.val_pose_samples:
             result.update(pose_validation(trainer.model, self.classes, self.val_data, trainer.device,
                                           spec.val_pose_samples))
         self.log.write({"kind": "val", "epoch": epoch, "step": trainer.step, **result})
         if self.progress:
             print(validation_line(epoch, result), file=sys.stderr)
+
+    def after_train(self, trainer) -> None:
+        it = getattr(self.loader, "_iterator", None)
+        if it is not None and hasattr(it, "_shutdown_workers"):
+            it._shutdown_workers()  # persistent workers would wait for the next validation
+        self.loader = None
 
 
 class PlotHook(Hook):
@@ -148,7 +166,7 @@ def validation_line(epoch: int, result: dict) -> str:
 
 
 @torch.no_grad()
-def validate(model, loader, classes: ClassTable, device, max_samples: int) -> dict:
+def validate(model, loader, classes: ClassTable, device, max_samples: int, amp_dtype=None) -> dict:
     """Segmentation IoU per class (averaged) and keypoint error (pixels, from RANSAC
     voting over the predicted mask) of each crop's first instance, on batches of
     ``loader`` until ``max_samples`` crops are seen.
@@ -159,23 +177,26 @@ def validate(model, loader, classes: ClassTable, device, max_samples: int) -> di
         classes: the class table.
         device: where the model is.
         max_samples: stop after the batch that reaches this many crops.
+        amp_dtype: autocast the forward pass to this dtype (None: off).
 
     Returns:
         ``val_iou``, ``val_kp_err_px``, ``val_kp_err_median_px``, ``val_found``
         (share of crops whose object was segmented) and ``val_samples``.
     """
     model.eval()
+    device = torch.device(device)
     inter = np.zeros(classes.num_classes)
     union = np.zeros(classes.num_classes)
     errors, missed, seen = [], 0, 0
     for batch in loader:
-        seg, vertex = model(normalize(batch["image"].to(device)))
-        pred = seg.argmax(1).cpu()
-        label = batch["label"]
-        for c in range(classes.num_classes):
-            p, g = pred == c + 1, label == c + 1
-            inter[c] += (p & g).sum().item()
-            union[c] += (p | g).sum().item()
+        with torch.autocast(device.type, dtype=amp_dtype or torch.float16, enabled=amp_dtype is not None):
+            seg, vertex = model(normalize(batch["image"].to(device, non_blocking=True)))
+        pred = seg.argmax(1)  # stays on the device: IoU counts and voting there
+        label = batch["label"].to(device, non_blocking=True)
+        c = torch.arange(1, classes.num_classes + 1, device=device)[:, None, None, None]
+        p, g = pred[None] == c, label[None] == c
+        inter += (p & g).sum((1, 2, 3)).cpu().numpy()
+        union += (p | g).sum((1, 2, 3)).cpu().numpy()
         for b in range(pred.shape[0]):
             c = int(batch["class"][b])
             if c < 0:

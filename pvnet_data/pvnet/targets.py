@@ -1,12 +1,13 @@
 """Training targets: per-pixel unit vectors to each keypoint, and class labels.
-Pure numpy, computed after augmentation from the instance mask and the
+Numpy (and OpenCV for boxes), computed after augmentation from the instance mask and the
 instances' 2D keypoints (keypoints outside the image included)."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
-__all__ = ["vector_targets", "class_labels"]
+__all__ = ["vector_targets", "vector_targets_into", "class_labels"]
 
 
 def vector_targets(mask: np.ndarray, keypoints_2d: list[np.ndarray]) -> np.ndarray:
@@ -25,6 +26,26 @@ def vector_targets(mask: np.ndarray, keypoints_2d: list[np.ndarray]) -> np.ndarr
         d = d / np.maximum(n, 1e-9)
         out[:, 0, ys, xs] = d[..., 0]
         out[:, 1, ys, xs] = d[..., 1]
+    return out
+
+
+def vector_targets_into(out: np.ndarray, mask: np.ndarray, keypoints_2d: list[np.ndarray]) -> np.ndarray:
+    """:func:`vector_targets` written into ``out`` ((K+1, 2, H, W) float32, zeros
+    on entry), computed in float32 only inside each instance's bounding box:
+    equal to it within float32 rounding, several times faster."""
+    for i, kps in enumerate(keypoints_2d):
+        inside = (mask == i + 1).astype(np.uint8)
+        x, y, w, h = cv2.boundingRect(inside)
+        if w == 0:
+            continue
+        m = inside[y:y + h, x:x + w].astype(bool)
+        kp = np.asarray(kps, np.float64)
+        dx = (kp[:, 0, None] - np.arange(x, x + w, dtype=np.float64)).astype(np.float32)[:, None, :]  # (K+1, 1, w)
+        dy = (kp[:, 1, None] - np.arange(y, y + h, dtype=np.float64)).astype(np.float32)[:, :, None]  # (K+1, h, 1)
+        inv = 1.0 / np.maximum(np.sqrt(dx * dx + dy * dy), np.float32(1e-9))  # (K+1, h, w)
+        box = out[:, :, y:y + h, x:x + w]
+        np.copyto(box[:, 0], dx * inv, where=m)
+        np.copyto(box[:, 1], dy * inv, where=m)
     return out
 
 

@@ -24,15 +24,14 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed
-import torch.nn.functional as F
-from tqdm import tqdm
 
 from pvnet_data import __version__
 from pvnet_data.errors import PvnetDataError
 from pvnet_data.pvnet import checkpoint
 from pvnet_data.pvnet.data import ClassTable, PVNetData, class_table, split_items
 from pvnet_data.pvnet.hooks import CheckpointHook, Hook, MetricsLog, PlotHook, ValidationHook
-from pvnet_data.pvnet.model import PVNet, load_backbone_weights, normalize
+from pvnet_data.pvnet.model import PVNet, load_backbone_weights
+from pvnet_data.pvnet.trainer import Trainer, pvnet_loss
 from pvnet_data.spec import TrainSpec, apply_overrides, load_spec
 from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import write_json_atomic
@@ -42,26 +41,6 @@ __all__ = ["RESUME_CHANGEABLE", "pvnet_loss", "Dist", "Trainer", "train", "run_s
 
 #: Train settings that may change when a run is resumed.
 RESUME_CHANGEABLE = ("epochs", "workers")
-
-
-def pvnet_loss(seg, vertex, label, target):
-    """PVNet's loss: smooth L1 on the vectors of each object pixel (the channels
-    of its class), normalized per image by its object pixels, and softmax
-    cross-entropy on the labels.
-
-    Returns:
-        ``(loss, loss_vote, loss_seg)``, with ``loss = loss_vote + loss_seg``.
-    """
-    loss_seg = F.cross_entropy(seg, label)
-    B, C, K, _, H, W = vertex.shape
-    obj = (label > 0).to(vertex.dtype)
-    cls = (label - 1).clamp_min(0)
-    idx = cls[:, None, None, None].expand(B, 1, K, 2, H, W)
-    pred = vertex.gather(1, idx)[:, 0]  # (B, K, 2, H, W)
-    diff = F.smooth_l1_loss(pred, target, reduction="none", beta=1.0) * obj[:, None, None]
-    per_image = diff.sum((1, 2, 3, 4)) / (obj.sum((1, 2)).clamp_min(1.0) * K * 2)
-    loss_vote = per_image.mean()
-    return loss_vote + loss_seg, loss_vote, loss_seg
 
 
 @dataclass
@@ -100,97 +79,6 @@ def _environment(device) -> dict:
     if device.type == "cuda":
         env["gpu"] = torch.cuda.get_device_name(device)
     return env
-
-
-class Trainer:
-    """Runs the epochs and steps and calls the hooks (see :mod:`pvnet_data.pvnet.hooks`).
-
-    Args:
-        model: the PVNet (unwrapped; what is saved).
-        optimizer, scheduler, scaler: its optimizer, learning-rate scheduler
-            (stepped once an epoch) and gradient scaler.
-        data: the training :class:`PVNetData`.
-        spec: the :class:`TrainSpec` (epochs, batch size, steps per epoch,
-            workers, seed).
-        device: where the model is.
-        dist: this process's :class:`Dist`.
-        hooks: the hooks, called in this order.
-        net: the module to train through (``model`` wrapped in
-            DistributedDataParallel), ``model`` when None.
-        start_epoch, step: where to start (after a resume).
-        use_amp: train in float16 autocast.
-        progress: show a progress bar (rank 0).
-    """
-
-    def __init__(self, model, optimizer, scheduler, scaler, data: PVNetData, spec: TrainSpec, device: torch.device,
-                 dist: Dist, hooks: list[Hook], net=None, start_epoch: int = 0, step: int = 0,
-                 use_amp: bool = False, progress: bool = True):
-        self.model, self.optimizer, self.scheduler, self.scaler = model, optimizer, scheduler, scaler
-        self.net = model if net is None else net
-        self.data, self.spec, self.device, self.dist, self.hooks = data, spec, device, dist, hooks
-        self.epochs, self.world = spec.epochs, dist.world
-        self.start_epoch, self.epoch, self.step = start_epoch, start_epoch, step
-        self.use_amp, self.progress = use_amp, progress
-        self.last: dict[str, float] = {}
-        self.batch_images = 0
-
-    def _call(self, name: str) -> None:  # the hooks, in order
-        for hook in self.hooks:
-            getattr(hook, name)(self)
-
-    def run(self) -> None:
-        """All the epochs from ``start_epoch``; ``after_train`` also on failure."""
-        try:
-            self._call("before_train")
-            for epoch in range(self.start_epoch, self.epochs):
-                self.epoch = epoch
-                self.run_epoch()
-        finally:
-            self._call("after_train")
-
-    def loader(self, epoch: int) -> torch.utils.data.DataLoader:
-        """The epoch's batches: a permutation seeded by (seed, epoch), this
-        process's share of it, cut to ``steps_per_epoch`` batches."""
-        spec, dev = self.spec, self.device
-        self.data.epoch = epoch
-        order = np.random.default_rng([spec.seed, epoch]).permutation(len(self.data))
-        order = order[self.dist.rank::self.dist.world]
-        if spec.steps_per_epoch:
-            order = order[:spec.steps_per_epoch * spec.batch_size]
-        return torch.utils.data.DataLoader(self.data, sampler=order.tolist(), batch_size=spec.batch_size,
-                                           num_workers=spec.workers, drop_last=False,
-                                           pin_memory=dev.type == "cuda")
-
-    def run_epoch(self) -> None:
-        bar = tqdm(self.loader(self.epoch), desc=f"epoch {self.epoch + 1}/{self.epochs}", unit="batch",
-                   disable=not (self.progress and self.dist.main), dynamic_ncols=True)
-        self._call("before_epoch")
-        for batch in bar:
-            self.run_step(batch)
-            bar.set_postfix(loss=f"{self.last['loss']:.4f}", vote=f"{self.last['loss_vote']:.4f}",
-                            seg=f"{self.last['loss_seg']:.4f}")
-            self._call("after_step")
-        self.scheduler.step()
-        if self.dist.world > 1:
-            torch.distributed.barrier()
-        self._call("after_epoch")
-
-    def run_step(self, batch: dict) -> None:
-        """One optimizer step on ``batch``."""
-        dev = self.device
-        image = normalize(batch["image"].to(dev, non_blocking=True))
-        label = batch["label"].to(dev, non_blocking=True)
-        target = batch["vertex"].to(dev, non_blocking=True)
-        with torch.autocast(dev.type, dtype=torch.float16, enabled=self.use_amp):
-            seg, vertex = self.net(image)
-        loss, loss_vote, loss_seg = pvnet_loss(seg.float(), vertex.float(), label, target)
-        self.optimizer.zero_grad(set_to_none=True)
-        self.scaler.scale(loss).backward()
-        self.scaler.step(self.optimizer)
-        self.scaler.update()
-        self.step += 1
-        self.batch_images = image.shape[0]
-        self.last = {"loss": loss.item(), "loss_vote": loss_vote.item(), "loss_seg": loss_seg.item()}
 
 
 def _check_run_folder(out: Path, settings: dict, resume: bool) -> None:
@@ -240,21 +128,28 @@ def _build_data(spec: TrainSpec, data_paths, val_paths, out: Path,
 
 
 def _build_model(spec: TrainSpec, classes: ClassTable, dev: torch.device):
-    """The model (seeded), its optimizer, scheduler and gradient scaler.
+    """The model (seeded), its optimizer, scheduler and gradient scaler; on CUDA
+    channels_last, and with ``amp`` bfloat16 autocast where the GPU has it, else
+    float16 with a gradient scaler.
 
     Returns:
-        ``(model, optimizer, scheduler, scaler, use_amp)``.
+        ``(model, optimizer, scheduler, scaler, amp_dtype)``.
     """
     torch.manual_seed(spec.seed)
     model = PVNet(classes.num_classes, classes.num_keypoints)
     if spec.backbone_weights is not None:
         load_backbone_weights(model, spec.backbone_weights)
     model.to(dev)
+    if dev.type == "cuda":
+        model.to(memory_format=torch.channels_last)
+        torch.backends.cudnn.benchmark = True
     optimizer = torch.optim.Adam(model.parameters(), lr=spec.lr, weight_decay=spec.weight_decay)
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=spec.lr_step_epochs, gamma=spec.lr_gamma)
-    use_amp = spec.amp and dev.type == "cuda"
-    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
-    return model, optimizer, scheduler, scaler, use_amp
+    amp_dtype = None
+    if spec.amp and dev.type == "cuda":
+        amp_dtype = torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+    scaler = torch.amp.GradScaler("cuda", enabled=amp_dtype == torch.float16)
+    return model, optimizer, scheduler, scaler, amp_dtype
 
 
 def _main_hooks(out: Path, spec: TrainSpec, settings: dict, classes: ClassTable, val_data,
@@ -268,7 +163,8 @@ def _main_hooks(out: Path, spec: TrainSpec, settings: dict, classes: ClassTable,
 
 
 def train(train_spec: TrainSpec, data_paths: list[Path], val_paths: list[Path], out: Path, resume: bool = False,
-          device: str | None = None, progress: bool = True) -> Path:
+          device: str | None = None, progress: bool = True, compile: bool = False,
+          prefetch_factor: int = 4) -> Path:
     """Train PVNet on ``data_paths`` (data set folders or parts), validating on
     ``val_paths`` or on a held-out share of the data (never on training images).
 
@@ -282,6 +178,8 @@ def train(train_spec: TrainSpec, data_paths: list[Path], val_paths: list[Path], 
         device: ``cpu``, ``cuda``, ``cuda:1``; default cuda when there is one
             (under torchrun, each process's local GPU).
         progress: progress bars and validation lines on stderr.
+        compile: train through ``torch.compile`` of the model.
+        prefetch_factor: batches each DataLoader worker makes ahead.
 
     Returns:
         ``out``.
@@ -293,7 +191,7 @@ def train(train_spec: TrainSpec, data_paths: list[Path], val_paths: list[Path], 
                     "val": [str(p) for p in val_paths]}
         _check_run_folder(out, settings, resume)
         train_data, val_data, classes = _build_data(train_spec, data_paths, val_paths, out, settings)
-        model, optimizer, scheduler, scaler, use_amp = _build_model(train_spec, classes, dev)
+        model, optimizer, scheduler, scaler, amp_dtype = _build_model(train_spec, classes, dev)
         start_epoch, step = 0, 0
         if resume:
             ckpt = checkpoint.load_checkpoint(out, dev)
@@ -302,6 +200,8 @@ def train(train_spec: TrainSpec, data_paths: list[Path], val_paths: list[Path], 
         if dist_info.world > 1:
             net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda"
                                                             else None)
+        if compile:
+            net = torch.compile(net)
         hooks: list[Hook] = []
         if dist_info.main:
             out.mkdir(parents=True, exist_ok=True)
@@ -309,7 +209,8 @@ def train(train_spec: TrainSpec, data_paths: list[Path], val_paths: list[Path], 
             write_json_atomic(out / "environment.json", _environment(dev))
             hooks = _main_hooks(out, train_spec, settings, classes, val_data, progress)
         Trainer(model, optimizer, scheduler, scaler, train_data, train_spec, dev, dist_info, hooks, net=net,
-                start_epoch=start_epoch, step=step, use_amp=use_amp, progress=progress).run()
+                start_epoch=start_epoch, step=step, amp_dtype=amp_dtype, progress=progress,
+                prefetch_factor=prefetch_factor).run()
     finally:
         if dist_info.world > 1:
             torch.distributed.destroy_process_group()
@@ -373,22 +274,23 @@ def run_settings(spec_file=None, overrides=(), data=None, val=None,
 
 
 def train_from_spec(out, spec_file=None, overrides=(), data=None, val=None, options: dict | None = None,
-                    device: str | None = None, progress: bool = True) -> Path:
+                    device: str | None = None, progress: bool = True, **run_options) -> Path:
     """Start a new run with the settings of :func:`run_settings`.
 
     Args:
         out: the run folder.
         spec_file, overrides, data, val, options: see :func:`run_settings`.
-        device, progress: see :func:`train`.
+        device, progress, run_options: see :func:`train` (``compile``, ``prefetch_factor``).
 
     Returns:
         ``out``.
     """
     spec, data_paths, val_paths = run_settings(spec_file, overrides, data, val, options)
-    return train(spec, data_paths, val_paths, Path(out), device=device, progress=progress)
+    return train(spec, data_paths, val_paths, Path(out), device=device, progress=progress, **run_options)
 
 
-def resume(run, options: dict | None = None, device: str | None = None, progress: bool = True) -> Path:
+def resume(run, options: dict | None = None, device: str | None = None, progress: bool = True,
+           **run_options) -> Path:
     """Continue the run in ``run`` with its saved settings and data sets; returns
     ``run``. ``options``: what the caller was given (None or empty for not
     given); :data:`RESUME_CHANGEABLE` settings are applied, any other (train
@@ -407,4 +309,4 @@ def resume(run, options: dict | None = None, device: str | None = None, progress
     saved = json.loads(path.read_text())
     spec = _validate_train_spec({**saved["train"], **given})
     return train(spec, [Path(p) for p in saved["data"]], [Path(p) for p in saved["val"]], run, resume=True,
-                 device=device, progress=progress)
+                 device=device, progress=progress, **run_options)
