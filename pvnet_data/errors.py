@@ -29,19 +29,8 @@ class SpecError(PvnetDataError):
         return type(self), (self.file, self.field, self.message)
 
 
-class ModelError(PvnetDataError):
-    """An object model cannot be used: ``FILE: ...``."""
-
-    def __init__(self, file: str | Path, message: str):
-        self.file, self.message = file, message
-        super().__init__(f"{file}: {message}")
-
-    def __reduce__(self):
-        return type(self), (self.file, self.message)
-
-
-class DatasetError(PvnetDataError):
-    """A data set on disk is missing, incomplete or damaged: ``PATH: ...``."""
+class _AtPath(PvnetDataError):
+    """An error about one file or folder: ``PATH: message``."""
 
     def __init__(self, path: str | Path, message: str):
         self.path, self.message = path, message
@@ -49,6 +38,18 @@ class DatasetError(PvnetDataError):
 
     def __reduce__(self):
         return type(self), (self.path, self.message)
+
+
+class ModelError(_AtPath):
+    """An object model cannot be used: ``FILE: ...``."""
+
+    @property
+    def file(self) -> str | Path:
+        return self.path
+
+
+class DatasetError(_AtPath):
+    """A data set on disk is missing, incomplete or damaged: ``PATH: ...``."""
 
 
 class MissingDependencyError(PvnetDataError):

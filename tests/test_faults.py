@@ -199,6 +199,18 @@ def test_a_crash_in_the_renderer_names_the_sample(tmp_path):
         assert not list((tmp_path / f"crash{workers}" / "renders").glob("*.tmp-*"))
 
 
+def test_a_crash_while_truncating_names_the_sample(make_dataset, tmp_path):
+    """truncate runs on the same executor: a renderer crash in one of its workers
+    reaches the user with the sample."""
+    from pvnet_data import TruncateSettings, truncate_dataset
+
+    src = make_dataset("faults-trunc", **{"renders.count": 8})
+    settings = TruncateSettings(source=src, out=tmp_path / "t", size=(64, 64), shard_size=2)
+    with pytest.raises(WorkerError, match=r"truncated: sample truncated/0000\d\d: RuntimeError: GL_OUT_OF_MEMORY"):
+        truncate_dataset(settings, CrashingFactory(fail_at=2), workers=2, progress=False)
+    assert not list((tmp_path / "t" / "truncated").glob("*.tmp-*"))
+
+
 @pytest.mark.slow
 def test_ctrl_c_stops_every_worker_and_the_run_resumes(tmp_path, reference):
     spec = _spec(tmp_path, "sigint", **LONG)
