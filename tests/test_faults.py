@@ -85,6 +85,7 @@ def _children(pid: int) -> list[int]:
 
 
 @pytest.mark.slow
+@pytest.mark.gl
 def test_a_killed_pool_worker_is_replaced_and_its_shard_made_again(tmp_path, reference):
     spec = _spec(tmp_path, "killed", **LONG)
     proc = _render(spec, "--workers", "2")
@@ -113,6 +114,7 @@ def _bop_with_bad_rotation(make_dataset, tmp_path) -> Path:
     return bop
 
 
+@pytest.mark.gl
 def test_an_error_in_a_worker_reaches_the_user_as_with_one_worker(make_dataset, tmp_path):
     bop = _bop_with_bad_rotation(make_dataset, tmp_path)
     expected = "scene_gt.json: entry 0[0]: cam_R_m2c has 3 numbers, expected 9"
@@ -176,6 +178,7 @@ class DyingFactory:
         return Dying()
 
 
+@pytest.mark.gl
 def test_a_shard_whose_worker_always_dies_stops_the_job_naming_it(tmp_path):
     from pvnet_data import load_spec, render_dataset
 
@@ -187,6 +190,7 @@ def test_a_shard_whose_worker_always_dies_stops_the_job_naming_it(tmp_path):
     assert not list((tmp_path / "dying" / "renders").glob("*.tmp-*"))
 
 
+@pytest.mark.gl
 def test_a_crash_in_the_renderer_names_the_sample(tmp_path):
     """A renderer that raises, with the default worker count and with one: the
     error names the part and the sample, and no half shard is left."""
@@ -199,6 +203,7 @@ def test_a_crash_in_the_renderer_names_the_sample(tmp_path):
         assert not list((tmp_path / f"crash{workers}" / "renders").glob("*.tmp-*"))
 
 
+@pytest.mark.gl
 def test_a_crash_while_truncating_names_the_sample(make_dataset, tmp_path):
     """truncate runs on the same executor: a renderer crash in one of its workers
     reaches the user with the sample."""
@@ -212,6 +217,7 @@ def test_a_crash_while_truncating_names_the_sample(make_dataset, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.gl
 def test_ctrl_c_stops_every_worker_and_the_run_resumes(tmp_path, reference):
     spec = _spec(tmp_path, "sigint", **LONG)
     proc = _render(spec, "--workers", "2", start_new_session=True)
@@ -234,6 +240,7 @@ def test_ctrl_c_stops_every_worker_and_the_run_resumes(tmp_path, reference):
     assert _shards(tmp_path / "sigint") == _shards(reference)
 
 
+@pytest.mark.gl
 def test_damaged_shards_are_found_and_made_again(tmp_path, reference):
     root = tmp_path / "damaged"
     shutil.copytree(reference, root)
@@ -259,6 +266,7 @@ def _small_files(limit: int):
     return limit_file_size
 
 
+@pytest.mark.gl
 def test_a_full_disk_fails_clearly_and_the_rerun_completes(tmp_path, make_dataset):
     changes = {"renders.count": 48, "output.shard_size": 24}  # shards of about 600 kB, a model of 330 kB
     reference = make_dataset("faults-disk", **changes)
@@ -275,6 +283,7 @@ def test_a_full_disk_fails_clearly_and_the_rerun_completes(tmp_path, make_datase
     assert _shards(root) == _shards(reference)
 
 
+@pytest.mark.gl
 def test_one_writer_per_data_set(tmp_path):
     spec = _spec(tmp_path, "locked", **{"renders.count": 4})
     root = tmp_path / "locked"

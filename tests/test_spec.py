@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import subprocess
+from pathlib import Path
 import sys
 
 import pydantic
@@ -111,8 +112,8 @@ def test_hash_ignores_output_dir_but_not_content(write_spec):
 
 def test_cli_reports_spec_errors_without_traceback(write_spec):
     path = write_spec()
-    r = subprocess.run([sys.executable, str(REPO / "cli.py"), "render", str(path), "--set", "renders.count=-1"],
-                       capture_output=True, text=True)
+    command = str(Path(sys.executable).parent / "pvnet-data")  # the installed command, as a user runs it
+    r = subprocess.run([command, "render", str(path), "--set", "renders.count=-1"], capture_output=True, text=True)
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     assert f"{path}: renders.count: " in r.stderr and "greater than or equal to 0" in r.stderr
