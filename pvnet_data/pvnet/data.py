@@ -3,10 +3,8 @@ augmented crops with PVNet targets."""
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import torch
 
@@ -85,7 +83,6 @@ class PVNetData(torch.utils.data.Dataset):
         self.datasets, self.items, self.classes = datasets, list(items), classes
         self.input_size, self.augment_spec, self.seed = tuple(input_size), augment_spec, seed
         self.epoch = 0
-        self._handles: dict = {}  # per shard reader: its rgb and mask datasets and mask origins
         self._symmetries = {}
         for ds in datasets:
             for obj_id, info in ds.objects.items():
@@ -96,9 +93,6 @@ class PVNetData(torch.utils.data.Dataset):
 
     def __len__(self) -> int:
         return len(self.items)
-
-    def __getstate__(self):  # open HDF5 objects stay in the process that opened them
-        return {**self.__dict__, "_handles": {}}
 
     def keypoints(self, inst) -> np.ndarray:
         """The instance's 2D keypoints, from its canonical pose when the object is symmetric."""
@@ -151,19 +145,8 @@ class PVNetData(torch.utils.data.Dataset):
     def _stored(self, d: int, j: int):
         """Sample ``j`` of data set ``d`` as stored: ``(bgr, mask crop, origin,
         instances)``, or None where the data set is not read from shards."""
-        try:
-            _, reader, k = self.datasets[d]._locate(j)
-            key = (id(reader), os.getpid())  # opened once per process: a forked worker opens its own
-            handles = self._handles.get(key)
-            if handles is None:
-                f = reader._open()
-                handles = self._handles[key] = (f["rgb"], f["mask"], f["mask_origin"][()])
-        except (AttributeError, KeyError, TypeError):
-            return None
-        rgb, mask, origins = handles
-        bgr = cv2.imdecode(np.asarray(rgb[k], np.uint8), cv2.IMREAD_COLOR)
-        crop = cv2.imdecode(np.asarray(mask[k], np.uint8), cv2.IMREAD_UNCHANGED)
-        return bgr, crop, origins[k], reader.instances(k)
+        read_boxed = getattr(self.datasets[d], "read_boxed", None)
+        return None if read_boxed is None else read_boxed(j, bgr=True)
 
     def fill(self, i, out: dict, b: int) -> None:
         """Crop ``i`` (an index or ``(epoch, i)``) into row ``b`` of the batch
@@ -179,8 +162,6 @@ class PVNetData(torch.utils.data.Dataset):
                 out[key][b] = value
             return
         bgr, crop, origin, instances = stored
-        if bgr is None or crop is None:
-            raise DatasetError(self.datasets[d].root, f"sample {j}: undecodable image bytes")
         rng = np.random.default_rng([self.seed, epoch, i])
         kps = [self.keypoints(x) for x in instances]
         focus = None if self.augment_spec is not None else 0

@@ -91,6 +91,12 @@ class Dataset(Sequence):
         rows = np.nonzero(table["sample"] == j)[0]
         return np.asarray(table["K"][rows[instance]], np.float64)
 
+    def read_boxed(self, i: int, bgr: bool = False):
+        """Sample ``i`` as stored: ``(image, mask crop, (x, y), instances)`` (see
+        :meth:`pvnet_data.store.shards.ShardReader.read_boxed`)."""
+        _, reader, j = self._locate(i)
+        return reader.read_boxed(j, bgr)
+
     def encoded_rgb(self, i: int) -> tuple[bytes, str]:
         """Sample ``i``'s colour image as stored (encoded bytes and 'jpg' or 'png'),
         for writers that copy it without decoding and encoding it again."""

@@ -52,12 +52,14 @@ def encode_image(image: np.ndarray, fmt: str, jpeg_quality: int = 95) -> np.ndar
     return buf.reshape(-1)
 
 
-def decode_image(data: np.ndarray, color: bool) -> np.ndarray:
+def decode_image(data: np.ndarray, color: bool, bgr: bool = False) -> np.ndarray:
+    """Decoded image bytes: colour in RGB order (BGR, OpenCV's own, when ``bgr``),
+    or single-channel as stored."""
     flags = cv2.IMREAD_COLOR if color else cv2.IMREAD_UNCHANGED
     image = cv2.imdecode(np.asarray(data, np.uint8), flags)
     if image is None:
         raise ValueError("undecodable image bytes")
-    return np.ascontiguousarray(image[..., ::-1]) if color else image
+    return np.ascontiguousarray(image[..., ::-1]) if color and not bgr else image
 
 
 _OPTS = dict(track_times=False)  # no timestamps: the same samples give the same bytes
@@ -112,7 +114,7 @@ def write_shard(path: Path, samples: list[dict], attrs: dict, image_format: str 
     """Write ``samples`` to the shard file ``path`` atomically; returns its sha256.
 
     Args:
-        path: the shard file (``PART/shard-XXXXX.h5``).
+        path: the shard file, ``PART/`` + :func:`shard_name` of its number.
         samples: dicts as :func:`pvnet_data.open_dataset` returns them, each
             instance with its :data:`FLAG_FIELDS`; ``mask`` and ``depth`` may also
             be :class:`~pvnet_data.placed.Placed`.
@@ -163,7 +165,7 @@ class ShardReader:
         self.path = Path(path)
         self._file = None
         self._pid = None
-        self._instances = None
+        self._instances = self._origins = None
 
     def _open(self):
         if self._file is None or self._pid != os.getpid():
@@ -176,7 +178,7 @@ class ShardReader:
                 raise DatasetError(self.path, f"format_version: expected one of {READABLE_VERSIONS}, got {version!r} "
                                               "(made by a newer pvnet-data?)")
             self._pid = os.getpid()
-            self._instances = None
+            self._instances = self._origins = None
         return self._file
 
     @property
@@ -242,15 +244,25 @@ class ShardReader:
         f = self._open()
         return bytes(np.asarray(f["rgb"][i], np.uint8)), str(f["rgb"].attrs.get("format", "jpg"))
 
-    def read(self, i: int, prefix: str) -> dict:
+    def read_boxed(self, i: int, bgr: bool = False) -> tuple[np.ndarray, np.ndarray, tuple[int, int], list[dict]]:
+        """Sample ``i`` as stored, for readers that crop it anyway: ``(image, mask
+        crop, (x, y) of the crop in the image, instances)``; the image in OpenCV's
+        BGR order when ``bgr`` (no channel swap), else RGB."""
         f = self._open()
         try:
-            rgb = decode_image(f["rgb"][i], color=True)
+            image = decode_image(f["rgb"][i], color=True, bgr=bgr)
             crop = decode_image(f["mask"][i], color=False)
         except ValueError as exc:
             raise DatasetError(self.path, f"sample {i}: {exc}") from None
+        if self._origins is None:
+            self._origins = f["mask_origin"][()]
+        x, y = (int(v) for v in self._origins[i])
+        return image, crop, (x, y), self.instances(i)
+
+    def read(self, i: int, prefix: str) -> dict:
+        f = self._open()
+        rgb, crop, (x, y), instances = self.read_boxed(i)
         mask = np.zeros(rgb.shape[:2], np.uint16)
-        x, y = (int(v) for v in f["mask_origin"][i])
         mask[y:y + crop.shape[0], x:x + crop.shape[1]] = crop
         key = f"{i:06d}"
         depth = None
@@ -264,7 +276,7 @@ class ShardReader:
             "id": f"{prefix}/{index:06d}", "index": index,
             "kind": f["kind"][i].decode() if isinstance(f["kind"][i], bytes) else str(f["kind"][i]),
             "rgb": rgb, "depth": depth, "mask": mask, "K": f["K"][i],
-            "instances": self.instances(i), "params": json.loads(f["params"][i]),
+            "instances": instances, "params": json.loads(f["params"][i]),
         }
 
     def close(self):
