@@ -65,8 +65,9 @@ def decode_image(data: np.ndarray, color: bool, bgr: bool = False) -> np.ndarray
 _OPTS = dict(track_times=False)  # no timestamps: the same samples give the same bytes
 
 
-def _write_images(f, samples: list[dict], image_format: str, jpeg_quality: int) -> None:
-    """The per-sample datasets: index, kind, K, size, params, rgb, boxed mask and depth."""
+def _write_images(f, samples: list[dict], image_format: str, jpeg_quality: int) -> list:
+    """The per-sample datasets: index, kind, K, size, params, rgb, boxed mask and
+    depth. Returns the HDF5 objects it leaves open (see :func:`write_shard`)."""
     n = len(samples)
     f.create_dataset("index", data=np.array([s["index"] for s in samples], np.int64), **_OPTS)
     f.create_dataset("kind", data=np.array([s["kind"] for s in samples], dtype=h5py.string_dtype()), **_OPTS)
@@ -80,6 +81,7 @@ def _write_images(f, samples: list[dict], image_format: str, jpeg_quality: int) 
     masks = f.create_dataset("mask", (n,), dtype=vlen, **_OPTS)
     mask_origin = np.zeros((n, 2), np.int32)
     depth = f.create_group("depth", track_order=False)
+    ds = None
     for i, s in enumerate(samples):
         rgb[i] = encode_image(s["rgb"], image_format, jpeg_quality)
         # Mask and depth are stored as a box holding their non-zero pixels.
@@ -93,10 +95,12 @@ def _write_images(f, samples: list[dict], image_format: str, jpeg_quality: int) 
                                       compression_opts=1, shuffle=True, **_OPTS)
             ds.attrs["origin_xy"] = np.array([d.x, d.y], np.int32)
     f.create_dataset("mask_origin", data=mask_origin, **_OPTS)
+    return [rgb, masks, depth, ds]
 
 
-def _write_instances(f, samples: list[dict], n_kp: int) -> None:
-    """The ``instances/`` table: one row per instance, in sample order."""
+def _write_instances(f, samples: list[dict], n_kp: int):
+    """The ``instances/`` table: one row per instance, in sample order; returns
+    the group, left open (see :func:`write_shard`)."""
     inst = [(i, x) for i, s in enumerate(samples) for x in s["instances"]]
     g = f.create_group("instances", track_order=False)
     g.create_dataset("sample", data=np.array([i for i, _ in inst], np.int32), **_OPTS)
@@ -107,6 +111,7 @@ def _write_instances(f, samples: list[dict], n_kp: int) -> None:
     for name in FLAG_FIELDS:
         values = np.array([x[name] for _, x in inst], dtype=bool).reshape(len(inst), n_kp)
         g.create_dataset(name, data=values, **_OPTS)
+    return g
 
 
 def write_shard(path: Path, samples: list[dict], attrs: dict, image_format: str = "jpg",
@@ -136,10 +141,14 @@ def write_shard(path: Path, samples: list[dict], attrs: dict, image_format: str 
         for key, value in {"format": SHARD_FORMAT, "format_version": SHARD_FORMAT_VERSION,
                            "count": len(samples), **attrs}.items():
             f.attrs[key] = value
-        _write_images(f, samples, image_format, jpeg_quality)
-        _write_instances(f, samples, int(attrs["num_keypoints"]))
+        # HDF5 lays the file out differently when objects are closed earlier, so the
+        # objects that shard format 2 always held open until the image was taken
+        # stay open here too: the bytes are those of every shard made before.
+        still_open = _write_images(f, samples, image_format, jpeg_quality)
+        still_open.append(_write_instances(f, samples, int(attrs["num_keypoints"])))
         f.flush()
         image = f.id.get_file_image()
+        del still_open
     finally:
         f.close()
     with atomic_path(path) as tmp:
