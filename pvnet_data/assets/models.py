@@ -21,13 +21,12 @@ from pvnet_data.geometry import bbox_corners
 from pvnet_data.keypoints import surface_keypoints
 from pvnet_data.store.files import atomic_path
 
-__all__ = ["UNIT_SCALE", "UNITS", "MESH_SUFFIXES", "ModelInfo", "ObjectModel", "hull_points", "exact_diameter",
+__all__ = ["UNIT_SCALE", "MESH_SUFFIXES", "ModelInfo", "ObjectModel", "hull_points", "exact_diameter",
            "load_mesh", "load_model", "spec_models", "vertex_colors", "write_ply", "model_from_dataset", "scale_symmetries",
            "spec_symmetries"]
 
 #: Metres per unit of a mesh file.
 UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
-UNITS = tuple(UNIT_SCALE)
 #: Mesh files that trimesh reads here.
 MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf", ".stl", ".off")
 

@@ -11,6 +11,7 @@ else rendered from the mesh and pose. BOP's symmetries come along (in metres).
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import cv2
@@ -323,7 +324,7 @@ def export_bop(path, out, renderer_factory, split: str = "train", convention: st
             renderer.add_object(obj_id, models[obj_id].mesh)
         with staged_output(out, overwrite) as tmp:
             _models(ds, tmp / "models")
-            _models(ds, tmp / "models_eval")
+            shutil.copytree(tmp / "models", tmp / "models_eval")  # BOP's evaluation reads the same models there
             gts, first = {}, None
             for scene_id, part in enumerate(ds.parts, 1):
                 sub = open_dataset(ds.root / part)

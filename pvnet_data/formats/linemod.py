@@ -163,25 +163,22 @@ def ascii_model_ply(path: str | Path) -> bytes:
     return trimesh.exchange.ply.export_ply(out, encoding="ascii", vertex_normal=True)
 
 
-def _selection(ds, obj_id: int) -> tuple[list[tuple[int, int]], list[tuple[int, str]]]:
-    """The ``(sample, instance)`` of ``obj_id`` to export, one per image, and the
+def _selection(ds, obj_id: int) -> tuple[list[tuple[int, int]], list[tuple[int, str]], np.ndarray]:
+    """The ``(sample, instance)`` of ``obj_id`` to export, one per image; the
     images skipped because they hold several instances of it (clean-pvnet's
-    layouts have one mask per image, which would call the others background)."""
+    layouts have one mask per image, which would call the others background);
+    and the K of each kept instance, all read from the annotation tables."""
     table = ds.instance_table()
-    keep, skipped = [], []
     rows = np.nonzero(table["obj_id"] == obj_id)[0]
-    samples, counts = np.unique(table["sample"][rows], return_counts=True)
-    first = {}
-    for r in rows:
-        first.setdefault(int(table["sample"][r]), r)
-    for sample, n in zip(samples.tolist(), counts.tolist()):
+    samples, first, counts = np.unique(table["sample"][rows], return_index=True, return_counts=True)
+    keep, skipped, Ks = [], [], []
+    for sample, r, n in zip(samples.tolist(), rows[first].tolist(), counts.tolist()):
         if n > 1:
             skipped.append((sample, f"{n} instances of object {obj_id}"))
             continue
-        r = first[sample]
-        instance = int(r - np.searchsorted(table["sample"], sample))  # its place among its sample's instances
-        keep.append((sample, instance))
-    return keep, skipped
+        keep.append((sample, int(r - np.searchsorted(table["sample"], sample))))  # its place in its sample
+        Ks.append(table["K"][r])
+    return keep, skipped, np.asarray(Ks, np.float64).reshape(-1, 3, 3)
 
 
 def _object(ds, obj_id: int | None) -> int:
@@ -192,19 +189,25 @@ def _object(ds, obj_id: int | None) -> int:
     return obj_id
 
 
-def _check_one_K(ds, selection, K_expected=None, why: str = "") -> np.ndarray:
+def _check_one_K(ds, selection, Ks: np.ndarray, K_expected=None, why: str = "") -> np.ndarray:
     """The one K of the selected instances; refuses a data set whose K varies,
     or differs from ``K_expected``, naming the sample."""
-    K0 = None
-    for sample, instance in selection:
-        K = ds.instance_K(sample, instance)
-        K0 = K if K0 is None else K0
-        if K_expected is not None and not np.allclose(K, K_expected, atol=1e-6):
-            raise PvnetDataError(f"{ds.root}: sample {sample}: its K {np.round(K, 4).tolist()} is not {why}")
-        if not np.allclose(K, K0):
-            raise PvnetDataError(f"{ds.root}: sample {sample}: its K differs from the first sample's; "
-                                 "clean-pvnet's layouts have one camera for all images")
-    return K0
+    ok = np.all(np.isclose(Ks, Ks[0]), axis=(1, 2))
+    if K_expected is not None:
+        ok_expected = np.all(np.isclose(Ks, K_expected, atol=1e-6), axis=(1, 2))
+        if not ok_expected.all():
+            k = int(np.argmin(ok_expected))
+            raise PvnetDataError(f"{ds.root}: sample {selection[k][0]}: its K {np.round(Ks[k], 4).tolist()} "
+                                 f"is not {why}")
+    if not ok.all():
+        raise PvnetDataError(f"{ds.root}: sample {selection[int(np.argmin(ok))][0]}: its K differs from the first "
+                             "sample's; clean-pvnet's layouts have one camera for all images")
+    return Ks[0]
+
+
+def _skipped(ds, skipped) -> list[dict]:
+    ids = ds.sample_ids()
+    return [{"sample": ids[i], "why": why} for i, why in skipped]
 
 
 def _write_image(ds, sample: int, folder: Path, stem: str) -> str:
@@ -265,10 +268,10 @@ def export_clean_pvnet(path, out, obj_id: int | None = None, data_root: str = "d
     """
     ds = open_dataset(path)
     obj_id = _object(ds, obj_id)
-    selection, skipped = _selection(ds, obj_id)
+    selection, skipped, Ks = _selection(ds, obj_id)
     if not selection:
         raise DatasetError(ds.root, f"has no image with exactly one instance of object {obj_id} to export")
-    K0 = _check_one_K(ds, selection)
+    K0 = _check_one_K(ds, selection, Ks)
     o = ds.objects[obj_id]
     with staged_output(out, overwrite) as tmp:
         for d in ("rgb", "mask", "pose"):
@@ -294,7 +297,7 @@ def export_clean_pvnet(path, out, obj_id: int | None = None, data_root: str = "d
         write_json_atomic(tmp / "train.json", _coco(ds, obj_id, entries, "cat", "real"), indent=None)
         write_json_atomic(tmp / "symmetry.json", _symmetry(o))
         write_json_atomic(tmp / "index.json", {"object": obj_id, "exported": index,
-                                               "skipped": [{"sample": ds[i]["id"], "why": why} for i, why in skipped]})
+                                               "skipped": _skipped(ds, skipped)})
     log.info("exported %d images of object %d; skipped %d with several instances of it", len(selection), obj_id,
              len(skipped))
     return Path(out)
@@ -328,11 +331,11 @@ def export_linemod(path, out, obj_id: int | None = None, cls: str | None = None,
         raise PvnetDataError(f"--class: clean-pvnet's LINEMOD code knows only LINEMOD's classes "
                              f"({', '.join(sorted(LINEMOD_IDS))}); object {obj_id} is {o['name']!r}: "
                              "pass --class NAME to file it under one of them")
-    selection, skipped = _selection(ds, obj_id)
+    selection, skipped, Ks = _selection(ds, obj_id)
     if len(selection) < 2:
         raise DatasetError(ds.root, f"has {len(selection)} image(s) with one instance of object {obj_id}; "
                                     "clean-pvnet's split-file reader needs at least 2")
-    _check_one_K(ds, selection, LINEMOD_K, "LINEMOD's, which clean-pvnet's LINEMOD code hard-codes")
+    _check_one_K(ds, selection, Ks, LINEMOD_K, "LINEMOD's, which clean-pvnet's LINEMOD code hard-codes")
     with staged_output(out, overwrite) as tmp:
         d = tmp / cls
         for sub in ("JPEGImages", "mask", "pose"):
@@ -357,5 +360,5 @@ def export_linemod(path, out, obj_id: int | None = None, cls: str | None = None,
         (d / f"{split}.txt").write_text("\n".join(lines) + "\n")
         write_json_atomic(d / "symmetry.json", _symmetry(o))
         write_json_atomic(tmp / "index.json", {"object": obj_id, "class": cls, "split": split, "exported": index,
-                                               "skipped": [{"sample": ds[i]["id"], "why": why} for i, why in skipped]})
+                                               "skipped": _skipped(ds, skipped)})
     return Path(out)

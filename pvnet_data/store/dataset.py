@@ -84,12 +84,9 @@ class Dataset(Sequence):
         part, reader = self._readers[k]
         return part, reader, i - self._starts[k]
 
-    def instance_K(self, i: int, instance: int) -> np.ndarray:
-        """The K of instance ``instance`` of sample ``i``, read without decoding images."""
-        _, reader, j = self._locate(i)
-        table = reader.instance_table()
-        rows = np.nonzero(table["sample"] == j)[0]
-        return np.asarray(table["K"][rows[instance]], np.float64)
+    def sample_ids(self) -> list[str]:
+        """Every sample's id (``part/index``), in order, without decoding images."""
+        return [f"{part}/{int(index):06d}" for part, _, reader in self.shards() for index in reader.indices()]
 
     def read_boxed(self, i: int, bgr: bool = False):
         """Sample ``i`` as stored: ``(image, mask crop, (x, y), instances)`` (see

@@ -113,9 +113,6 @@ class Manifest:
     def source(self) -> dict | None:
         return self.provenance.get("source")
 
-    def shard_files(self, parts=None) -> list[str]:
-        return [s.file for p in (parts or self.parts) for s in self.parts[p].shards]
-
     def to_json(self) -> dict:
         d = {"format": MANIFEST_FORMAT, "format_version": MANIFEST_FORMAT_VERSION, "name": self.name}
         d.update({k: self.provenance[k] for k in PROVENANCE_KEYS if k in self.provenance})
