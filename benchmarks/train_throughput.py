@@ -6,8 +6,11 @@ keeps up with the model.
 Loading is measured twice in the same run, so that a machine loaded by others
 slows both alike: ``reference`` (each sample made by ``PVNetData[i]`` and
 batched by the default collate, as before) and ``trainer`` (the trainer's
-loader, ``pvnet.loader.make_loader``: whole batches filled in the workers), and
-their ratio is printed.
+loader, ``pvnet.loader.make_loader``: whole compact batches filled in the
+workers), and their ratio is printed. The trainer's batches carry no vector
+targets (the trainer makes them on its device, ``pvnet.targets.batch_targets``):
+the rate is also printed with that work done here on ``--device`` after loading
+(on a CPU it competes with the workers for the same cores).
 
     .venv/bin/python benchmarks/train_throughput.py [--data out/demo] [--batch-size 4] [--device cpu]
 
@@ -44,6 +47,7 @@ def main() -> None:
     from pvnet_data.pvnet.data import PVNetData, class_table
     from pvnet_data.pvnet.loader import make_loader
     from pvnet_data.pvnet.model import PVNet, normalize
+    from pvnet_data.pvnet.targets import batch_targets
     from pvnet_data.pvnet.train import pvnet_loss
     from pvnet_data.spec import AugmentSpec
 
@@ -57,21 +61,35 @@ def main() -> None:
         need = (args.batches + 1) * args.batch_size
         picks = (picks * (need // max(len(picks), 1) + 1))[:need]
 
-        def rate(loader):
+        def with_targets(b):  # what a training step starts with: the vector targets made on the device
+            b = {**b, **batch_targets(b, dev)}
+            if dev.type == "cuda":
+                torch.cuda.synchronize()
+            return b
+
+        def rate(loader, finish=None):
             it = iter(loader)
             next(it)  # workers started
             t0 = time.perf_counter()
             got = [next(it) for _ in range(args.batches)]
-            return args.batches * args.batch_size / (time.perf_counter() - t0), got
+            t_load = time.perf_counter() - t0
+            if finish is not None:
+                got = [finish(b) for b in got]
+            t_all = time.perf_counter() - t0
+            n = args.batches * args.batch_size
+            return n / t_load, n / t_all, got
 
-        ref, _ = rate(torch.utils.data.DataLoader(data, batch_size=args.batch_size, num_workers=args.workers,
-                                                  sampler=picks))
+        ref, _, _ = rate(torch.utils.data.DataLoader(data, batch_size=args.batch_size, num_workers=args.workers,
+                                                     sampler=picks))
         batches = [picks[k:k + args.batch_size] for k in range(0, len(picks), args.batch_size)]
-        load, batches = rate(make_loader(data, args.batch_size, args.workers, batches=batches))
+        load, load_targets, batches = rate(make_loader(data, args.batch_size, args.workers, batches=batches),
+                                           with_targets)
         print(f"{hw[0]}x{hw[1]}: loading {load:.1f} img/s (trainer's loader) vs {ref:.1f} img/s (reference), "
-              f"x{load / ref:.2f}, {args.workers} workers, batch {args.batch_size}")
+              f"x{load / ref:.2f}, {args.workers} workers, batch {args.batch_size}; {load_targets:.1f} img/s "
+              f"(x{load_targets / ref:.2f}) with the vector targets then made on {dev} in this process")
         if args.no_train:
             rows.append({"size": f"{hw[0]}x{hw[1]}", "load_img_per_s": load, "reference_load_img_per_s": ref,
+                         "load_and_targets_img_per_s": load_targets, "targets_device": str(dev),
                          "workers": args.workers, "batch_size": args.batch_size})
             continue
         model = PVNet(classes.num_classes, classes.num_keypoints).to(dev)
@@ -79,7 +97,7 @@ def main() -> None:
 
         def step(b):
             seg, vertex = model(normalize(b["image"].to(dev)))
-            loss, _, _ = pvnet_loss(seg, vertex, b["label"].to(dev), b["vertex"].to(dev))
+            loss, _, _ = pvnet_loss(seg, vertex, b["label"], b["vertex"])
             opt.zero_grad()
             loss.backward()
             opt.step()

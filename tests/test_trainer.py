@@ -165,6 +165,32 @@ def test_fast_targets_equal_the_reference():
         np.testing.assert_allclose(vector_targets_into(np.zeros_like(ref), mask, kps), ref, atol=3e-7, rtol=0)
 
 
+def test_batched_vector_field_equals_the_per_sample_targets():
+    """The trainer's targets, made per batch in torch (several instances, padded
+    keypoint rows, keypoints far outside the crop), equal the numpy reference."""
+    from pvnet_data.pvnet.targets import vector_field
+
+    rng = np.random.default_rng(4)
+    masks, rows, want = [], [], []
+    for n_inst in (2, 1, 0):
+        mask = np.zeros((40, 56), np.uint16)
+        if n_inst >= 1:
+            mask[5:30, 8:40] = 1
+            mask[rng.random(mask.shape) < 0.3] = 0
+        if n_inst >= 2:
+            mask[28:39, 30:55] = 2
+        kps = [np.concatenate([rng.uniform(-800, 800, (4, 2)), rng.uniform(0, 56, (5, 2))]) for _ in range(n_inst)]
+        want.append(vector_targets(mask, kps) if kps else np.zeros((9, 2, 40, 56), np.float32))
+        table = np.full((3, 9, 2), np.nan)
+        if kps:
+            table[:n_inst] = kps
+        masks.append(mask)
+        rows.append(table)
+    got = vector_field(torch.from_numpy(np.stack(masks).astype(np.uint8)), torch.from_numpy(np.stack(rows)))
+    assert got.dtype == torch.float32 and got.shape == (3, 9, 2, 40, 56)
+    np.testing.assert_allclose(got.numpy(), np.stack(want), atol=3e-7, rtol=0)
+
+
 def test_loader_gives_the_datasets_crops_in_the_epochs_order(tiny_data):
     """The trainer's loader (batches filled in a persistent worker) gives, epoch
     after epoch, the unbatched data set's crops in the order of one DataLoader
@@ -172,6 +198,7 @@ def test_loader_gives_the_datasets_crops_in_the_epochs_order(tiny_data):
     from pvnet_data import open_dataset
     from pvnet_data.pvnet.data import PVNetData, class_table
     from pvnet_data.pvnet.loader import make_loader
+    from pvnet_data.pvnet.targets import batch_targets
 
     ds = open_dataset(tiny_data)
     classes = class_table([ds])
@@ -182,8 +209,10 @@ def test_loader_gives_the_datasets_crops_in_the_epochs_order(tiny_data):
         old = np.random.default_rng([5, epoch]).permutation(len(data))[:2 * 3].tolist()  # as before
         data.epoch = epoch
         want = torch.utils.data.default_collate([data[i] for i in old])
-        got = list(loader)
-        assert len(got) == 2
+        raw = list(loader)
+        assert len(raw) == 2
+        assert raw[0]["mask"].dtype == raw[0]["label"].dtype == torch.uint8 and "vertex" not in raw[0]  # compact
+        got = [{**b, **batch_targets(b, "cpu")} for b in raw]  # the vectors are made where the batch goes
         for key in want:
             a = torch.cat([b[key] for b in got])
             assert a.dtype == want[key].dtype and a.shape == want[key].shape, key

@@ -12,7 +12,7 @@ from pvnet_data.errors import DatasetError
 from pvnet_data.geometry import project_points
 from pvnet_data.pvnet.augment import augment, augment_stored
 from pvnet_data.pvnet.symmetry import canonical_pose, symmetry_transforms
-from pvnet_data.pvnet.targets import class_labels, vector_targets, vector_targets_into
+from pvnet_data.pvnet.targets import class_labels, vector_targets
 
 __all__ = ["ClassTable", "class_table", "PVNetData", "split_items"]
 
@@ -90,6 +90,23 @@ class PVNetData(torch.utils.data.Dataset):
                 cont = info.get("symmetries_continuous") or []
                 if disc or cont:
                     self._symmetries[obj_id] = symmetry_transforms(disc, cont)
+        self._max_instances = None
+
+    @property
+    def max_instances(self) -> int:
+        """The most instances a sample of ``items`` holds (the batch's
+        ``instance_keypoints`` rows), read from the annotation tables."""
+        if self._max_instances is None:
+            counts: dict = {}
+            for d in {d for d, _ in self.items}:
+                index = getattr(self.datasets[d], "instance_index", None)
+                if index is not None:
+                    for sample, inst, _, _ in index():
+                        counts[(d, sample)] = max(counts.get((d, sample), 0), inst + 1)
+                else:
+                    counts.update({(d, j): len(self.datasets[d][j]["instances"]) for dd, j in self.items if dd == d})
+            self._max_instances = max([counts.get(item, 0) for item in self.items] + [1])
+        return self._max_instances
 
     def __len__(self) -> int:
         return len(self.items)
@@ -150,31 +167,40 @@ class PVNetData(torch.utils.data.Dataset):
 
     def fill(self, i, out: dict, b: int) -> None:
         """Crop ``i`` (an index or ``(epoch, i)``) into row ``b`` of the batch
-        tensors ``out`` (as :func:`pvnet_data.pvnet.loader.empty_batch` makes
-        them; ``vertex`` zero): equal to ``self[i]`` within float32 rounding of
-        the vectors, without whole-image colour swaps and masks, float64
-        targets or per-sample copies."""
+        tensors ``out`` (:func:`pvnet_data.pvnet.loader.empty_batch`): the crop,
+        its instance mask and class labels as uint8, and each instance's
+        keypoints; the vector targets are made from these where the batch goes
+        (:func:`pvnet_data.pvnet.targets.batch_targets`, on the GPU when training
+        on one). Equal to ``self[i]`` (the vectors within float32 rounding),
+        without whole-image colour swaps and masks or per-sample copies."""
         epoch, i = self._epoch_item(i)
         d, j = self.items[i]
+        rng = np.random.default_rng([self.seed, epoch, i])
+        focus = None if self.augment_spec is not None else 0
         stored = self._stored(d, j)
         if stored is None:
-            for key, value in self[(epoch, i)].items():
-                out[key][b] = value
-            return
-        bgr, crop, origin, instances = stored
-        rng = np.random.default_rng([self.seed, epoch, i])
-        kps = [self.keypoints(x) for x in instances]
-        focus = None if self.augment_spec is not None else 0
-        img, mask, kps, _ = augment_stored(rng, bgr, crop, origin, instances, kps, self.input_size,
-                                           self.augment_spec, focus=focus)
+            sample = self.datasets[d][j]
+            instances = sample["instances"]
+            kps = [self.keypoints(x) for x in instances]
+            img, mask, kps, _ = augment(rng, sample, kps, self.input_size, self.augment_spec, focus=focus)
+        else:
+            bgr, crop, origin, instances = stored
+            kps = [self.keypoints(x) for x in instances]
+            img, mask, kps, _ = augment_stored(rng, bgr, crop, origin, instances, kps, self.input_size,
+                                               self.augment_spec, focus=focus)
         mask, kps, classes = self._known(instances, mask, kps)
+        if len(kps) > out["instance_keypoints"].shape[1]:
+            raise DatasetError(self.datasets[d].root, f"sample {j}: {len(kps)} instances, more than the "
+                                                      f"{out['instance_keypoints'].shape[1]} counted")
         out["image"][b].numpy()[...] = img
-        lut = np.zeros(len(classes) + 1, np.int64)
+        out["mask"][b].numpy()[...] = mask
+        lut = np.zeros(len(classes) + 1, np.uint8)
         lut[1:] = np.asarray(classes, np.int64) + 1
         np.take(lut, mask, out=out["label"][b].numpy())
-        if kps:
-            vector_targets_into(out["vertex"][b].numpy(), mask, kps)
-        out["mask"][b].numpy()[...] = mask
+        rows = out["instance_keypoints"][b].numpy()
+        rows[...] = np.nan
+        for k, kp in enumerate(kps):
+            rows[k] = kp
         out["keypoints"][b] = torch.from_numpy(np.asarray(kps[0], np.float32)) if kps else float("nan")
         out["class"][b] = classes[0] if classes else -1
 

@@ -192,7 +192,7 @@ def validate(model, loader, classes: ClassTable, device, max_samples: int, amp_d
         with torch.autocast(device.type, dtype=amp_dtype or torch.float16, enabled=amp_dtype is not None):
             seg, vertex = model(normalize(batch["image"].to(device, non_blocking=True)))
         pred = seg.argmax(1)  # stays on the device: IoU counts and voting there
-        label = batch["label"].to(device, non_blocking=True)
+        label = batch["label"].to(device, non_blocking=True).to(torch.int64)
         c = torch.arange(1, classes.num_classes + 1, device=device)[:, None, None, None]
         p, g = pred[None] == c, label[None] == c
         inter += (p & g).sum((1, 2, 3)).cpu().numpy()

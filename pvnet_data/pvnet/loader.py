@@ -8,7 +8,9 @@
 * :class:`Batched` makes a whole batch in a worker (``__getitems__``): it
   allocates the batch tensors once, in shared memory inside a worker, and has
   :meth:`PVNetData.fill` write each crop into its row, so that there is no
-  per-sample tensor and no collate copy.
+  per-sample tensor and no collate copy. A batch is compact (uint8 image,
+  mask and labels, and each instance's keypoints); the vector targets are
+  made from it on the device (:func:`pvnet_data.pvnet.targets.batch_targets`).
 * :func:`make_loader` puts them together: ``persistent_workers`` (workers start
   once, not every epoch), ``prefetch_factor`` and ``pin_memory`` on CUDA.
 """
@@ -71,15 +73,24 @@ def _new_tensor(shape, dtype, shared: bool) -> torch.Tensor:
     return torch.empty(0, dtype=dtype).set_(typed).view(*shape)
 
 
-def empty_batch(n: int, num_keypoints: int, input_size, shared: bool = False) -> dict:
-    """The batch tensors :meth:`PVNetData.fill` writes into, zeroed: ``image``
-    (n, H, W, 3) uint8, ``label`` and ``mask`` (n, H, W) int64, ``vertex``
-    (n, K+1, 2, H, W) float32, ``keypoints`` (n, K+1, 2) float32, ``class`` (n,) int64."""
+def empty_batch(n: int, num_keypoints: int, input_size, max_instances: int = 1, shared: bool = False) -> dict:
+    """The batch tensors :meth:`PVNetData.fill` writes into: ``image`` (n, H, W, 3)
+    uint8, ``mask`` (n, H, W) uint8 (0 background, i + 1 instance i), ``label``
+    (n, H, W) uint8 (0 background, c + 1 class c), ``instance_keypoints``
+    (n, max_instances, K+1, 2) float64 (NaN rows for no instance), ``keypoints``
+    (n, K+1, 2) float32 (the first instance's), ``class`` (n,) int64.
+
+    The vector targets are not in it: at (K+1) x 2 float32 channels a pixel they
+    would be nearly 20 times the bytes of the rest, to make, share between
+    processes and copy to the GPU; :func:`pvnet_data.pvnet.targets.batch_targets`
+    makes them from ``mask`` and ``instance_keypoints`` where the batch goes."""
+    if max_instances > 255:
+        raise ValueError(f"a sample holds {max_instances} instances; the batch's uint8 mask holds at most 255")
     H, W = input_size
     return {"image": _new_tensor((n, H, W, 3), torch.uint8, shared),
-            "label": _new_tensor((n, H, W), torch.int64, shared),
-            "vertex": _new_tensor((n, num_keypoints, 2, H, W), torch.float32, shared),
-            "mask": _new_tensor((n, H, W), torch.int64, shared),
+            "mask": _new_tensor((n, H, W), torch.uint8, shared),
+            "label": _new_tensor((n, H, W), torch.uint8, shared),
+            "instance_keypoints": _new_tensor((n, max_instances, num_keypoints, 2), torch.float64, shared),
             "keypoints": _new_tensor((n, num_keypoints, 2), torch.float32, shared),
             "class": _new_tensor((n,), torch.int64, shared)}
 
@@ -100,7 +111,8 @@ class Batched(torch.utils.data.Dataset):
 
     def __getitems__(self, indices) -> dict:
         shared = torch.utils.data.get_worker_info() is not None
-        out = empty_batch(len(indices), self.data.classes.num_keypoints, self.data.input_size, shared)
+        out = empty_batch(len(indices), self.data.classes.num_keypoints, self.data.input_size,
+                          self.data.max_instances, shared)
         for b, i in enumerate(indices):
             self.data.fill(i, out, b)
         return out

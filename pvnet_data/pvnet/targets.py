@@ -1,13 +1,16 @@
-"""Training targets: per-pixel unit vectors to each keypoint, and class labels.
-Numpy (and OpenCV for boxes), computed after augmentation from the instance mask and the
-instances' 2D keypoints (keypoints outside the image included)."""
+"""Training targets: per-pixel unit vectors to each keypoint, and class labels,
+computed after augmentation from the instance mask and the instances' 2D
+keypoints (keypoints outside the image included): per sample in numpy (the
+reference, and the data set's ``__getitem__``), and per batch in torch on the
+batch's device (what the trainer uses)."""
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
+import torch
 
-__all__ = ["vector_targets", "vector_targets_into", "class_labels"]
+__all__ = ["vector_targets", "vector_targets_into", "class_labels", "vector_field", "batch_targets"]
 
 
 def vector_targets(mask: np.ndarray, keypoints_2d: list[np.ndarray]) -> np.ndarray:
@@ -55,3 +58,38 @@ def class_labels(mask: np.ndarray, classes: list[int]) -> np.ndarray:
     lut = np.zeros(len(classes) + 1, np.int64)
     lut[1:] = np.asarray(classes, np.int64) + 1
     return lut[mask.astype(np.int64)]
+
+
+def vector_field(mask: torch.Tensor, instance_keypoints: torch.Tensor) -> torch.Tensor:
+    """:func:`vector_targets` for a batch, in torch, on the tensors' device:
+    ``mask`` (B, H, W) integer (0 background, i + 1 instance i) and
+    ``instance_keypoints`` (B, I, K+1, 2) (float64; rows past a sample's
+    instances may be NaN) give (B, K+1, 2, H, W) float32. The offsets are taken
+    in float64 and the rest done in float32, as :func:`vector_targets_into` does."""
+    B, H, W = mask.shape
+    _, I, K1, _ = instance_keypoints.shape
+    dev = mask.device
+    table = torch.cat([torch.zeros(B, 1, K1, 2, dtype=torch.float64, device=dev),
+                       instance_keypoints.to(dev, torch.float64).nan_to_num(0.0)], 1)  # (B, I+1, K+1, 2)
+    idx = mask.to(torch.int64).reshape(B, H * W)
+    obj = (mask > 0).reshape(B, H * W)
+    xs = torch.arange(W, device=dev, dtype=torch.float64).repeat(H)  # each pixel's column
+    ys = torch.arange(H, device=dev, dtype=torch.float64).repeat_interleave(W)  # and row
+    out = torch.empty(B, K1, 2, H * W, dtype=torch.float32, device=dev)
+    for k in range(K1):  # one keypoint at a time: no (B, H, W, K+1, 2) float64 intermediates
+        dx = (table[:, :, k, 0].gather(1, idx) - xs).to(torch.float32)  # (B, H*W)
+        dy = (table[:, :, k, 1].gather(1, idx) - ys).to(torch.float32)
+        inv = 1.0 / torch.sqrt(dx * dx + dy * dy).clamp_min(1e-9)
+        out[:, k, 0] = torch.where(obj, dx * inv, 0.0)
+        out[:, k, 1] = torch.where(obj, dy * inv, 0.0)
+    return out.reshape(B, K1, 2, H, W)
+
+
+def batch_targets(batch: dict, device) -> dict:
+    """What the loss and validation need from a loader batch, on ``device``:
+    ``label`` and ``mask`` (B, H, W) int64 and ``vertex`` (B, K+1, 2, H, W) float32
+    (:func:`vector_field`), made there rather than carried from the workers."""
+    mask = batch["mask"].to(device, non_blocking=True)
+    return {"label": batch["label"].to(device, non_blocking=True).to(torch.int64),
+            "mask": mask.to(torch.int64),
+            "vertex": vector_field(mask, batch["instance_keypoints"].to(device, non_blocking=True))}

@@ -15,6 +15,7 @@ from pvnet_data.pvnet.data import PVNetData
 from pvnet_data.pvnet.hooks import Hook
 from pvnet_data.pvnet.loader import make_loader
 from pvnet_data.pvnet.model import normalize
+from pvnet_data.pvnet.targets import batch_targets
 from pvnet_data.spec import TrainSpec
 
 __all__ = ["pvnet_loss", "Trainer"]
@@ -141,8 +142,8 @@ class Trainer:
         image = normalize(batch["image"].to(dev, non_blocking=True))
         if dev.type == "cuda":
             image = image.contiguous(memory_format=torch.channels_last)
-        label = batch["label"].to(dev, non_blocking=True)
-        target = batch["vertex"].to(dev, non_blocking=True)
+        targets = batch_targets(batch, dev)  # vector targets made on the device, not carried from the workers
+        label, target = targets["label"], targets["vertex"]
         with torch.autocast(dev.type, dtype=self.amp_dtype or torch.float16, enabled=self.amp_dtype is not None):
             seg, vertex = self.net(image)
         loss, loss_vote, loss_seg = pvnet_loss(seg.float(), vertex.float(), label, target)
