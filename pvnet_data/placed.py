@@ -88,6 +88,13 @@ class Placed:
         x1, y1 = max(min(width, self.x + self.width), x0), max(min(height, self.y + self.height), y0)
         return Placed(self.crop[y0 - self.y:y1 - self.y, x0 - self.x:x1 - self.x], x0, y0, (height, width))
 
+    def draw_into(self, window: np.ndarray, x: int, y: int) -> None:
+        """Copy the crop into ``window``, an array whose top-left pixel is at
+        (x, y) of the same image, where they meet."""
+        hit = overlap(self.x - x, self.y - y, self.width, self.height, window.shape[1], window.shape[0])
+        if hit is not None:
+            window[hit[1]] = self.crop[hit[0]]
+
     def region(self, image: np.ndarray) -> np.ndarray:
         """The view of ``image`` under the crop (the crop must lie inside it)."""
         return image[self.y:self.y + self.height, self.x:self.x + self.width]

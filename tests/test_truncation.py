@@ -101,3 +101,36 @@ def test_deterministic_and_resumable(source):
         [file_sha256(p) for p in sorted((b / "truncated").glob("*.h5"))]
     m = json.loads((a / "dataset.json").read_text())
     assert m["source"]["path"] == str(src) and m["truncation"]["visible"] == [0.4, 0.6]
+
+
+def test_stored_silhouettes_are_reused_only_where_exact(make_dataset, tmp_path, monkeypatch):
+    """A wholly visible instance of a render or rendered composite takes its
+    whole silhouette from its stored mask instead of a render: the truncated
+    set is byte for byte the one that renders every silhouette, and fewer
+    silhouettes are rendered."""
+    import pvnet_data.generation.truncation as truncation
+    from pvnet_data.store.files import file_sha256
+
+    src = make_dataset("trunc-mixed", camera={"width": 200, "height": 150,
+                                              "K": [[180.0, 0, 100.2], [0, 181.0, 74.6], [0, 0, 1]]},
+                       renders={"count": 10, "viewpoints": {"distance_m": [0.25, 0.4], "center_jitter_px": 60}},
+                       composites={"count": 6, "instances": [2, 4], "min_visib_fract": 0.0,
+                                   "viewpoints": {"distance_m": [0.3, 0.5]}})
+    table = open_dataset(src).instance_table()
+    whole = int(np.sum(table["px_count_visib"] == table["px_count_all"]))
+    assert 0 < whole < len(table["obj_id"])  # both paths are taken
+    rendered = []
+    real = truncation.whole_silhouette
+    monkeypatch.setattr(truncation, "whole_silhouette", lambda *a: rendered.append(1) or real(*a))
+
+    def make(out):
+        rendered.clear()
+        root = truncate_dataset(TruncateSettings(src, out, (0.4, 0.6), (96, 80), seed=2, shard_size=8), FACTORY,
+                                workers=1, progress=False)
+        return [file_sha256(p) for p in sorted((root / "truncated").glob("*.h5"))], len(rendered)
+
+    reused, n_reused = make(tmp_path / "reused")
+    monkeypatch.setattr(truncation, "exact_mask_parts", lambda ds: {})
+    every, n_every = make(tmp_path / "every")
+    assert reused == every
+    assert n_reused < n_every

@@ -27,8 +27,8 @@ from pvnet_data.generation.annotations import instance_annotation
 from pvnet_data.generation.jobs import Job, PartPlan, run_job
 from pvnet_data.generation.sampling import sample_rng
 from pvnet_data.generation.tiles import whole_silhouette
-from pvnet_data.geometry import shift_K
-from pvnet_data.placed import overlap
+from pvnet_data.geometry import pixel_extent, shift_K
+from pvnet_data.placed import Placed, overlap
 from pvnet_data.spec import canonical_json
 from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import shards_digest
@@ -74,7 +74,8 @@ def in_window_fractions(silhouette: np.ndarray, ox: int, oy: int, width: int, he
     ys = np.arange(-height + 1, th)
     x0, x1 = np.clip(xs, 0, tw), np.clip(xs + width, 0, tw)
     y0, y1 = np.clip(ys, 0, th), np.clip(ys + height, 0, th)
-    counts = (sat[y1][:, x1] - sat[y1][:, x0] - sat[y0][:, x1] + sat[y0][:, x0])
+    rows = sat[y1] - sat[y0]  # (ny, tw + 1): the window's rows, summed down each column prefix
+    counts = rows[:, x1] - rows[:, x0]
     return counts / max(total, 1), int(ox + xs[0]), int(oy + ys[0])
 
 
@@ -103,20 +104,37 @@ class TruncateContext:
         self.source = open_dataset(settings.source)
         self.models = source_models(self.source)
         self.pairs = source_pairs(self.source)
+        self.exact_masks = exact_mask_parts(self.source)
         self.renderer = renderer_factory()
         for m in self.models.values():
             self.renderer.add_object(m.info.obj_id, m.mesh)
+        self._last = None  # (sample index, sample): a composite's instances are consecutive pairs
+
+    def _sample(self, si: int) -> dict:
+        if self._last is None or self._last[0] != si:
+            self._last = (si, self.source.read_placed(si, bgr=True))
+        return self._last[1]
+
+    def silhouette(self, s: dict, j: int) -> Placed | None:
+        """Instance ``j``'s whole silhouette: its stored mask where that is the
+        whole of it (all of it visible, in a part whose masks our renderer drew:
+        the very pixels a depth-only render gives), else a depth-only render."""
+        inst = s["instances"][j]
+        if self.exact_masks.get(s["id"].split("/")[0]) and 0 < inst["px_count_visib"] == inst["px_count_all"]:
+            mask = s["mask"]
+            mine = mask.crop == j + 1
+            x, y, w, h = pixel_extent(mine)
+            return Placed(mine[y:y + h, x:x + w], mask.x + x, mask.y + y)
+        return whole_silhouette(self.renderer, self.models[inst["obj_id"]], inst["R"], inst["t"], inst["K"])
 
     def make_sample(self, index: int) -> dict | None:
         st = self.settings
         si, ii = self.pairs[index]
         rng = sample_rng(st.seed, "truncated", index)
-        s = self.source[si]
-        inst = s["instances"][ii]
-        model = self.models[inst["obj_id"]]
-        H, W = s["mask"].shape
+        s = self._sample(si)
+        H, W = s["rgb"].shape[:2]
         w, h = st.size if st.size else (W, H)
-        target_sil = whole_silhouette(self.renderer, model, inst["R"], inst["t"], inst["K"])
+        target_sil = self.silhouette(s, ii)
         if target_sil is None or target_sil.count == 0:
             return None
         chosen = choose_window(rng, target_sil.crop, target_sil.x, target_sil.y, w, h, st.visible)
@@ -129,17 +147,16 @@ class TruncateContext:
         hit = overlap(X, Y, w, h, W, H)  # the window's pixels that the source image has
         if hit is not None:
             dst, src = hit
-            rgb[dst] = s["rgb"][src]
-            src_mask[dst] = s["mask"][src]
-            if depth is not None:
-                depth[dst] = s["depth"][src]
+            rgb[dst] = s["rgb"][src][..., ::-1]  # read in BGR order: swapped on the window only
+        s["mask"].draw_into(src_mask, X, Y)
+        if depth is not None:
+            s["depth"].draw_into(depth, X, Y)
         order = [ii] + [j for j in range(len(s["instances"])) if j != ii and np.any(src_mask == j + 1)]
         mask = np.zeros((h, w), np.uint16)
         instances = []
         for j in order:
             other = s["instances"][j]
-            sil = target_sil if j == ii else \
-                whole_silhouette(self.renderer, self.models[other["obj_id"]], other["R"], other["t"], other["K"])
+            sil = target_sil if j == ii else self.silhouette(s, j)
             if sil is None:
                 continue
             visible = src_mask == j + 1
@@ -151,6 +168,18 @@ class TruncateContext:
                 "K": shift_K(s["K"], X, Y), "instances": instances,
                 "params": {"source": s["id"], "instance": ii, "target_instance": 0, "window_xywh": [X, Y, w, h],
                            "in_window_fract": in_window, "target_fract": target}}
+
+
+def exact_mask_parts(ds) -> dict[str, bool]:
+    """Per part of ``ds``: whether its masks were drawn by our renderer from the
+    meshes (renders, and composites of rendered instances), so that a wholly
+    visible instance's mask is its whole silhouette exactly. Imported and cut
+    instances' masks are not (another renderer, annotators, a warp)."""
+    out = {}
+    for name, entry in ds.manifest.parts.items():
+        meta = entry.meta or {}
+        out[name] = entry.kind == "render" or (entry.kind == "composite" and meta.get("source") == "render")
+    return out
 
 
 def source_models(ds) -> dict:

@@ -94,6 +94,12 @@ class Dataset(Sequence):
         _, reader, j = self._locate(i)
         return reader.read_boxed(j, bgr)
 
+    def read_placed(self, i: int, bgr: bool = False) -> dict:
+        """Sample ``i`` with its mask and depth as the boxes they are stored as
+        (see :meth:`pvnet_data.store.shards.ShardReader.read_placed`)."""
+        part, reader, j = self._locate(i)
+        return reader.read_placed(j, part, bgr)
+
     def encoded_rgb(self, i: int) -> tuple[bytes, str]:
         """Sample ``i``'s colour image as stored (encoded bytes and 'jpg' or 'png'),
         for writers that copy it without decoding and encoding it again."""

@@ -174,7 +174,7 @@ class ShardReader:
         self.path = Path(path)
         self._file = None
         self._pid = None
-        self._instances = self._origins = None
+        self._instances = self._origins = self._columns = None
 
     def _open(self):
         if self._file is None or self._pid != os.getpid():
@@ -187,7 +187,7 @@ class ShardReader:
                 raise DatasetError(self.path, f"format_version: expected one of {READABLE_VERSIONS}, got {version!r} "
                                               "(made by a newer pvnet-data?)")
             self._pid = os.getpid()
-            self._instances = self._origins = None
+            self._instances = self._origins = self._columns = None
         return self._file
 
     @property
@@ -268,25 +268,47 @@ class ShardReader:
         x, y = (int(v) for v in self._origins[i])
         return image, crop, (x, y), self.instances(i)
 
-    def read(self, i: int, prefix: str) -> dict:
+    def read_placed(self, i: int, prefix: str, bgr: bool = False) -> dict:
+        """Sample ``i`` as :meth:`read` gives it, but with ``mask`` and ``depth``
+        as the :class:`~pvnet_data.placed.Placed` boxes they are stored as (not
+        whole frames) and ``rgb`` in BGR order when ``bgr``: for readers that
+        crop anyway."""
         f = self._open()
-        rgb, crop, (x, y), instances = self.read_boxed(i)
-        mask = np.zeros(rgb.shape[:2], np.uint16)
-        mask[y:y + crop.shape[0], x:x + crop.shape[1]] = crop
+        rgb, crop, (x, y), instances = self.read_boxed(i, bgr)
+        shape = rgb.shape[:2]
         key = f"{i:06d}"
         depth = None
-        if key in f["depth"]:
-            crop = f["depth"][key]
-            x, y = (int(v) for v in crop.attrs["origin_xy"])
-            depth = np.zeros(rgb.shape[:2], np.float32)
-            depth[y:y + crop.shape[0], x:x + crop.shape[1]] = crop[()]
-        index = int(f["index"][i])
+        self._sample_columns(i)
+        if key in self._columns[4]:
+            stored = f["depth"][key]
+            dx, dy = (int(v) for v in stored.attrs["origin_xy"])
+            depth = Placed(stored[()], dx, dy, shape)
+        index, kind, K, params = self._sample_columns(i)
         return {
-            "id": f"{prefix}/{index:06d}", "index": index,
-            "kind": f["kind"][i].decode() if isinstance(f["kind"][i], bytes) else str(f["kind"][i]),
-            "rgb": rgb, "depth": depth, "mask": mask, "K": f["K"][i],
-            "instances": instances, "params": json.loads(f["params"][i]),
+            "id": f"{prefix}/{index:06d}", "index": index, "kind": kind,
+            "rgb": rgb, "depth": depth, "mask": Placed(crop, x, y, shape), "K": K,
+            "instances": instances, "params": params,
         }
+
+    def _sample_columns(self, i: int):
+        """Sample ``i``'s index, kind, K and params, from the shard's columns read
+        once (an HDF5 element read costs more than decoding these)."""
+        if self._columns is None:
+            f = self._open()
+            kinds = [k.decode() if isinstance(k, bytes) else str(k) for k in f["kind"][()]]
+            self._columns = (f["index"][()], kinds, f["K"][()], f["params"][()], set(f["depth"].keys()))
+        index, kinds, Ks, params, _ = self._columns
+        return int(index[i]), kinds[i], Ks[i].copy(), json.loads(params[i])
+
+    def read(self, i: int, prefix: str) -> dict:
+        sample = self.read_placed(i, prefix)
+        for key, dtype in (("mask", np.uint16), ("depth", np.float32)):
+            placed = sample[key]
+            if placed is not None:
+                whole = np.zeros(placed.shape, dtype)
+                placed.region(whole)[...] = placed.crop
+                sample[key] = whole
+        return sample
 
     def close(self):
         if self._file is not None:
