@@ -15,14 +15,26 @@ import sys
 from pathlib import Path
 
 
+def _workers(args) -> int:
+    """``--workers`` (default: the CPU count); with more than one, the fork server
+    that local workers come from is started now, so that its imports overlap
+    this process's own (pvnet_data.generation.workers)."""
+    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    if workers > 1 and getattr(args, "executor", "local") == "local":
+        from pvnet_data.generation.workers import start_worker_server
+
+        start_worker_server()
+    return workers
+
+
 def _render(args) -> int:
+    workers = _workers(args)
     from pvnet_data import render_dataset
     from pvnet_data.spec import load_spec
     from pvnet_data.renderers import RendererFactory, default_gl
 
     spec = load_spec(args.spec, args.set)
     gl = args.gl or default_gl()
-    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     factory = RendererFactory(gl, llvmpipe_threads=1)
     root = render_dataset(spec, factory, workers=workers, progress=not args.quiet, overwrite=args.overwrite, gl=gl,
                           executor=args.executor, ray_address=args.ray_address)
@@ -46,7 +58,7 @@ def _size(text: str):
 
 
 def _truncate(args) -> int:
-
+    workers = _workers(args)
     from pvnet_data import TruncateSettings, read_manifest, truncate_dataset
     from pvnet_data.errors import PvnetDataError
     from pvnet_data.renderers import RendererFactory, default_gl
@@ -58,7 +70,6 @@ def _truncate(args) -> int:
     settings = TruncateSettings(source=src, out=Path(args.out), visible=(lo, hi), size=args.size, seed=args.seed,
                                 shard_size=args.shard_size, image_format=args.image_format)
     gl = args.gl or default_gl()
-    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     root = truncate_dataset(settings, RendererFactory(gl, llvmpipe_threads=1), workers=workers,
                             progress=not args.quiet, overwrite=args.overwrite, gl=gl)
     part = read_manifest(root).parts["truncated"]
@@ -170,6 +181,7 @@ def _predict(args) -> int:
 
 
 def _import(args) -> int:
+    workers = _workers(args)
     from pvnet_data import ImportSettings, import_dataset, read_manifest
     from pvnet_data.renderers import RendererFactory, default_gl
 
@@ -183,7 +195,6 @@ def _import(args) -> int:
                               image_format=args.image_format, keypoints=args.keypoints,
                               pixel_convention=args.pixel_convention)
     gl = args.gl or default_gl()
-    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     root = import_dataset(settings, RendererFactory(gl, llvmpipe_threads=1), workers=workers,
                           progress=not args.quiet, overwrite=args.overwrite, gl=gl)
     part = read_manifest(root).parts[args.split]

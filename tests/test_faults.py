@@ -71,17 +71,18 @@ def _wait_for_shards(root: Path, proc: subprocess.Popen, n: int = 1, timeout: fl
 
 
 def _children(pid: int) -> list[int]:
-    """Pool workers of process ``pid`` (spawned interpreters), from /proc."""
-    out = []
+    """Pool workers of process ``pid``, from /proc: spawned interpreters it
+    started, or processes forked by its fork server."""
+    procs = {}
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
             fields = stat.read_text().rsplit(")", 1)[1].split()
-            cmd = (stat.parent / "cmdline").read_bytes()
-        except OSError:
+            procs[int(stat.parent.name)] = (int(fields[1]), (stat.parent / "cmdline").read_bytes())
+        except (OSError, ValueError):
             continue
-        if int(fields[1]) == pid and b"spawn_main" in cmd:
-            out.append(int(stat.parent.name))
-    return out
+    servers = {p for p, (parent, cmd) in procs.items() if parent == pid and b"forkserver" in cmd}
+    return sorted(p for p, (parent, cmd) in procs.items()
+                  if (parent == pid and b"spawn_main" in cmd) or parent in servers)
 
 
 @pytest.mark.slow
@@ -209,7 +210,10 @@ def test_a_crash_while_truncating_names_the_sample(make_dataset, tmp_path):
     reaches the user with the sample."""
     from pvnet_data import TruncateSettings, truncate_dataset
 
-    src = make_dataset("faults-trunc", **{"renders.count": 8})
+    # Objects nearer than the image is wide: every one crosses the border, so that
+    # its whole silhouette must be rendered (a wholly visible one is read from its mask).
+    src = make_dataset("faults-trunc", renders={"count": 8, "viewpoints": {"distance_m": [0.06, 0.07]}})
+    assert all(open_dataset(src).instance_table()["visib_fract"] < 1.0)
     settings = TruncateSettings(source=src, out=tmp_path / "t", size=(64, 64), shard_size=2)
     with pytest.raises(WorkerError, match=r"truncated: sample truncated/0000\d\d: RuntimeError: GL_OUT_OF_MEMORY"):
         truncate_dataset(settings, CrashingFactory(fail_at=2), workers=2, progress=False)

@@ -25,6 +25,7 @@ from typing import Callable, NamedTuple
 
 from pvnet_data.errors import DatasetError, MissingDependencyError, PvnetDataError, WorkerError
 from pvnet_data.generation.annotations import add_keypoint_flags
+from pvnet_data.generation.workers import worker_context
 from pvnet_data.store.shards import shard_name, write_shard
 
 log = logging.getLogger(__name__)
@@ -165,8 +166,9 @@ def _ping() -> int:
 
 
 class LocalExecutor:
-    """Runs shard tasks in this process (``workers == 1``) or in a pool of spawned
-    processes, reporting per-sample progress to a callback.
+    """Runs shard tasks in this process (``workers == 1``) or in a pool of worker
+    processes (:mod:`pvnet_data.generation.workers`: forked from a fork server,
+    or spawned), reporting per-sample progress to a callback.
 
     A worker that dies (killed by the OOM killer, a crash in OpenGL) breaks the
     pool within moments; the shard it was making is made again in a fresh pool,
@@ -182,7 +184,7 @@ class LocalExecutor:
             self._tick = _Tick()
             _init_worker(payload, renderer_factory, self._tick)
             return
-        self._ctx = mp.get_context("spawn")  # a fresh interpreter per worker: OpenGL must not cross a fork
+        self._ctx = worker_context()  # forked from a fork server, else spawned: never forked from here (OpenGL)
         self.queue = self._ctx.Queue()
         self._initargs = (payload, renderer_factory, self.queue, warm)
         self._new_pool()

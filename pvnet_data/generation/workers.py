@@ -1,0 +1,49 @@
+"""Where local worker processes come from: a fork server.
+
+A spawned worker starts a fresh interpreter and imports numpy, OpenCV, h5py,
+trimesh, SciPy and the part modules itself: about a second of CPU each, on the
+same cores as the main process's own imports. Where the platform has one
+(Linux, macOS), workers are instead forked from a *fork server*: a fresh
+interpreter started once per command, which imports :data:`WORKER_PRELOAD`
+and nothing else (no OpenGL, no context, no threads), so that each worker
+starts from it in milliseconds. ``pvnet-data`` starts the server first thing
+(:func:`start_worker_server`), so that its imports overlap the command's own.
+
+OpenGL is not preloaded: each worker loads it for its own platform. A forked
+worker has the environment the server was started with; what a worker needs
+set (the OpenGL platform, Mesa's threads and shader cache) it sets itself.
+Elsewhere (Windows) workers are spawned.
+
+This module imports nothing heavy, so that the command can call it before
+anything else.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+
+__all__ = ["WORKER_PRELOAD", "worker_context", "start_worker_server"]
+
+#: What the fork server imports once for all the workers forked from it.
+WORKER_PRELOAD = ("pvnet_data.generation.executors", "pvnet_data.generation.renders",
+                  "pvnet_data.generation.composites", "pvnet_data.generation.truncation",
+                  "pvnet_data.formats.real", "pvnet_data.renderers", "trimesh")
+
+
+def worker_context():
+    """The multiprocessing context local workers are started with: the fork
+    server's (see the module docstring) where there is one, else spawn."""
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(list(WORKER_PRELOAD))
+    return ctx
+
+
+def start_worker_server() -> None:
+    """Start the fork server now (it imports in the background; returns at
+    once), so that workers asked for later start without waiting for it."""
+    if worker_context().get_start_method() == "forkserver":
+        import multiprocessing.forkserver
+
+        multiprocessing.forkserver.ensure_running()
