@@ -40,7 +40,7 @@ def make_spec(out: Path, count: int, seed: int, hw):
         "backgrounds": {"dir": None},
         "renders": {"count": count,
                     "viewpoints": {"elevation_deg": [20, 50], "azimuth_deg": [0, 90], "inplane_deg": [-15, 15],
-                                   "distance_m": [0.45, 0.6], "center_jitter_px": 8},
+                                   "distance_m": [0.3, 0.4], "center_jitter_px": 6},
                     "lighting": {"count": [1, 2], "intensity": [2.0, 6.0], "angle_from_camera_deg": [0, 70],
                                  "distance_m": [1.0, 2.0], "ambient": [0.15, 0.45], "color_jitter": 0.1}},
         "output": {"dir": str(out), "shard_size": 128, "image_format": "jpg"},
@@ -53,6 +53,7 @@ def vector_errors(model, data, device, n: int, batch_size: int = 8) -> dict:
 
     from pvnet_data.pvnet.loader import make_loader
     from pvnet_data.pvnet.model import normalize
+    from pvnet_data.pvnet.targets import batch_targets
     from pvnet_data.pvnet.train import pvnet_loss
 
     n = min(n, len(data))
@@ -62,6 +63,7 @@ def vector_errors(model, data, device, n: int, batch_size: int = 8) -> dict:
     votes, angles = [], []
     with torch.no_grad():
         for b in loader:
+            b = {**b, **batch_targets(b, device)}
             seg, vertex = model(normalize(b["image"].to(device)))
             _, loss_vote, _ = pvnet_loss(seg, vertex, b["label"], b["vertex"])
             votes.append(float(loss_vote) * len(b["image"]))
@@ -122,15 +124,15 @@ def plot(rows, path: Path) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("/tmp/learns"))
-    ap.add_argument("--train-renders", type=int, default=64)
-    ap.add_argument("--held-renders", type=int, default=32)
-    ap.add_argument("--size", default="48x64", help="image and crop HxW (multiples of 8)")
-    ap.add_argument("--epochs", type=int, default=12)
-    ap.add_argument("--chunks", type=int, default=3, help="measure after each of this many chunks of epochs")
+    ap.add_argument("--train-renders", type=int, default=200)
+    ap.add_argument("--held-renders", type=int, default=48)
+    ap.add_argument("--size", default="64x80", help="image and crop HxW (multiples of 8)")
+    ap.add_argument("--epochs", type=int, default=40)
+    ap.add_argument("--chunks", type=int, default=4, help="measure after each of this many chunks of epochs")
     ap.add_argument("--batch-size", type=int, default=8)
     ap.add_argument("--workers", type=int, default=1)
-    ap.add_argument("--measure", type=int, default=16, help="crops per set for loss, angle and keypoint error")
-    ap.add_argument("--pose", type=int, default=12, help="whole images per set for ADD")
+    ap.add_argument("--measure", type=int, default=24, help="crops per set for loss, angle and keypoint error")
+    ap.add_argument("--pose", type=int, default=16, help="whole images per set for ADD")
     ap.add_argument("--device", default="cpu")
     args = ap.parse_args()
 
