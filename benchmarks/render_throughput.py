@@ -86,6 +86,8 @@ PIPELINE = r'''
 import sys, time, json
 T_START = time.perf_counter()
 sys.path.insert(0, sys.argv[1])
+from pvnet_data.generation.workers import start_worker_server
+start_worker_server()  # as pvnet-data does first thing: the workers' imports overlap these
 from pvnet_data.spec import load_spec
 from pvnet_data import render_dataset
 from pvnet_data.generation import jobs as engine

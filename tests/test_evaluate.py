@@ -15,7 +15,8 @@ import pytest
 torch = pytest.importorskip("torch", reason="the evaluator needs torch (the train extra)")
 
 from pvnet_data import metrics, open_dataset  # noqa: E402
-from pvnet_data.pvnet.data import class_table  # noqa: E402
+from pvnet_data.pvnet.data import PVNetData, class_table  # noqa: E402
+from pvnet_data.pvnet.model import normalize  # noqa: E402
 from pvnet_data.pvnet.predict import predict_poses  # noqa: E402
 from pvnet_data.pvnet.targets import vector_targets  # noqa: E402
 
@@ -42,6 +43,21 @@ class Oracle(torch.nn.Module):
 
     def forward(self, image):
         return self.seg, self.vertex
+
+
+class BatchOracle(torch.nn.Module):
+    """:class:`Oracle` for a batch: each input image gets the outputs of the
+    sample whose image it is; counts its forward passes."""
+
+    def __init__(self, samples, classes):
+        super().__init__()
+        self.known = [(normalize(torch.from_numpy(s["rgb"])[None]), Oracle(s, classes)) for s in samples]
+        self.calls = 0
+
+    def forward(self, image):
+        self.calls += 1
+        outs = [next(o for x, o in self.known if torch.equal(x[0], row)) for row in image]
+        return torch.cat([o.seg for o in outs]), torch.cat([o.vertex for o in outs])
 
 
 @pytest.fixture(scope="module")
@@ -86,6 +102,32 @@ def run(*args):
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     return subprocess.run([sys.executable, str(REPO / "cli.py"), *map(str, args)], capture_output=True, text=True,
                           env=env, timeout=900)
+
+
+def test_poses_of_a_batch_equal_those_of_each_image(data):
+    """Pose validation's batched path: one forward pass for several images, then
+    each image's voting and PnP, gives each image's own poses."""
+    from pvnet_data.pvnet.hooks import pose_validation
+    from pvnet_data.pvnet.predict import predict_poses_batch
+
+    root, _ = data
+    ds = open_dataset(root)
+    classes = class_table([ds])
+    samples = [ds[j] for j in range(len(ds))]
+    oracle = BatchOracle(samples, classes)
+    batch = predict_poses_batch(oracle, classes, [s["rgb"] for s in samples], [s["K"] for s in samples],
+                                seeds=list(range(len(samples))), min_pixels=30)
+    assert oracle.calls == 1
+    for n, (s, got) in enumerate(zip(samples, batch)):
+        want = predict_poses(Oracle(s, classes), classes, s["rgb"], s["K"], seed=n, min_pixels=30)
+        assert len(got) == len(want) == len(s["instances"])
+        for a, b in zip(got, want):
+            np.testing.assert_array_equal(a["R"], b["R"])
+            np.testing.assert_array_equal(a["t"], b["t"])
+    val = PVNetData([ds], [(0, j) for j in range(len(ds))], classes, (64, 64), None)
+    oracle.calls = 0
+    result = pose_validation(oracle, classes, val, "cpu", len(ds), batch_size=4)
+    assert oracle.calls == 2 and result["val_pose_instances"] == 8 and result["val_add_s_10"] == 1.0
 
 
 def test_train_evaluate_predict_commands(data):

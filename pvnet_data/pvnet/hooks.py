@@ -33,7 +33,7 @@ from pvnet_data.pvnet import checkpoint
 from pvnet_data.pvnet.data import ClassTable, PVNetData
 from pvnet_data.pvnet.loader import make_loader
 from pvnet_data.pvnet.model import normalize
-from pvnet_data.pvnet.predict import instance_errors, predict_poses
+from pvnet_data.pvnet.predict import instance_errors, predict_poses_batch
 from pvnet_data.pvnet.voting import ransac_vote
 
 __all__ = ["Hook", "CheckpointHook", "MetricsLog", "ValidationHook", "PlotHook", "validate", "pose_validation",
@@ -222,9 +222,11 @@ def validate(model, loader, classes: ClassTable, device, max_samples: int, amp_d
 
 
 @torch.no_grad()
-def pose_validation(model, classes: ClassTable, val_data: PVNetData, device, max_samples: int) -> dict:
+def pose_validation(model, classes: ClassTable, val_data: PVNetData, device, max_samples: int,
+                    batch_size: int = 8) -> dict:
     """ADD(-S) accuracy (10 % of the diameter) and 2D projection accuracy (5 px) on
-    up to ``max_samples`` whole validation images (uncropped, so that K holds).
+    up to ``max_samples`` whole validation images (uncropped, so that K holds),
+    ``batch_size`` images of one size to a forward pass, voting on the device.
 
     Args:
         model: the PVNet (put back in training mode afterwards).
@@ -232,24 +234,33 @@ def pose_validation(model, classes: ClassTable, val_data: PVNetData, device, max
         val_data: the validation data; its whole images are used, not its crops.
         device: where the model is.
         max_samples: how many images.
+        batch_size: images per forward pass.
 
     Returns:
         ``val_add_s_10``, ``val_proj_5px`` and ``val_pose_instances``.
     """
     model.eval()
     points, adds, projs = {}, [], []
+    pending: list = []  # (n, data set, sample) of one image size
+
+    def flush():
+        preds = predict_poses_batch(model, classes, [s["rgb"] for _, _, s in pending], [s["K"] for _, _, s in pending],
+                                    device, seeds=[n for n, _, _ in pending])
+        for (_, ds, s), found in zip(pending, preds):
+            known = [x for x in s["instances"] if x["obj_id"] in classes.obj_ids]
+            for e in instance_errors(known, found, ds.objects, points):
+                adds.append(e.add / ds.objects[e.obj_id]["diameter"] if e.found else np.inf)
+                projs.append(e.proj if e.found else np.inf)
+        pending.clear()
+
     for n, (d, j) in enumerate(val_data.items[:max_samples]):
         ds = val_data.datasets[d]
         s = ds[j]
-        known = [x for x in s["instances"] if x["obj_id"] in classes.obj_ids]
-        preds = predict_poses(model, classes, s["rgb"], s["K"], device, seed=n)
-        for e in instance_errors(known, preds, ds.objects, points):
-            if not e.found:
-                adds.append(np.inf)
-                projs.append(np.inf)
-                continue
-            adds.append(e.add / ds.objects[e.obj_id]["diameter"])
-            projs.append(e.proj)
+        if pending and (len(pending) == batch_size or pending[0][2]["rgb"].shape != s["rgb"].shape):
+            flush()
+        pending.append((n, ds, s))
+    if pending:
+        flush()
     model.train()
     return {"val_add_s_10": pose_metrics.accuracy(adds, 0.1), "val_proj_5px": pose_metrics.accuracy(projs, 5.0),
             "val_pose_instances": len(adds)}

@@ -15,7 +15,7 @@ from pvnet_data.pvnet.model import normalize
 from pvnet_data.pvnet.pnp import epnp, uncertainty_pnp
 from pvnet_data.pvnet.voting import instance_masks, ransac_vote
 
-__all__ = ["predict_poses", "match_instances", "InstanceError", "instance_errors", "model_points"]
+__all__ = ["predict_poses", "predict_poses_batch", "poses_from_outputs", "match_instances", "InstanceError", "instance_errors", "model_points"]
 
 
 @torch.no_grad()
@@ -39,14 +39,34 @@ def predict_poses(model, classes, rgb: np.ndarray, K: np.ndarray, device="cpu", 
         One dict per instance found: ``obj_id``, ``name``, ``R``, ``t``,
         ``keypoints_2d``, ``cov``, ``pixels`` and ``center_2d``.
     """
-    seg, vertex = model(normalize(torch.from_numpy(np.ascontiguousarray(rgb))[None].to(device)))
-    labels = seg.argmax(1)[0]
+    return predict_poses_batch(model, classes, [rgb], [K], device, pnp, [seed], min_pixels)[0]
+
+
+@torch.no_grad()
+def predict_poses_batch(model, classes, images: list[np.ndarray], Ks: list[np.ndarray], device="cpu",
+                        pnp: str = "uncertainty", seeds: list[int] | None = None,
+                        min_pixels: int = 50) -> list[list[dict]]:
+    """:func:`predict_poses` for several images of one size: one forward pass
+    for all of them, then voting per image on the device. Returns one list of
+    instances per image."""
+    seeds = list(range(len(images))) if seeds is None else seeds
+    x = torch.from_numpy(np.ascontiguousarray(np.stack(images))).to(device)
+    seg, vertex = model(normalize(x))
+    return [poses_from_outputs(seg[b], vertex[b], classes, K, pnp, seed, min_pixels)
+            for b, (K, seed) in enumerate(zip(Ks, seeds))]
+
+
+def poses_from_outputs(seg, vertex, classes, K: np.ndarray, pnp: str = "uncertainty", seed: int = 0,
+                       min_pixels: int = 50) -> list[dict]:
+    """One image's instances and poses from its PVNet outputs, ``seg`` (C+1, H, W)
+    and ``vertex`` (C, K+1, 2, H, W), on their device (see :func:`predict_poses`)."""
+    labels = seg.argmax(0)
     found = []
     for c, obj_id in enumerate(classes.obj_ids):
         mask = labels == c + 1
         if int(mask.sum()) < min_pixels:
             continue
-        field = vertex[0, c].float()
+        field = vertex[c].float()
         field = field / field.norm(dim=1, keepdim=True).clamp_min(1e-9)
         for k, inst in enumerate(instance_masks(mask, field[-1], min_pixels=min_pixels, seed=seed)):
             r = ransac_vote(inst, field, seed=seed + 7919 * k)
