@@ -64,24 +64,20 @@ def vector_field(mask: torch.Tensor, instance_keypoints: torch.Tensor) -> torch.
     """:func:`vector_targets` for a batch, in torch, on the tensors' device:
     ``mask`` (B, H, W) integer (0 background, i + 1 instance i) and
     ``instance_keypoints`` (B, I, K+1, 2) (float64; rows past a sample's
-    instances may be NaN) give (B, K+1, 2, H, W) float32. The offsets are taken
-    in float64 and the rest done in float32, as :func:`vector_targets_into` does."""
+    instances may be NaN) give (B, K+1, 2, H, W) float32, computed at the
+    object pixels only (zeros elsewhere). The offsets are taken in float64 and
+    the rest done in float32, as :func:`vector_targets_into` does."""
     B, H, W = mask.shape
-    _, I, K1, _ = instance_keypoints.shape
+    K1 = instance_keypoints.shape[2]
     dev = mask.device
-    table = torch.cat([torch.zeros(B, 1, K1, 2, dtype=torch.float64, device=dev),
-                       instance_keypoints.to(dev, torch.float64).nan_to_num(0.0)], 1)  # (B, I+1, K+1, 2)
-    idx = mask.to(torch.int64).reshape(B, H * W)
-    obj = (mask > 0).reshape(B, H * W)
-    xs = torch.arange(W, device=dev, dtype=torch.float64).repeat(H)  # each pixel's column
-    ys = torch.arange(H, device=dev, dtype=torch.float64).repeat_interleave(W)  # and row
-    out = torch.empty(B, K1, 2, H * W, dtype=torch.float32, device=dev)
-    for k in range(K1):  # one keypoint at a time: no (B, H, W, K+1, 2) float64 intermediates
-        dx = (table[:, :, k, 0].gather(1, idx) - xs).to(torch.float32)  # (B, H*W)
-        dy = (table[:, :, k, 1].gather(1, idx) - ys).to(torch.float32)
-        inv = 1.0 / torch.sqrt(dx * dx + dy * dy).clamp_min(1e-9)
-        out[:, k, 0] = torch.where(obj, dx * inv, 0.0)
-        out[:, k, 1] = torch.where(obj, dy * inv, 0.0)
+    flat = mask.reshape(B, H * W).to(torch.int64)
+    b, p = flat.nonzero(as_tuple=True)  # the object pixels only
+    kp = instance_keypoints.to(dev, torch.float64)[b, flat[b, p] - 1]  # (P, K+1, 2): each pixel's instance's
+    dx = (kp[..., 0] - (p % W).to(torch.float64)[:, None]).to(torch.float32)  # (P, K+1)
+    dy = (kp[..., 1] - torch.div(p, W, rounding_mode="floor").to(torch.float64)[:, None]).to(torch.float32)
+    inv = 1.0 / torch.sqrt(dx * dx + dy * dy).clamp_min(1e-9)
+    out = torch.zeros(B, K1, 2, H * W, dtype=torch.float32, device=dev)
+    out[b, :, :, p] = torch.stack([dx * inv, dy * inv], -1)  # (P, K+1, 2) into the pixels' columns
     return out.reshape(B, K1, 2, H, W)
 
 
