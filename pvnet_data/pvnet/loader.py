@@ -138,6 +138,9 @@ def make_loader(data, batch_size: int, workers: int, seed: int = 0, rank: int = 
     """
     sampler = batches if batches is not None else EpochBatches(len(data), batch_size, seed, rank, world,
                                                                steps_per_epoch)
+    if data.classes.num_classes > 254:
+        raise ValueError(f"{data.classes.num_classes} classes: the batch's uint8 labels hold at most 254")
+    data.max_instances  # counted here once, before the workers take their copies of the data set
     extra = dict(persistent_workers=True, prefetch_factor=prefetch_factor) if workers > 0 else {}
     return torch.utils.data.DataLoader(Batched(data), batch_sampler=sampler, num_workers=workers,
                                        collate_fn=_as_is, pin_memory=pin_memory, **extra)
