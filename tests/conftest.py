@@ -7,12 +7,16 @@ from __future__ import annotations
 import copy
 import importlib.util
 import json
+import os
+import tempfile
 from pathlib import Path
 
 import pytest
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
+# The model-info cache (pvnet_data.assets.model_cache) of this test run: fresh, never the user's.
+os.environ["PVNET_DATA_CACHE"] = tempfile.mkdtemp(prefix="pvnet-data-test-cache-")
 DEMO_MESH = REPO / "recipes" / "assets" / "demo_object.obj"
 DEMO_OBJECT = {"id": 1, "name": "duck", "mesh": str(DEMO_MESH), "units": "m"}
 LINEMOD_K = [[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]]

@@ -95,3 +95,28 @@ def test_glb_loads_with_its_texture(tmp_path):
     assert g.mesh.visual.kind == "texture" and len(g.faces) == len(m.faces)
     assert g.info.diameter == pytest.approx(m.info.diameter, rel=1e-6)
     np.testing.assert_allclose(g.info.keypoints_3d[-1], m.info.center_3d, atol=1e-6)
+
+
+def test_model_info_cache_gives_the_same_model_bit_for_bit(tmp_path, monkeypatch):
+    """The cached keypoints, hull and diameter are those computed afresh, to the
+    bit; a damaged cache file is recomputed; other keypoint settings are
+    another entry; ``off`` writes nothing."""
+    monkeypatch.setenv("PVNET_DATA_CACHE", "off")
+    fresh = load_model(DEMO_MESH, "m", keypoint_count=8)
+    folder = tmp_path / "cache"
+    monkeypatch.setenv("PVNET_DATA_CACHE", str(folder))
+
+    def same(m):
+        assert m.info.to_json() == fresh.info.to_json() and m.digest == fresh.digest
+        assert np.array_equal(m.hull_vertices, fresh.hull_vertices) and m.hull_vertices.dtype == np.float64
+
+    same(load_model(DEMO_MESH, "m", keypoint_count=8))  # computed, stored
+    (entry,) = folder.glob("*.npz")
+    same(load_model(DEMO_MESH, "m", keypoint_count=8))  # read back
+    entry.write_bytes(entry.read_bytes()[:100])  # a crash mid-write, or a foreign file
+    same(load_model(DEMO_MESH, "m", keypoint_count=8))
+    assert len(entry.read_bytes()) > 100  # replaced
+    other = load_model(DEMO_MESH, "m", keypoint_count=4)
+    assert len(other.info.keypoints_3d) == 5 and len(list(folder.glob("*.npz"))) == 2
+    scaled = load_model(DEMO_MESH, "mm", keypoint_count=8)  # the units change the mesh, so the key
+    assert scaled.info.diameter == pytest.approx(fresh.info.diameter * 1e-3) and len(list(folder.glob("*.npz"))) == 3

@@ -16,6 +16,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull, QhullError
 
+from pvnet_data.assets.model_cache import cached_arrays
 from pvnet_data.errors import ModelError
 from pvnet_data.geometry import bbox_corners
 from pvnet_data.keypoints import surface_keypoints
@@ -164,26 +165,36 @@ def load_mesh(path: str | Path, units: str):
 
 def load_model(path: str | Path, units: str, obj_id: int = 1, name: str | None = None,
                keypoint_count: int = 8, surface_samples: int = 20000, symmetric: bool = False) -> ObjectModel:
-    """Load a mesh and compute its :class:`ModelInfo`. Deterministic."""
+    """Load a mesh and compute its :class:`ModelInfo`. Deterministic; the costly
+    parts (keypoints, hull, diameter) come from :mod:`pvnet_data.assets.model_cache`
+    when this mesh was loaded with these settings before."""
     path = Path(path)
     mesh = load_mesh(path, units)
     vertices = np.asarray(mesh.vertices, np.float64)
     faces = np.asarray(mesh.faces, np.int64)
-    used = vertices[np.unique(faces)]
-    lo, hi = used.min(axis=0), used.max(axis=0)
-    center = 0.5 * (lo + hi)
-    try:
-        keypoints = surface_keypoints(used, _reindex(faces), center, keypoint_count, surface_samples)
-    except ValueError as exc:
-        raise ModelError(path, str(exc)) from None
-    hull = hull_points(used)
-    info = ModelInfo(obj_id=obj_id, name=name or path.stem, diameter=exact_diameter(hull),
-                     bbox_min=lo, bbox_size=hi - lo, corners_3d=bbox_corners(lo, hi), center_3d=center,
-                     keypoints_3d=keypoints, symmetric=symmetric)
     h = hashlib.sha256()
     for blob in [vertices.tobytes(), faces.tobytes(), *_appearance_bytes(mesh)]:
         h.update(blob)
-    return ObjectModel(mesh=mesh, info=info, digest=h.hexdigest(), hull_vertices=hull)
+    digest = h.hexdigest()
+    used = vertices[np.unique(faces)]
+    lo, hi = used.min(axis=0), used.max(axis=0)
+    center = 0.5 * (lo + hi)
+
+    def compute() -> dict:
+        try:
+            keypoints = surface_keypoints(used, _reindex(faces), center, keypoint_count, surface_samples)
+        except ValueError as exc:
+            raise ModelError(path, str(exc)) from None
+        hull = hull_points(used)
+        return {"keypoints_3d": keypoints, "hull_vertices": hull, "diameter": np.float64(exact_diameter(hull))}
+
+    # Keypoints, hull and diameter depend on the loaded mesh and the keypoint settings alone.
+    costly = cached_arrays(("model", digest, int(keypoint_count), int(surface_samples)),
+                           ("keypoints_3d", "hull_vertices", "diameter"), compute)
+    info = ModelInfo(obj_id=obj_id, name=name or path.stem, diameter=float(costly["diameter"]),
+                     bbox_min=lo, bbox_size=hi - lo, corners_3d=bbox_corners(lo, hi), center_3d=center,
+                     keypoints_3d=np.asarray(costly["keypoints_3d"], np.float64), symmetric=symmetric)
+    return ObjectModel(mesh=mesh, info=info, digest=digest, hull_vertices=np.asarray(costly["hull_vertices"]))
 
 
 def _reindex(faces: np.ndarray) -> np.ndarray:
