@@ -37,7 +37,9 @@ def _prepare_environment(gl: str, llvmpipe_threads: int | None) -> None:
     # Mesa compiles shaders slowly without its on-disk cache (measured 16x slower
     # frames); make sure the cache folder is writable.
     if "MESA_SHADER_CACHE_DIR" not in os.environ:
-        cache = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "pvnet-data" / "mesa"
+        from pvnet_data.store.files import user_cache_dir
+
+        cache = user_cache_dir("mesa")
         try:
             cache.mkdir(parents=True, exist_ok=True)
         except OSError:

@@ -151,20 +151,6 @@ def test_a_few_steps_lower_the_loss(tiny_data):
     assert losses[-1] < 0.5 * losses[0], losses
 
 
-def test_fast_targets_equal_the_reference():
-    from pvnet_data.pvnet.targets import vector_targets_into
-
-    rng = np.random.default_rng(3)
-    for _ in range(5):
-        mask = np.zeros((48, 64), np.uint16)
-        mask[5:30, 8:40] = 1
-        mask[rng.random(mask.shape) < 0.3] = 0
-        mask[33:47, 40:63] = 2
-        kps = [rng.uniform(-500, 500, (9, 2)), rng.uniform(0, 64, (9, 2))]
-        ref = vector_targets(mask, kps)
-        np.testing.assert_allclose(vector_targets_into(np.zeros_like(ref), mask, kps), ref, atol=3e-7, rtol=0)
-
-
 def test_batched_vector_field_equals_the_per_sample_targets():
     """The trainer's targets, made per batch in torch (several instances, padded
     keypoint rows, keypoints far outside the crop), equal the numpy reference."""

@@ -24,7 +24,7 @@ from typing import Callable
 
 import numpy as np
 
-from pvnet_data.store.files import atomic_path
+from pvnet_data.store.files import atomic_path, user_cache_dir
 
 __all__ = ["CACHE_VERSION", "cache_dir", "cached_arrays"]
 
@@ -39,7 +39,7 @@ def cache_dir() -> Path | None:
         return None
     if setting:
         return Path(setting)
-    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "pvnet-data" / "models"
+    return user_cache_dir("models")
 
 
 def cached_arrays(key_parts: tuple, names: tuple[str, ...], compute: Callable[[], dict]) -> dict:

@@ -27,7 +27,7 @@ from pvnet_data.generation.annotations import instance_annotation
 from pvnet_data.generation.jobs import Job, PartPlan, run_job
 from pvnet_data.generation.sampling import sample_rng
 from pvnet_data.generation.tiles import whole_silhouette
-from pvnet_data.geometry import pixel_extent, shift_K
+from pvnet_data.geometry import shift_K
 from pvnet_data.placed import Placed, overlap
 from pvnet_data.spec import canonical_json
 from pvnet_data.store.dataset import open_dataset
@@ -122,9 +122,8 @@ class TruncateContext:
         inst = s["instances"][j]
         if self.exact_masks.get(s["id"].split("/")[0]) and 0 < inst["px_count_visib"] == inst["px_count_all"]:
             mask = s["mask"]
-            mine = mask.crop == j + 1
-            x, y, w, h = pixel_extent(mine)
-            return Placed(mine[y:y + h, x:x + w], mask.x + x, mask.y + y)
+            mine = Placed.tight(mask.crop == j + 1)  # placed in the mask's box
+            return Placed(mine.crop, mask.x + mine.x, mask.y + mine.y)
         return whole_silhouette(self.renderer, self.models[inst["obj_id"]], inst["R"], inst["t"], inst["K"])
 
     def make_sample(self, index: int) -> dict | None:

@@ -15,7 +15,7 @@ from pvnet_data import metrics
 from pvnet_data.errors import PvnetDataError
 from pvnet_data.geometry import BBOX_EDGES, project_points
 from pvnet_data.pvnet.checkpoint import load_model
-from pvnet_data.pvnet.predict import instance_errors, predict_poses_batch
+from pvnet_data.pvnet.predict import instance_errors, predict_in_batches
 from pvnet_data.store.dataset import open_dataset
 
 __all__ = ["draw_poses", "evaluate", "object_table", "format_table"]
@@ -79,37 +79,21 @@ def evaluate(run, data_paths, out, pnp: str = "uncertainty", device: str = "cpu"
         points: dict[int, np.ndarray] = {}
         corners = {oid: info["corners_3d"] for oid, info in ds.objects.items()}
         n = len(ds) if limit is None else min(limit, len(ds))
-        bar = tqdm(total=n, desc=f"evaluate {Path(path).name}", disable=not progress, unit="img")
-        pending: list = []  # (index, sample): images of one size, put through the network together
-
-        def flush():
-            nonlocal pics
-            preds = predict_poses_batch(model, classes, [s["rgb"] for _, s in pending], [s["K"] for _, s in pending],
-                                        device, pnp, seeds=[i for i, _ in pending])
-            for (_, s), found in zip(pending, preds):
-                known = [x for x in s["instances"] if x["obj_id"] in classes.obj_ids]
-                shown = []
-                for e in instance_errors(known, found, ds.objects, points):
-                    _add_to_rows(rows, e, ds.objects[e.obj_id])
-                    if e.found:
-                        shown.append((e.obj_id, e.prediction["R"], e.prediction["t"]))
-                if pics < pictures:
-                    gt = [(x["obj_id"], x["R"], x["t"]) for x in s["instances"] if x["obj_id"] in corners]
-                    img = draw_poses(draw_poses(s["rgb"], s["K"], gt, corners, (0, 255, 0)), s["K"], shown, corners,
-                                     (40, 90, 255))
-                    cv2.imwrite(str(out / f"result_{pics:03d}.png"), img[..., ::-1])
-                    pics += 1
-            bar.update(len(pending))
-            pending.clear()
-
-        for i in range(n):
-            s = ds[i]
-            if pending and (len(pending) == batch_size or pending[0][1]["rgb"].shape != s["rgb"].shape):
-                flush()
-            pending.append((i, s))
-        if pending:
-            flush()
-        bar.close()
+        samples = ((i, ds[i]) for i in tqdm(range(n), desc=f"evaluate {Path(path).name}", disable=not progress,
+                                             unit="img"))
+        for _, s, found in predict_in_batches(model, classes, samples, device, pnp, batch_size):
+            known = [x for x in s["instances"] if x["obj_id"] in classes.obj_ids]
+            shown = []
+            for e in instance_errors(known, found, ds.objects, points):
+                _add_to_rows(rows, e, ds.objects[e.obj_id])
+                if e.found:
+                    shown.append((e.obj_id, e.prediction["R"], e.prediction["t"]))
+            if pics < pictures:
+                gt = [(x["obj_id"], x["R"], x["t"]) for x in s["instances"] if x["obj_id"] in corners]
+                img = draw_poses(draw_poses(s["rgb"], s["K"], gt, corners, (0, 255, 0)), s["K"], shown, corners,
+                                 (40, 90, 255))
+                cv2.imwrite(str(out / f"result_{pics:03d}.png"), img[..., ::-1])
+                pics += 1
     if not rows:
         raise PvnetDataError(f"{data_paths[0]}: no instance of the model's objects {list(classes.obj_ids)} to evaluate")
     table, mean = object_table(rows)

@@ -33,7 +33,7 @@ from pvnet_data.pvnet import checkpoint
 from pvnet_data.pvnet.data import ClassTable, PVNetData
 from pvnet_data.pvnet.loader import make_loader
 from pvnet_data.pvnet.model import normalize
-from pvnet_data.pvnet.predict import instance_errors, predict_poses_batch
+from pvnet_data.pvnet.predict import instance_errors, predict_in_batches
 from pvnet_data.pvnet.voting import ransac_vote
 
 __all__ = ["Hook", "CheckpointHook", "MetricsLog", "ValidationHook", "PlotHook", "validate", "pose_validation",
@@ -241,26 +241,14 @@ def pose_validation(model, classes: ClassTable, val_data: PVNetData, device, max
     """
     model.eval()
     points, adds, projs = {}, [], []
-    pending: list = []  # (n, data set, sample) of one image size
-
-    def flush():
-        preds = predict_poses_batch(model, classes, [s["rgb"] for _, _, s in pending], [s["K"] for _, _, s in pending],
-                                    device, seeds=[n for n, _, _ in pending])
-        for (_, ds, s), found in zip(pending, preds):
-            known = [x for x in s["instances"] if x["obj_id"] in classes.obj_ids]
-            for e in instance_errors(known, found, ds.objects, points):
-                adds.append(e.add / ds.objects[e.obj_id]["diameter"] if e.found else np.inf)
-                projs.append(e.proj if e.found else np.inf)
-        pending.clear()
-
-    for n, (d, j) in enumerate(val_data.items[:max_samples]):
-        ds = val_data.datasets[d]
-        s = ds[j]
-        if pending and (len(pending) == batch_size or pending[0][2]["rgb"].shape != s["rgb"].shape):
-            flush()
-        pending.append((n, ds, s))
-    if pending:
-        flush()
+    items = val_data.items[:max_samples]
+    samples = ((n, val_data.datasets[d][j]) for n, (d, j) in enumerate(items))
+    for n, s, found in predict_in_batches(model, classes, samples, device, batch_size=batch_size):
+        ds = val_data.datasets[items[n][0]]
+        known = [x for x in s["instances"] if x["obj_id"] in classes.obj_ids]
+        for e in instance_errors(known, found, ds.objects, points):
+            adds.append(e.add / ds.objects[e.obj_id]["diameter"] if e.found else np.inf)
+            projs.append(e.proj if e.found else np.inf)
     model.train()
     return {"val_add_s_10": pose_metrics.accuracy(adds, 0.1), "val_proj_5px": pose_metrics.accuracy(projs, 5.0),
             "val_pose_instances": len(adds)}

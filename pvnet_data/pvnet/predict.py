@@ -15,7 +15,7 @@ from pvnet_data.pvnet.model import normalize
 from pvnet_data.pvnet.pnp import epnp, uncertainty_pnp
 from pvnet_data.pvnet.voting import instance_masks, ransac_vote
 
-__all__ = ["predict_poses", "predict_poses_batch", "poses_from_outputs", "match_instances", "InstanceError", "instance_errors", "model_points"]
+__all__ = ["predict_poses", "predict_poses_batch", "predict_in_batches", "poses_from_outputs", "match_instances", "InstanceError", "instance_errors", "model_points"]
 
 
 @torch.no_grad()
@@ -54,6 +54,27 @@ def predict_poses_batch(model, classes, images: list[np.ndarray], Ks: list[np.nd
     seg, vertex = model(normalize(x))
     return [poses_from_outputs(seg[b], vertex[b], classes, K, pnp, seed, min_pixels)
             for b, (K, seed) in enumerate(zip(Ks, seeds))]
+
+
+def predict_in_batches(model, classes, samples, device="cpu", pnp: str = "uncertainty", batch_size: int = 8):
+    """Predictions for a stream of ``(seed, sample)`` pairs (samples with ``rgb``
+    and ``K``), ``batch_size`` consecutive images of one size to a forward pass
+    (:func:`predict_poses_batch`); yields ``(seed, sample, instances found)`` in order."""
+    pending: list = []
+
+    def flush():
+        found = predict_poses_batch(model, classes, [s["rgb"] for _, s in pending], [s["K"] for _, s in pending],
+                                    device, pnp, seeds=[seed for seed, _ in pending])
+        out = [(seed, s, f) for (seed, s), f in zip(pending, found)]
+        pending.clear()
+        return out
+
+    for seed, sample in samples:
+        if pending and (len(pending) == batch_size or pending[0][1]["rgb"].shape != sample["rgb"].shape):
+            yield from flush()
+        pending.append((seed, sample))
+    if pending:
+        yield from flush()
 
 
 def poses_from_outputs(seg, vertex, classes, K: np.ndarray, pnp: str = "uncertainty", seed: int = 0,

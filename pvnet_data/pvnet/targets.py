@@ -6,11 +6,10 @@ batch's device (what the trainer uses)."""
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import torch
 
-__all__ = ["vector_targets", "vector_targets_into", "class_labels", "vector_field", "batch_targets"]
+__all__ = ["vector_targets", "class_labels", "vector_field", "batch_targets"]
 
 
 def vector_targets(mask: np.ndarray, keypoints_2d: list[np.ndarray]) -> np.ndarray:
@@ -32,26 +31,6 @@ def vector_targets(mask: np.ndarray, keypoints_2d: list[np.ndarray]) -> np.ndarr
     return out
 
 
-def vector_targets_into(out: np.ndarray, mask: np.ndarray, keypoints_2d: list[np.ndarray]) -> np.ndarray:
-    """:func:`vector_targets` written into ``out`` ((K+1, 2, H, W) float32, zeros
-    on entry), computed in float32 only inside each instance's bounding box:
-    equal to it within float32 rounding, several times faster."""
-    for i, kps in enumerate(keypoints_2d):
-        inside = (mask == i + 1).astype(np.uint8)
-        x, y, w, h = cv2.boundingRect(inside)
-        if w == 0:
-            continue
-        m = inside[y:y + h, x:x + w].astype(bool)
-        kp = np.asarray(kps, np.float64)
-        dx = (kp[:, 0, None] - np.arange(x, x + w, dtype=np.float64)).astype(np.float32)[:, None, :]  # (K+1, 1, w)
-        dy = (kp[:, 1, None] - np.arange(y, y + h, dtype=np.float64)).astype(np.float32)[:, :, None]  # (K+1, h, 1)
-        inv = 1.0 / np.maximum(np.sqrt(dx * dx + dy * dy), np.float32(1e-9))  # (K+1, h, w)
-        box = out[:, :, y:y + h, x:x + w]
-        np.copyto(box[:, 0], dx * inv, where=m)
-        np.copyto(box[:, 1], dy * inv, where=m)
-    return out
-
-
 def class_labels(mask: np.ndarray, classes: list[int]) -> np.ndarray:
     """``(H, W)`` int64: 0 background, else 1 + the index of the instance's class;
     ``classes[i]`` is the class index (0-based) of instance i."""
@@ -66,7 +45,7 @@ def vector_field(mask: torch.Tensor, instance_keypoints: torch.Tensor) -> torch.
     ``instance_keypoints`` (B, I, K+1, 2) (float64; rows past a sample's
     instances may be NaN) give (B, K+1, 2, H, W) float32, computed at the
     object pixels only (zeros elsewhere). The offsets are taken in float64 and
-    the rest done in float32, as :func:`vector_targets_into` does."""
+    the rest in float32."""
     B, H, W = mask.shape
     K1 = instance_keypoints.shape[2]
     dev = mask.device

@@ -15,7 +15,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterable, Iterator
 
-__all__ = ["atomic_path", "write_text_atomic", "write_json_atomic", "file_sha256", "listing_digest",
+__all__ = ["atomic_path", "user_cache_dir", "write_text_atomic", "write_json_atomic", "file_sha256", "listing_digest",
            "shards_digest"]
 
 
@@ -31,6 +31,12 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def user_cache_dir(name: str) -> Path:
+    """``$XDG_CACHE_HOME/pvnet-data/name`` (``~/.cache`` without it): where
+    pvnet-data keeps what it can make again (Mesa's shaders, model info)."""
+    return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "pvnet-data" / name
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:

@@ -276,29 +276,29 @@ class ShardReader:
         f = self._open()
         rgb, crop, (x, y), instances = self.read_boxed(i, bgr)
         shape = rgb.shape[:2]
+        columns = self._sample_columns()
         key = f"{i:06d}"
         depth = None
-        self._sample_columns(i)
-        if key in self._columns[4]:
+        if key in columns["depth_keys"]:
             stored = f["depth"][key]
             dx, dy = (int(v) for v in stored.attrs["origin_xy"])
             depth = Placed(stored[()], dx, dy, shape)
-        index, kind, K, params = self._sample_columns(i)
+        index = int(columns["index"][i])
         return {
-            "id": f"{prefix}/{index:06d}", "index": index, "kind": kind,
-            "rgb": rgb, "depth": depth, "mask": Placed(crop, x, y, shape), "K": K,
-            "instances": instances, "params": params,
+            "id": f"{prefix}/{index:06d}", "index": index, "kind": columns["kind"][i],
+            "rgb": rgb, "depth": depth, "mask": Placed(crop, x, y, shape), "K": columns["K"][i].copy(),
+            "instances": instances, "params": json.loads(columns["params"][i]),
         }
 
-    def _sample_columns(self, i: int):
-        """Sample ``i``'s index, kind, K and params, from the shard's columns read
-        once (an HDF5 element read costs more than decoding these)."""
+    def _sample_columns(self) -> dict:
+        """The per-sample columns a read needs (index, kind, K, params as stored,
+        the samples with depth), read once per shard: one HDF5 element read
+        costs more than a whole small column."""
         if self._columns is None:
             f = self._open()
-            kinds = [k.decode() if isinstance(k, bytes) else str(k) for k in f["kind"][()]]
-            self._columns = (f["index"][()], kinds, f["K"][()], f["params"][()], set(f["depth"].keys()))
-        index, kinds, Ks, params, _ = self._columns
-        return int(index[i]), kinds[i], Ks[i].copy(), json.loads(params[i])
+            self._columns = {"index": self.indices(), "kind": self.kinds(), "K": self.intrinsics(),
+                             "params": f["params"][()], "depth_keys": set(f["depth"].keys())}
+        return self._columns
 
     def read(self, i: int, prefix: str) -> dict:
         sample = self.read_placed(i, prefix)
