@@ -234,6 +234,10 @@ class LocalExecutor:
     def _recover(self, todo: list[ShardTask], tries: dict, started: dict, processes: dict) -> None:
         """After a worker died: count the lost shards' tries, clean up after the
         dead workers and start a fresh pool (or stop, past ``retries``)."""
+        # Let the broken pool finish its own clean-up first: it joins its workers, so that each exit
+        # status is read once, by it (a fork server's worker reports its status through a pipe that
+        # two readers at once would race for, leaving one of them "255").
+        self.pool.shutdown(wait=True, cancel_futures=True)
         codes = {}
         for pid, proc in processes.items():
             proc.join(timeout=5)
@@ -258,7 +262,6 @@ class LocalExecutor:
         log.warning("a worker died (%s) making shard(s) %s; making them again in a fresh pool",
                     ", ".join(f"pid {p}: exit {codes[p]}" for p in sorted(dead)) or "?",
                     ", ".join(f"{part}/{k}" for part, k in sorted(lost)) or "?")
-        self.pool.shutdown(wait=False, cancel_futures=True)
         self._new_pool()
 
     def close(self, failed: bool) -> None:
