@@ -158,7 +158,7 @@ class RenderSpec(_Frozen):
     count: int = Field(ge=0, le=10_000_000, description="renders per object")
     viewpoints: ViewpointSpec = ViewpointSpec()
     lighting: LightingSpec = LightingSpec()
-    shading: Literal["pbr", "phong"] = "pbr"
+    shading: Literal[SHADINGS] = "pbr"
 
 
 BLEND_MODES = ("none", "gaussian", "box", "motion", "poisson")

@@ -44,6 +44,7 @@ from pyrender.shader_program import ShaderProgram, ShaderProgramCache
 from pvnet_data.errors import PvnetDataError
 from pvnet_data.generation.renderer import RenderResult
 from pvnet_data.geometry import camera_pose_gl_in_obj, make_T
+from pvnet_data.spec import SHADINGS
 
 _INSTALL_HINT = {
     "osmesa": "OSMesa needs Mesa's software renderer: apt-get install libosmesa6 libgl1-mesa-dri, "
@@ -59,8 +60,6 @@ def _single_sample_storage(target, samples, internalformat, width, height):
 
 _pyrender_renderer.glRenderbufferStorageMultisample = _single_sample_storage
 
-
-SHADINGS = ("pbr", "phong")
 
 #: The ``phong`` fragment shader: pyrender's inputs and uniforms (so that its
 #: vertex shader and uniform binding serve unchanged), Lambert diffuse plus a
@@ -232,23 +231,14 @@ class _Context:
             self.scene.remove_node(node)
             self.spare_lights.append(node)
         for k, light in enumerate(lights):
-            pose = make_T(np.eye(3), R.T @ (np.asarray(light.position_cam) - t))
-            if k < len(self.light_nodes):
-                node = self.light_nodes[k]
-                node.light.color = np.asarray(light.color)
-                node.light.intensity = light.intensity
-                self.scene.set_pose(node, pose)
-            elif self.spare_lights:
-                node = self.spare_lights.pop()
-                node.light.color = np.asarray(light.color)
-                node.light.intensity = light.intensity
+            if k == len(self.light_nodes):  # one light more than last time: a spare node, or a new one
+                node = self.spare_lights.pop() if self.spare_lights else pyrender.Node(light=pyrender.PointLight())
                 self.scene.add_node(node)
-                self.scene.set_pose(node, pose)
                 self.light_nodes.append(node)
-            else:
-                node = self.scene.add(pyrender.PointLight(color=np.asarray(light.color), intensity=light.intensity),
-                                      pose=pose)
-                self.light_nodes.append(node)
+            node = self.light_nodes[k]
+            node.light.color = np.asarray(light.color)
+            node.light.intensity = light.intensity
+            self.scene.set_pose(node, make_T(np.eye(3), R.T @ (np.asarray(light.position_cam) - t)))
 
     def delete(self) -> None:
         self.offscreen.delete()

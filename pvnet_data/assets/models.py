@@ -23,7 +23,7 @@ from pvnet_data.keypoints import surface_keypoints
 from pvnet_data.store.files import atomic_path
 
 __all__ = ["UNIT_SCALE", "MESH_SUFFIXES", "ModelInfo", "ObjectModel", "hull_points", "exact_diameter",
-           "load_mesh", "load_model", "spec_models", "vertex_colors", "write_ply", "model_from_dataset", "scale_symmetries",
+           "load_mesh", "load_model", "spec_models", "vertex_colors", "model_ply_bytes", "write_ply", "model_from_dataset", "scale_symmetries", "symmetries_in_metres",
            "spec_symmetries"]
 
 #: Metres per unit of a mesh file.
@@ -219,13 +219,21 @@ def vertex_colors(mesh) -> np.ndarray:
     return np.full((len(mesh.vertices), 4), (128, 128, 128, 255), np.uint8)
 
 
+def model_ply_bytes(mesh, encoding: str = "binary", scale: float = 1.0) -> bytes:
+    """A PLY of a mesh with vertex normals and colours (sampled from its texture
+    where it has one, mid grey where it has no appearance), its vertices
+    multiplied by ``scale``: the data set's copy of a model and the exports'."""
+    vertices = np.asarray(mesh.vertices) if scale == 1.0 else np.asarray(mesh.vertices) * scale
+    out = trimesh.Trimesh(vertices=vertices, faces=np.asarray(mesh.faces), vertex_colors=vertex_colors(mesh),
+                          process=False)
+    return trimesh.exchange.ply.export_ply(out, encoding=encoding, vertex_normal=True)
+
+
 def write_ply(path: str | Path, mesh) -> None:
     """A binary PLY of a mesh (metres) with vertex normals and colours, as the
     data set's copy of a model."""
-    out = trimesh.Trimesh(vertices=np.asarray(mesh.vertices), faces=np.asarray(mesh.faces),
-                          vertex_colors=vertex_colors(mesh), process=False)
     with atomic_path(path) as tmp:
-        tmp.write_bytes(trimesh.exchange.ply.export_ply(out, encoding="binary", vertex_normal=True))
+        tmp.write_bytes(model_ply_bytes(mesh))
 
 
 def model_from_dataset(info_json: dict, ply_path: str | Path) -> ObjectModel:
@@ -276,6 +284,12 @@ def spec_symmetries(obj) -> dict:
     metres (both keys, possibly empty, when the spec gives symmetries)."""
     if obj.symmetries is None:
         return {}
-    scaled = scale_symmetries(obj.symmetries.discrete, obj.symmetries.continuous, UNIT_SCALE[obj.units])
+    return symmetries_in_metres(obj.symmetries.discrete, obj.symmetries.continuous, obj.units)
+
+
+def symmetries_in_metres(discrete, continuous, units: str) -> dict:
+    """Symmetries given in ``units`` (BOP's form, see :func:`scale_symmetries`)
+    in metres, both keys present (possibly empty), as a manifest records them."""
+    scaled = scale_symmetries(discrete, continuous, UNIT_SCALE[units])
     return {"symmetries_discrete": scaled.get("symmetries_discrete", []),
             "symmetries_continuous": scaled.get("symmetries_continuous", [])}

@@ -16,10 +16,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import trimesh
 from tqdm import tqdm
 
-from pvnet_data.assets.models import UNIT_SCALE, load_mesh, model_from_dataset, scale_symmetries, vertex_colors
+from pvnet_data.assets.models import model_from_dataset, model_ply_bytes, scale_symmetries, symmetries_in_metres
 from pvnet_data.errors import DatasetError, PvnetDataError
 from pvnet_data.formats.common import (ImportSettings, RealContext, json_field, k_from_file, k_to_file, load_checked,
                                        read_image, read_json, staged_output)
@@ -30,7 +29,7 @@ from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import write_json_atomic
 
 __all__ = ["BOP_DEPTH_SCALE", "BOP_VISIB_DELTA_MM", "bop_models", "bop_items", "BopContext", "distance_image",
-           "bop_visible", "bop_mesh", "check_bop_exportable", "export_bop"]
+           "bop_visible", "check_bop_exportable", "export_bop"]
 
 #: Depth PNG units of the exported BOP depth images: value x 0.1 = millimetres
 #: (uint16 covers 6.5 m); larger depths are clipped, never wrapped.
@@ -59,12 +58,7 @@ def bop_models(settings: ImportSettings) -> dict:
         disc, cont = entry.get("symmetries_discrete", []), entry.get("symmetries_continuous", [])
         model = load_checked(mdir / f"obj_{obj_id:06d}.ply", "mm", obj_id, f"obj_{obj_id:06d}", settings.keypoints,
                              bool(disc or cont))
-        extra = {}
-        if disc or cont:
-            scaled = scale_symmetries(disc, cont, UNIT_SCALE["mm"])
-            extra = {"symmetries_discrete": scaled.get("symmetries_discrete", []),
-                     "symmetries_continuous": scaled.get("symmetries_continuous", [])}
-        models[obj_id] = (model, extra)
+        models[obj_id] = (model, symmetries_in_metres(disc, cont, "mm") if disc or cont else {})
     if not models:
         raise DatasetError(mdir / "models_info.json", f"no object of {list(settings.objects)} here")
     return models
@@ -175,35 +169,24 @@ def distance_image(depth_mm: np.ndarray, K: np.ndarray) -> np.ndarray:
     return np.sqrt((X * d) ** 2 + (Y * d) ** 2 + d ** 2)
 
 
-def bop_visible(depth_obj_mm: np.ndarray, depth_scene_mm: np.ndarray, K_file: np.ndarray,
-                delta: float = BOP_VISIB_DELTA_MM) -> np.ndarray:
+def bop_visible(d_obj: np.ndarray, d_scene: np.ndarray, delta: float = BOP_VISIB_DELTA_MM) -> np.ndarray:
     """BOP's visible mask of an object (``visibility.estimate_visib_mask_gt``,
-    mode bop19): its pixels whose distance is at most the scene's + ``delta``,
-    or where the scene has no depth."""
-    d_obj, d_scene = distance_image(depth_obj_mm, K_file), distance_image(depth_scene_mm, K_file)
+    mode bop19) from the distance images (:func:`distance_image`) of the object
+    alone and of the scene: its pixels whose distance is at most the scene's +
+    ``delta``, or where the scene has no depth."""
     diff = d_obj.astype(np.float32) - d_scene.astype(np.float32)
     return ((diff <= delta) | (d_scene == 0)) & (d_obj > 0)
 
 
-def bop_mesh(path: str | Path, scale: float = 1000.0) -> trimesh.Trimesh:
-    """The data set's model (metres) as BOP's models are: millimetres, vertex
-    normals, and vertex colours (sampled from the texture where it has one;
-    mid grey where it has no appearance)."""
-    mesh = load_mesh(path, "m")
-    colors = vertex_colors(mesh)
-    out = trimesh.Trimesh(np.asarray(mesh.vertices) * scale, mesh.faces, vertex_colors=colors, process=False)
-    return out
-
-
-def _models(ds, folder: Path) -> dict:
-    """Each model as BOP names it (``obj_{id:06d}.ply``, millimetres, normals and
-    colours), and BOP's ``models_info.json``; returns the info."""
+def _models(ds, models: dict, folder: Path) -> dict:
+    """Each model (``models``: obj_id -> the loaded ObjectModel) as BOP names it
+    (``obj_{id:06d}.ply``, millimetres, normals and colours), and BOP's
+    ``models_info.json``; returns the info."""
     info = {}
     folder.mkdir(parents=True, exist_ok=True)
     scale = 1000.0
     for obj_id, o in sorted(ds.objects.items()):
-        ply = trimesh.exchange.ply.export_ply(bop_mesh(o["model_path"], scale), encoding="binary", vertex_normal=True)
-        (folder / f"obj_{obj_id:06d}.ply").write_bytes(ply)
+        (folder / f"obj_{obj_id:06d}.ply").write_bytes(model_ply_bytes(models[obj_id].mesh, "binary", scale))
         lo, size = np.asarray(o["bbox_min"]) * scale, np.asarray(o["bbox_size"]) * scale
         entry = {"diameter": o["diameter"] * scale, "min_x": lo[0], "min_y": lo[1], "min_z": lo[2],
                  "size_x": size[0], "size_y": size[1], "size_z": size[2]}
@@ -253,6 +236,7 @@ def _export_sample(scene: _Scene, s: dict, renderer, models: dict, convention: s
         stored = np.clip(np.round(s["depth"] * 1000.0 / BOP_DEPTH_SCALE), 0, 65535).astype(np.uint16)
         cv2.imwrite(str(scene.folder / "depth" / f"{im:06d}.png"), stored)
         depth_mm = stored.astype(np.float32) * BOP_DEPTH_SCALE  # what BOP's scripts will read
+        d_scene = distance_image(depth_mm, K_file)  # once an image, not once an instance
     scene.gt[key], scene.info[key] = [], []
     for g, inst in enumerate(s["instances"]):
         scene.gt[key].append({"obj_id": int(inst["obj_id"]), "cam_R_m2c": np.asarray(inst["R"]).ravel().tolist(),
@@ -261,7 +245,7 @@ def _export_sample(scene: _Scene, s: dict, renderer, models: dict, convention: s
         obj_mm = whole.depth.full() * np.float32(1000.0)
         silhouette = obj_mm > 0
         if depth_mm is not None:
-            visible = bop_visible(obj_mm, depth_mm, K_file)
+            visible = bop_visible(distance_image(obj_mm, K_file), d_scene)
             valid = int(np.count_nonzero(depth_mm[silhouette] > 0))
         else:  # no depth to test against: our own visible mask
             visible, valid = s["mask"] == g + 1, 0
@@ -323,7 +307,7 @@ def export_bop(path, out, renderer_factory, split: str = "train", convention: st
             models[obj_id] = model_from_dataset(o, o["model_path"])
             renderer.add_object(obj_id, models[obj_id].mesh)
         with staged_output(out, overwrite) as tmp:
-            _models(ds, tmp / "models")
+            _models(ds, models, tmp / "models")
             shutil.copytree(tmp / "models", tmp / "models_eval")  # BOP's evaluation reads the same models there
             gts, first = {}, None
             for scene_id, part in enumerate(ds.parts, 1):

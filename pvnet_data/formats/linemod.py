@@ -12,10 +12,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import trimesh
 from tqdm import tqdm
 
-from pvnet_data.assets.models import load_mesh, scale_symmetries, vertex_colors
+from pvnet_data.assets.models import load_mesh, model_ply_bytes, scale_symmetries
 from pvnet_data.errors import DatasetError, PvnetDataError
 from pvnet_data.formats.common import ImportSettings, RealContext, load_checked, read_image, staged_output
 from pvnet_data.generation.annotations import instance_annotation
@@ -158,9 +157,7 @@ class LinemodContext(RealContext):
 def ascii_model_ply(path: str | Path) -> bytes:
     """The data set's model (metres) as an ASCII PLY with normals and colours,
     which clean-pvnet's PLY reader (text only under Python 3) reads."""
-    mesh = load_mesh(path, "m")
-    out = trimesh.Trimesh(np.asarray(mesh.vertices), mesh.faces, vertex_colors=vertex_colors(mesh), process=False)
-    return trimesh.exchange.ply.export_ply(out, encoding="ascii", vertex_normal=True)
+    return model_ply_bytes(load_mesh(path, "m"), "ascii")
 
 
 def _selection(ds, obj_id: int) -> tuple[list[tuple[int, int]], list[tuple[int, str]], np.ndarray]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pvnet_data.geometry import bop_bbox, project_points
+from pvnet_data.geometry import project_points
 from pvnet_data.placed import Placed
 
 __all__ = ["instance_annotation", "projected_window", "keypoint_flags", "add_keypoint_flags"]
@@ -23,8 +23,7 @@ def instance_annotation(obj_id: int, R: np.ndarray, t: np.ndarray, K: np.ndarray
     outside the image or is hidden.
     """
     px_visib = int(np.count_nonzero(visible))
-    bx, by, bw, bh = bop_bbox(visible)
-    bbox_visib = [bx + offset[0], by + offset[1], bw, bh] if bw >= 0 else [-1, -1, -1, -1]
+    bbox_visib = Placed(visible, offset[0], offset[1]).bbox()
     return {
         "obj_id": int(obj_id), "R": np.asarray(R, np.float64), "t": np.asarray(t, np.float64).reshape(3),
         "K": np.asarray(K, np.float64),

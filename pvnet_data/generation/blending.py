@@ -9,6 +9,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from pvnet_data.placed import overlap
+
 #: Pixels of context kept around a pasted object, for blur kernels to spread into.
 PAD = 8
 
@@ -99,8 +101,7 @@ def _poisson(canvas, rgb, silhouette, x, y) -> dict:
     rows, cols = _reflect(np.arange(Y, Y + bh), H), _reflect(np.arange(X, X + bw), W)
     dst = np.ascontiguousarray(canvas[rows[:, None], cols[None, :]])
     out = cv2.seamlessClone(src, dst, mask, (bw // 2, bh // 2), cv2.NORMAL_CLONE)
-    x0, y0 = max(0, X), max(0, Y)
-    x1, y1 = min(W, X + bw), min(H, Y + bh)
-    if x1 > x0 and y1 > y0:
-        canvas[y0:y1, x0:x1] = out[y0 - Y:y1 - Y, x0 - X:x1 - X]
+    hit = overlap(X, Y, bw, bh, W, H)
+    if hit is not None:
+        canvas[hit[1]] = out[hit[0]]
     return {"mode": "poisson"}

@@ -31,7 +31,7 @@ import torch
 from pvnet_data import metrics as pose_metrics
 from pvnet_data.pvnet import checkpoint
 from pvnet_data.pvnet.data import ClassTable, PVNetData
-from pvnet_data.pvnet.loader import make_loader
+from pvnet_data.pvnet.loader import make_loader, shutdown_loader
 from pvnet_data.pvnet.model import normalize
 from pvnet_data.pvnet.predict import instance_errors, predict_in_batches
 from pvnet_data.pvnet.voting import ransac_vote
@@ -139,9 +139,7 @@ class ValidationHook(Hook):
             print(validation_line(epoch, result), file=sys.stderr)
 
     def after_train(self, trainer) -> None:
-        it = getattr(self.loader, "_iterator", None)
-        if it is not None and hasattr(it, "_shutdown_workers"):
-            it._shutdown_workers()  # persistent workers would wait for the next validation
+        shutdown_loader(self.loader)  # persistent workers would wait for the next validation
         self.loader = None
 
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["EpochBatches", "Batched", "empty_batch", "make_loader", "epoch_order"]
+__all__ = ["EpochBatches", "Batched", "empty_batch", "make_loader", "shutdown_loader", "epoch_order"]
 
 
 def epoch_order(n: int, seed: int, epoch: int, rank: int = 0, world: int = 1, limit: int | None = None) -> np.ndarray:
@@ -144,3 +144,11 @@ def make_loader(data, batch_size: int, workers: int, seed: int = 0, rank: int = 
     extra = dict(persistent_workers=True, prefetch_factor=prefetch_factor) if workers > 0 else {}
     return torch.utils.data.DataLoader(Batched(data), batch_sampler=sampler, num_workers=workers,
                                        collate_fn=_as_is, pin_memory=pin_memory, **extra)
+
+
+def shutdown_loader(loader) -> None:
+    """Stop a loader's persistent workers now (they would otherwise wait for
+    the next epoch until the interpreter exits)."""
+    it = getattr(loader, "_iterator", None)
+    if it is not None and hasattr(it, "_shutdown_workers"):
+        it._shutdown_workers()

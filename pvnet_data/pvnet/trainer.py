@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 from pvnet_data.pvnet.data import PVNetData
 from pvnet_data.pvnet.hooks import Hook
-from pvnet_data.pvnet.loader import make_loader
+from pvnet_data.pvnet.loader import make_loader, shutdown_loader
 from pvnet_data.pvnet.model import normalize
 from pvnet_data.pvnet.targets import batch_targets
 from pvnet_data.spec import TrainSpec
@@ -157,7 +157,5 @@ class Trainer:
 
     def after_train_cleanup(self) -> None:
         """Stop the loader's workers (persistent: they would otherwise wait for the next epoch)."""
-        it = getattr(self._loader, "_iterator", None)
-        if it is not None and hasattr(it, "_shutdown_workers"):
-            it._shutdown_workers()
+        shutdown_loader(self._loader)
         self._loader = None

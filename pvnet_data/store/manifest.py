@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pvnet_data.errors import DatasetError
-from pvnet_data.store.files import write_text_atomic
+from pvnet_data.store.files import write_json_atomic
 
 __all__ = ["MANIFEST", "MANIFEST_FORMAT", "MANIFEST_FORMAT_VERSION", "ShardRecord", "PartEntry", "Manifest",
            "read_manifest", "write_manifest"]
@@ -162,4 +162,4 @@ def read_manifest(root: str | Path) -> Manifest:
 
 def write_manifest(root: str | Path, manifest: Manifest) -> None:
     """Atomically replace the manifest of ``root``."""
-    write_text_atomic(Path(root) / MANIFEST, json.dumps(manifest.to_json(), indent=1, sort_keys=False) + "\n")
+    write_json_atomic(Path(root) / MANIFEST, manifest.to_json())
