@@ -5,8 +5,10 @@ included), with plain renders measured in the same run as the reference.
     .venv/bin/python benchmarks/composite_throughput.py [--count 200] [--workers 2] [--gl osmesa] [--repeat 3]
 
 Rows: renders (the demo recipe's renders part, the reference, 1.0x); composites
-with every blending mode drawn at random, then with one mode each, then all
-modes with ``renders.shading=phong``; truncation of the renders into 256x256
+with every blending mode drawn at random, the same from an instance pool
+(``composites.pool: {uses: 8, block: 64}``: each rendered instance pasted into
+8 composites on average), then with one mode each, then all modes with
+``renders.shading=phong``; truncation of the renders into 256x256
 windows keeping 40 to 60 % of the object. Each repetition measures every row
 in turn; each ratio is against the renders of its own repetition, and the
 median over the repetitions is printed. ``render_throughput.py --composites N``
@@ -26,7 +28,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-MODES = [("all modes at random", "[none, gaussian, box, motion, poisson]"),
+ALL = "[none, gaussian, box, motion, poisson]"
+MODES = [("all modes at random", ALL), ("all modes, pool of 8 uses", ALL),
          ("none", "[none]"), ("gaussian", "[gaussian]"), ("box", "[box]"), ("motion", "[motion]"),
          ("poisson", "[poisson]")]
 
@@ -54,9 +57,10 @@ def composite_rows(count: int, workers: int, gl: str, tmp: Path, quick: bool = F
     base = [f"output.shard_size={shard}", f"renders.count={count}"]
     renders = load_spec(recipe, base + [f"output.dir={tmp / 'renders'}", "composites.count=0"])
     timed("renders (reference)", lambda: render_dataset(renders, factory, workers, progress=False), count)
-    modes = MODES[:1] if quick else MODES + [("all modes, shading phong", "[none, gaussian, box, motion, poisson]")]
+    modes = MODES[:2] if quick else MODES + [("all modes, shading phong", ALL)]
     for label, blending in modes:
         extra = ["renders.shading=phong"] if "phong" in label else []
+        extra += ["composites.pool={uses: 8, block: 64}"] if "pool" in label else []
         spec = load_spec(recipe, [f"output.shard_size={shard}", "renders.count=0",
                                   f"composites.count={count}", "composites.instances=[3, 5]",
                                   f"composites.blending={blending}", *extra,
@@ -98,7 +102,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--gl", default="osmesa")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--quick", action="store_true", help="renders, composites with all modes, truncation only")
+    ap.add_argument("--quick", action="store_true",
+                    help="renders, composites with all modes (fresh and pooled), truncation only")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:

@@ -22,7 +22,8 @@ triangles, two point lights):
                   image (interpreter, imports, models, workers, OpenGL).
 * composites, truncation (``--composites N``): the rows of
                   ``composite_throughput.py`` (renders as the reference,
-                  composites with every blending mode at random, truncation),
+                  composites with every blending mode at random, fresh and
+                  from an instance pool, truncation),
                   so that one command gives every figure of docs/benchmarks.md.
 
 Every row is measured ``--repeat`` times, in turn (plain, depth, pipeline, ...

@@ -64,16 +64,24 @@ def rotation_about_axis(axis: np.ndarray, angle_rad: float) -> np.ndarray:
     return np.eye(3) + np.sin(angle_rad) * Kx + (1 - np.cos(angle_rad)) * (Kx @ Kx)
 
 
+def cross3(a, b) -> np.ndarray:
+    """``np.cross`` of two 3-vectors, the same float operations in the same
+    order (so the same bits), without its overhead for arrays of any shape."""
+    a0, a1, a2 = (float(v) for v in a)
+    b0, b1, b2 = (float(v) for v in b)
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The smallest rotation taking unit vector ``a`` to unit vector ``b``."""
     a = np.asarray(a, dtype=np.float64) / np.linalg.norm(a)
     b = np.asarray(b, dtype=np.float64) / np.linalg.norm(b)
-    axis = np.cross(a, b)
+    axis = cross3(a, b)
     s, c = np.linalg.norm(axis), float(np.dot(a, b))
     if s < 1e-12:
         if c > 0:
             return np.eye(3)
-        perp = np.cross(a, [1.0, 0, 0]) if abs(a[0]) < 0.9 else np.cross(a, [0, 1.0, 0])
+        perp = cross3(a, [1.0, 0, 0]) if abs(a[0]) < 0.9 else cross3(a, [0, 1.0, 0])
         return rotation_about_axis(perp, np.pi)
     return rotation_about_axis(axis / s, np.arctan2(s, c))
 
@@ -90,11 +98,11 @@ def look_at_R_cam_from_obj(direction_obj: np.ndarray, up_obj: np.ndarray = (0.0,
     d = d / np.linalg.norm(d)
     z = -d  # optical axis, in the object frame
     up = np.asarray(up_obj, dtype=np.float64)
-    if np.linalg.norm(np.cross(up, z)) < 1e-6:
+    if np.linalg.norm(cross3(up, z)) < 1e-6:
         up = np.array([1.0, 0.0, 0.0])
-    x = np.cross(z, up)  # right = forward x up, with y pointing down
+    x = cross3(z, up)  # right = forward x up, with y pointing down
     x /= np.linalg.norm(x)
-    y = np.cross(z, x)
+    y = cross3(z, x)
     # rows are camera axes expressed in the object frame
     return np.stack([x, y, z], axis=0)
 

@@ -19,16 +19,8 @@ from typing import Annotated, Any, Literal, Optional
 
 import numpy as np
 import yaml
-from pydantic import (
-    AfterValidator,
-    BaseModel,
-    BeforeValidator,
-    ConfigDict,
-    Field,
-    ValidationError,
-    field_validator,
-    model_validator,
-)
+from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator,
+                      model_validator)
 
 from pvnet_data.errors import SpecError
 
@@ -170,6 +162,13 @@ class DistractorSpec(_Frozen):
     count: _range(0, 16, integer=True) = (0, 2)
 
 
+class PoolSpec(_Frozen):
+    """``composites.pool``: see :mod:`pvnet_data.generation.instance_pool`."""
+
+    uses: int = Field(8, ge=1, le=1000, description="composites a rendered instance appears in, on average")
+    block: int = Field(64, ge=1, le=100_000, description="consecutive composites that share one pool")
+
+
 class CompositeSpec(_Frozen):
     count: int = Field(ge=0, le=10_000_000, description="composites per object")
     instances: _range(1, 32, integer=True) = (1, 4)
@@ -189,6 +188,10 @@ class CompositeSpec(_Frozen):
     #: later layers in front whatever their depth). None: ``depth`` for
     #: rendered instances, ``random`` for cut ones, which have no common depth.
     occlusion: Optional[Literal["depth", "random"]] = None
+    #: None: every instance a fresh render. A pool: each rendered instance pasted
+    #: into ``uses`` composites on average, turned to a new place and roll each
+    #: time (exact poses, resampled pixels); needs ``source: render``.
+    pool: Optional[PoolSpec] = None
 
     @property
     def occlusion_mode(self) -> str:
@@ -199,6 +202,9 @@ class CompositeSpec(_Frozen):
         if self.occlusion == "depth" and self.source != "render":
             raise ValueError("occlusion: depth needs rendered instances (source: render); cut instances each keep "
                              "their own K, so no common depth order exists: use random")
+        if self.pool is not None and self.source != "render":
+            raise ValueError("pool: needs rendered instances (source: render); cut instances are already "
+                             "used again from their data set")
         return self
 
     @field_validator("blending")
@@ -294,13 +300,20 @@ class DatasetSpec(_Frozen):
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved spec as plain data (paths as written), as saved with the output.
-        ``renders.shading`` is left out when it is the default ('pbr'), so that the
-        manifests and spec hashes of data sets made before the option existed stay
-        what they were; a spec without it means 'pbr'."""
+        Options added after the first data sets (:data:`LATER_OPTIONS`) are left
+        out where they hold their default, so that the manifests and spec hashes
+        of data sets made before an option existed stay what they were; a spec
+        without one means its default."""
         data = self.model_dump(mode="json", by_alias=True)
-        if data["renders"].get("shading") == "pbr":
-            del data["renders"]["shading"]
+        for section, key, default in LATER_OPTIONS:
+            if isinstance(data.get(section), dict) and key in data[section] and data[section][key] == default:
+                del data[section][key]
         return data
+
+
+#: (section, option, default) of options added after data sets were made; see
+#: :meth:`DatasetSpec.to_dict`.
+LATER_OPTIONS = (("renders", "shading", "pbr"), ("composites", "pool", None))
 
 
 def _format_loc(loc: tuple) -> str:

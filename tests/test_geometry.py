@@ -105,3 +105,12 @@ def test_shift_K_and_boxes():
     one[1, 2] = True
     assert bop_bbox(one) == [2, 1, 0, 0]
     assert bop_bbox(np.zeros((3, 3), bool)) == [-1, -1, -1, -1]
+
+
+def test_cross3_is_numpys_cross_bit_for_bit():
+    from pvnet_data.geometry import cross3
+
+    rng = np.random.default_rng(5)
+    for _ in range(2000):
+        a, b = rng.normal(size=3) * rng.uniform(1e-4, 1e4), rng.normal(size=3)
+        assert np.array_equal(cross3(a, b), np.cross(a, b))

@@ -36,6 +36,9 @@ def paste(canvas: np.ndarray, rgb: np.ndarray, silhouette: np.ndarray, x: int, y
         return {"mode": mode}
     if mode == "poisson":
         return _poisson(canvas, rgb, silhouette, x, y)
+    if mode == "none":  # a plain copy: what the float path below gives for it, bit for bit
+        canvas[y:y + h, x:x + w][silhouette] = rgb[silhouette]
+        return {"mode": mode}
     # Work on the patch grown by PAD pixels of context, inside the canvas.
     x0, y0 = max(0, x - PAD), max(0, y - PAD)
     x1, y1 = min(W, x + w + PAD), min(H, y + h + PAD)
@@ -46,9 +49,7 @@ def paste(canvas: np.ndarray, rgb: np.ndarray, silhouette: np.ndarray, x: int, y
     sil[sy, sx] = silhouette
     obj[sy, sx] = rgb * silhouette[..., None]
     params: dict = {"mode": mode}
-    if mode == "none":
-        alpha = sil
-    elif mode == "gaussian":
+    if mode == "gaussian":
         alpha = cv2.GaussianBlur(sil, (5, 5), 2.0)
         obj = cv2.GaussianBlur(obj, (5, 5), 2.0)
     elif mode == "box":
@@ -63,11 +64,8 @@ def paste(canvas: np.ndarray, rgb: np.ndarray, silhouette: np.ndarray, x: int, y
         params.update(length=length, angle_deg=angle)
     else:
         raise ValueError(f"unknown blending mode {mode!r}")
-    if mode != "none":
-        # Blurred premultiplied colour over the background: soft edges without dark halos.
-        out = obj + (1.0 - alpha[..., None]) * region
-    else:
-        out = np.where(sil[..., None] > 0, obj, region)
+    # Blurred premultiplied colour over the background: soft edges without dark halos.
+    out = obj + (1.0 - alpha[..., None]) * region
     canvas[y0:y1, x0:x1] = np.clip(out + 0.5, 0, 255).astype(np.uint8)
     return params
 

@@ -13,6 +13,10 @@ Every instance keeps an exact pose. Instances come from one of two sources:
   itself (the camera turns about its centre until the object lands on the
   drawn pixel; scale divides the distance; the in-plane angle rolls the
   camera), so its intrinsics are the image's K.
+  With ``pool: {uses, block}``, each such render is pasted into ``uses``
+  composites on average, turned each time to a new place and roll by rotating
+  the camera about its centre: exact poses, resampled pixels
+  (:mod:`pvnet_data.generation.instance_pool`).
 * a data set: an instance cut by its mask from a sample of another data set
   (for example imported real images) and warped by the affine map
   ``M = A K Rz K^-1``: ``K Rz K^-1`` is exactly what rolling the camera by the
@@ -42,9 +46,10 @@ from pvnet_data.assets.models import MESH_SUFFIXES, ObjectModel, load_model, spe
 from pvnet_data.errors import DatasetError
 from pvnet_data.generation.annotations import instance_annotation
 from pvnet_data.generation.blending import paste
+from pvnet_data.generation.instance_pool import InstancePool, turn_camera
 from pvnet_data.generation.jobs import PartPlan
 from pvnet_data.generation.sampling import pose_from_view, sample_directions, sample_lighting, sample_rng
-from pvnet_data.generation.tiles import render_object, use_shading
+from pvnet_data.generation.tiles import ObjectRender, render_object, use_shading
 from pvnet_data.geometry import bop_bbox_extent, rotation_about_axis
 from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import listing_digest, shards_digest
@@ -117,6 +122,7 @@ class CompositeContext:
         self.backgrounds = backgrounds
         self.source = source
         self.eligible = eligible
+        self.pool = InstancePool(spec, renderer, models, distractors) if self.comp.pool is not None else None
 
     @classmethod
     def create(cls, spec, renderer_factory) -> "CompositeContext":
@@ -138,6 +144,7 @@ class CompositeContext:
     # -- layers ------------------------------------------------------------------
 
     def _render_layer(self, rng, model: ObjectModel, annotated: bool) -> Layer:
+        """A fresh render at a random pose (module docstring)."""
         spec, comp = self.spec, self.comp
         W, H = spec.camera.width, spec.camera.height
         K = np.asarray(spec.camera.K, np.float64)
@@ -150,10 +157,30 @@ class CompositeContext:
         R, t = pose_from_view(d[0], inplane, distance, model.info.center_3d, K, center_px)
         lighting = sample_lighting(rng, comp.lighting or spec.renders.lighting, R @ model.info.center_3d + t)
         obj = render_object(self.renderer, model, R, t, K, W, H, lighting)
-        return Layer(obj.rgb.crop, obj.visible, obj.depth.crop, obj.x, obj.y, model.info.obj_id if annotated else None,
-                     R, t, K, obj.px_count_all, obj.bbox_obj,
-                     {"source": "render", "elevation_deg": float(el[0]), "azimuth_deg": float(az[0]),
-                      "inplane_deg": inplane, "distance_m": distance, "center_px": center_px.tolist()})
+        return _layer(obj, model, annotated, R, t, K,
+                      {"source": "render", "elevation_deg": float(el[0]), "azimuth_deg": float(az[0]),
+                       "inplane_deg": inplane, "distance_m": distance, "center_px": center_px.tolist()})
+
+    def _pooled_layer(self, rng, index: int, model: ObjectModel, annotated: bool) -> Layer:
+        """An entry of the instance pool turned to a random place and roll
+        (:mod:`pvnet_data.generation.instance_pool`)."""
+        spec, comp = self.spec, self.comp
+        W, H = spec.camera.width, spec.camera.height
+        K = np.asarray(spec.camera.K, np.float64)
+        vp = comp.viewpoints or spec.renders.viewpoints
+        block, j, entry = self.pool.draw(rng, index, model)
+        inplane = float(rng.uniform(*vp.inplane_deg) + rng.uniform(*comp.inplane_deg))
+        center_px = rng.uniform([0.0, 0.0], [W, H])
+        params = {"source": "pool", "entry": [block, j], "inplane_deg": inplane, "center_px": center_px.tolist()}
+        obj = None
+        if entry is not None:
+            R, t = pose_from_view(entry.direction, inplane, entry.distance_m, model.info.center_3d, K, center_px)
+            obj = turn_camera(entry.rgb, entry.depth, entry.x0, entry.y0, K, R @ entry.R.T, W, H)
+            params.update(elevation_deg=entry.elevation_deg, azimuth_deg=entry.azimuth_deg,
+                          distance_m=entry.distance_m)
+        if obj is None:  # too near to tile or to turn: a fresh render in its place
+            return self._render_layer(rng, model, annotated)
+        return _layer(obj, model, annotated, R, t, K, params)
 
     def _cut_layer(self, rng) -> Layer:
         """An instance cut from the source data set, warped exactly (module docstring)."""
@@ -208,6 +235,11 @@ class CompositeContext:
                      whole.bbox_obj, {"source": "cut", "from": sample["id"], "instance": ii, "scale": s,
                                       "inplane_deg": theta, "center_px": target.tolist()})
 
+    def _instance_layer(self, rng, index: int, model: ObjectModel, annotated: bool) -> Layer:
+        if self.pool is not None:
+            return self._pooled_layer(rng, index, model, annotated)
+        return self._render_layer(rng, model, annotated)
+
     def _layout(self, rng, index: int) -> list[Layer]:
         comp = self.comp
         n = int(rng.integers(comp.instances[0], comp.instances[1] + 1))
@@ -218,16 +250,16 @@ class CompositeContext:
                 layers.append(self._cut_layer(rng))
             else:
                 model = first if k == 0 else self.models[int(rng.integers(len(self.models)))]
-                layers.append(self._render_layer(rng, model, True))
+                layers.append(self._instance_layer(rng, index, model, True))
         if self.distractors:
             for _ in range(int(rng.integers(comp.distractors.count[0], comp.distractors.count[1] + 1))):
-                layers.append(self._render_layer(rng, self.distractors[int(rng.integers(len(self.distractors)))],
-                                                 False))
+                model = self.distractors[int(rng.integers(len(self.distractors)))]
+                layers.append(self._instance_layer(rng, index, model, False))
         order = rng.permutation(len(layers))  # random 2D order: later layers are in front
         layers = [layers[i] for i in order]
         shape = (self.spec.camera.height, self.spec.camera.width)
         if comp.occlusion_mode == "depth":
-            return occlude_by_depth(layers, shape)
+            return occlude_by_depth(layers)
         occupied = np.zeros(shape, bool)
         for layer in reversed(layers):
             h, w = layer.silhouette.shape
@@ -283,7 +315,13 @@ class CompositeContext:
                            "layers": layer_params}}
 
 
-def occlude_by_depth(layers: list[Layer], shape: tuple[int, int]) -> list[Layer]:
+def _layer(obj: ObjectRender, model: ObjectModel, annotated: bool, R, t, K, params: dict) -> Layer:
+    """The layer of an object rendered (or turned) in place, under the image's K."""
+    return Layer(obj.rgb.crop, obj.visible, obj.depth.crop, obj.x, obj.y, model.info.obj_id if annotated else None,
+                 R, t, K, obj.px_count_all, obj.bbox_obj, params)
+
+
+def occlude_by_depth(layers: list[Layer]) -> list[Layer]:
     """Order ``layers`` far to near (by the median depth of their pixels) and set
     each one's ``visible`` pixels by a z-buffer: a pixel belongs to the layer
     whose surface there is nearest (ties to the later, nearer-ranked layer), as a
@@ -293,17 +331,19 @@ def occlude_by_depth(layers: list[Layer], shape: tuple[int, int]) -> list[Layer]
         return float(np.median(d)) if d.size else np.inf
 
     layers = sorted(layers, key=median_depth, reverse=True)  # stable: equal depths keep their drawn order
-    zbuf = np.full(shape, np.inf, np.float32)
-    owner = np.full(shape, -1, np.int32)
-    for i, layer in enumerate(layers):
-        h, w = layer.silhouette.shape
-        z = zbuf[layer.y:layer.y + h, layer.x:layer.x + w]
+    # The z-buffer covers the layers' union only: the same owners, less memory to fill.
+    boxes = [(layer.x, layer.y, layer.silhouette.shape[1], layer.silhouette.shape[0]) for layer in layers]
+    ux, uy = min(b[0] for b in boxes), min(b[1] for b in boxes)
+    uw, uh = max(b[0] + b[2] for b in boxes) - ux, max(b[1] + b[3] for b in boxes) - uy
+    zbuf = np.full((uh, uw), np.inf, np.float32)
+    owner = np.full((uh, uw), -1, np.int32)
+    for i, (layer, (x, y, w, h)) in enumerate(zip(layers, boxes)):
+        z = zbuf[y - uy:y - uy + h, x - ux:x - ux + w]
         nearer = layer.silhouette & (layer.depth <= z)
         z[nearer] = layer.depth[nearer]
-        owner[layer.y:layer.y + h, layer.x:layer.x + w][nearer] = i
-    for i, layer in enumerate(layers):
-        h, w = layer.silhouette.shape
-        layer.visible = layer.silhouette & (owner[layer.y:layer.y + h, layer.x:layer.x + w] == i)
+        owner[y - uy:y - uy + h, x - ux:x - ux + w][nearer] = i
+    for i, (layer, (x, y, w, h)) in enumerate(zip(layers, boxes)):
+        layer.visible = layer.silhouette & (owner[y - uy:y - uy + h, x - ux:x - ux + w] == i)
     return layers
 
 
@@ -340,6 +380,8 @@ def composites_plan(spec) -> PartPlan | None:
     if spec.composites is None or spec.composites.count <= 0:
         return None
     comp = spec.composites
+    meta = {"per_object": comp.count, "source": comp.source, "occlusion": comp.occlusion_mode}
+    if comp.pool is not None:
+        meta["pool"] = {"uses": comp.pool.uses, "block": comp.pool.block}
     return PartPlan("composites", "composite", comp.count * len(spec.objects), spec.output.shard_size,
-                    composite_context, {"per_object": comp.count, "source": comp.source,
-                                        "occlusion": comp.occlusion_mode})
+                    composite_context, meta)

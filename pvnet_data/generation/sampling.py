@@ -26,7 +26,7 @@ import numpy as np
 
 from pvnet_data.geometry import look_at_R_cam_from_obj, rotation_about_axis, rotation_between
 
-__all__ = ["PART_KEYS", "sample_rng", "View", "sample_directions", "pose_from_view", "sample_view",
+__all__ = ["PART_KEYS", "sample_rng", "pool_rng", "View", "sample_directions", "pose_from_view", "sample_view",
            "PointLight", "Lighting", "sample_lighting"]
 
 #: Keys of the parts in the per-sample seed; never renumber them.
@@ -36,6 +36,16 @@ PART_KEYS = {"renders": 1, "composites": 2, "truncated": 3}
 def sample_rng(seed: int, part: str, index: int) -> np.random.Generator:
     """The generator of sample ``index`` of ``part``: independent of every other sample."""
     return np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(PART_KEYS[part], index)))
+
+
+#: Key of composites' instance pools in the seed, apart from every part's.
+POOL_KEY = 4
+
+
+def pool_rng(seed: int, block: int, obj_id: int, entry: int) -> np.random.Generator:
+    """The generator of entry ``entry`` of object ``obj_id`` in the instance pool
+    of composites block ``block`` (:mod:`pvnet_data.generation.instance_pool`)."""
+    return np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(POOL_KEY, block, obj_id, entry)))
 
 
 # --- viewpoints -------------------------------------------------------------------

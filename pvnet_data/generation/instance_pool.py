@@ -1,0 +1,196 @@
+"""Instance pools for composites: a rendered instance pasted into several composites.
+
+Cut, Paste and Learn (Dwibedi et al., 2017) pastes each object crop into many
+images, each time at a new place and rotation. ``composites.pool: {uses: U,
+block: B}`` does the same with the rendered instances of composites, keeping
+every pose exact:
+
+* **Turning the camera.** A pool entry is the object rendered with its centre
+  on the optical axis, from a view direction, distance (over a drawn scale)
+  and lighting drawn as for a fresh instance. To paste it, the composite draws
+  where its centre lands and its roll, as for a fresh instance. The pose that
+  puts it there, from the same direction and distance
+  (:func:`pvnet_data.generation.sampling.pose_from_view`), differs from the
+  entry's by a rotation of the camera about its own centre, ``R_turn``, alone:
+  the new pose is ``(R_turn R, R_turn t)``. Every ray through the camera's
+  centre keeps what it sees and only changes pixel, so the new image is the
+  entry's mapped by the homography ``H = K R_turn K^-1``, for any scene. The
+  lights turn with the camera, so the lighting, relative to the object and the
+  camera, is as it was drawn.
+* **Resampling.** The pixels are resampled (:func:`turn_camera`): silhouette and
+  depth by nearest neighbour (a pixel shows the surface point of the nearest
+  source pixel, its depth taken to the new optical axis, ``z' = z / q_3`` with
+  ``q = H^-1 (u, v, 1)``), colour bilinearly over the object's own pixels
+  only. That sampling is all that differs from rendering at the new pose:
+  the silhouettes agree up to boundary pixels; depth agrees to the surface's
+  slope over half a pixel.
+* **Pools.** Composites are taken in blocks of B consecutive indices. For each
+  object (and distractor mesh), block b has ``ceil(E / U)`` entries, where E is
+  how many instances of it the block's composites are expected to draw; an
+  instance takes one of them at random. Each entry is drawn from its own seed
+  (:func:`pvnet_data.generation.sampling.pool_rng`) and rendered when first
+  used, so a sample is the same whichever worker makes it and in whatever
+  order. A worker keeps the entries of its last two blocks.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from pvnet_data.assets.models import ObjectModel
+from pvnet_data.generation.sampling import pool_rng, pose_from_view, sample_directions, sample_lighting
+from pvnet_data.generation.tiles import ObjectRender, render_tile
+from pvnet_data.geometry import pixel_extent
+from pvnet_data.placed import Placed
+
+__all__ = ["PoolEntry", "InstancePool", "turn_camera"]
+
+#: Blocks of entries a worker keeps.
+_KEPT_BLOCKS = 2
+
+
+def turn_camera(rgb: np.ndarray, depth: np.ndarray, x0: int, y0: int, K: np.ndarray, R_turn: np.ndarray,
+                width: int, height: int) -> ObjectRender | None:
+    """A rendered tile or crop of one (``rgb`` (h, w, 3) uint8 and ``depth`` (h, w) float32
+    metres, 0 off the object, top-left pixel at (x0, y0) of the image of ``K``)
+    as the camera sees it after turning by ``R_turn`` about its centre (new
+    camera frame from old): placed in a ``width`` x ``height`` image of the
+    same K, with the whole silhouette's count and box. None when part of the
+    object would go behind the turned camera (or the tile is empty)."""
+    K = np.asarray(K, np.float64)
+    (fx, skew, cx), (_, fy, cy) = K[0], K[1]
+    K_inv = np.array([[1.0 / fx, -skew / (fx * fy), (skew * cy - cx * fy) / (fx * fy)],
+                      [0.0, 1.0 / fy, -cy / fy], [0.0, 0.0, 1.0]])
+    H = K @ R_turn @ K_inv  # old pixel -> new pixel
+    H_inv = K @ R_turn.T @ K_inv  # unnormalized: its third row gives each new pixel's depth scale
+    sil = depth > 0
+    x, y, w, h = pixel_extent(sil)
+    if w <= 0:
+        return None
+    corners = np.array([[x - 0.5, y - 0.5, 1.0], [x + w - 0.5, y - 0.5, 1.0], [x - 0.5, y + h - 0.5, 1.0],
+                        [x + w - 0.5, y + h - 0.5, 1.0]]) + [x0, y0, 0.0]
+    hom = corners @ H.T
+    if np.any(hom[:, 2] <= 1e-9):
+        return None
+    # All corners in front: the box maps to the convex hull of its corners' images.
+    uv = hom[:, :2] / hom[:, 2:]
+    lo = np.floor(uv.min(axis=0)).astype(int) - 1
+    hi = np.ceil(uv.max(axis=0)).astype(int) + 1
+    bw, bh = int(hi[0] - lo[0] + 1), int(hi[1] - lo[1] + 1)
+    T_box = np.array([[1.0, 0.0, lo[0]], [0.0, 1.0, lo[1]], [0.0, 0.0, 1.0]])
+    T_src = np.array([[1.0, 0.0, -(x0 + x)], [0.0, 1.0, -(y0 + y)], [0.0, 0.0, 1.0]])
+    M = T_src @ H_inv @ T_box  # new box pixel -> pixel of the old silhouette's box
+    sil, depth, rgb = sil[y:y + h, x:x + w], depth[y:y + h, x:x + w], rgb[y:y + h, x:x + w]
+    inverse = cv2.WARP_INVERSE_MAP
+    z = cv2.warpPerspective(np.ascontiguousarray(depth), M, (bw, bh), flags=cv2.INTER_NEAREST | inverse,
+                            borderValue=0)
+    us = np.arange(lo[0], lo[0] + bw, dtype=np.float64)
+    vs = np.arange(lo[1], lo[1] + bh, dtype=np.float64)
+    q3 = H_inv[2, 0] * us[None, :] + H_inv[2, 1] * vs[:, None] + H_inv[2, 2]
+    on = z > 0
+    z = np.where(on, z / q3, 0.0).astype(np.float32)
+    # Colour over the object's own pixels: premultiplied (0 off the object), then divided by the coverage.
+    rgba = np.empty((h, w, 4), np.float32)
+    rgba[..., :3] = rgb
+    rgba[..., 3] = sil
+    rgba[..., :3] *= rgba[..., 3:]
+    warped = cv2.warpPerspective(rgba, M, (bw, bh), flags=cv2.INTER_LINEAR | inverse)
+    colour = warped[..., :3] / np.maximum(warped[..., 3:], 1e-6)
+    colour += 0.5
+    np.clip(colour, 0, 255, out=colour)
+    out = colour.astype(np.uint8)
+    out *= on[..., None]
+    whole = Placed(on, int(lo[0]), int(lo[1]))
+    return ObjectRender(Placed(out, int(lo[0]), int(lo[1])).inside(width, height),
+                        Placed(z, int(lo[0]), int(lo[1])).inside(width, height), whole.count, whole.bbox())
+
+
+@dataclass(frozen=True)
+class PoolEntry:
+    """One rendered instance of a pool: its silhouette's box of the rendered
+    tile, placed at (x0, y0) of the image, the pose it was rendered at
+    (centre on the optical axis, no roll) and the view it came from."""
+
+    rgb: np.ndarray  # (S, S, 3) uint8
+    depth: np.ndarray  # (S, S) float32
+    x0: int
+    y0: int
+    R: np.ndarray
+    t: np.ndarray
+    direction: np.ndarray  # (3,) object centre to camera, object frame
+    elevation_deg: float
+    azimuth_deg: float
+    distance_m: float
+
+
+class InstancePool:
+    """The pools of one worker's composites (module docstring)."""
+
+    def __init__(self, spec, renderer, models: list[ObjectModel], distractors: list[ObjectModel]):
+        self.spec, self.comp = spec, spec.composites
+        self.renderer = renderer
+        self.models, self.distractors = models, distractors
+        self.total = self.comp.count * len(models)
+        self._model_index = {m.info.obj_id: k for k, m in enumerate(models)}
+        self._blocks: "OrderedDict[int, dict]" = OrderedDict()
+
+    def block_of(self, index: int) -> int:
+        return index // self.comp.pool.block
+
+    def entry_count(self, block: int, model: ObjectModel) -> int:
+        """Entries of ``model`` in ``block``: its expected draws there over ``uses``."""
+        comp = self.comp
+        first = block * comp.pool.block
+        n = max(0, min(first + comp.pool.block, self.total) - first)
+        k = self._model_index.get(model.info.obj_id)
+        if k is None:  # a distractor
+            expected = n * (comp.distractors.count[0] + comp.distractors.count[1]) / 2 / len(self.distractors)
+        else:
+            # Heads: composites [k count, (k + 1) count) start with model k.
+            heads = max(0, min(first + n, (k + 1) * comp.count) - max(first, k * comp.count))
+            expected = heads + n * ((comp.instances[0] + comp.instances[1]) / 2 - 1) / len(self.models)
+        return max(1, math.ceil(expected / comp.pool.uses))
+
+    def draw(self, rng: np.random.Generator, index: int, model: ObjectModel) -> tuple[int, int, PoolEntry | None]:
+        """An entry of ``model`` for composite ``index``: ``(block, entry number,
+        entry)``, the entry None when it has no tile (too near to tile)."""
+        block = self.block_of(index)
+        j = int(rng.integers(self.entry_count(block, model)))
+        return block, j, self.entry(block, model, j)
+
+    def entry(self, block: int, model: ObjectModel, j: int) -> PoolEntry | None:
+        entries = self._blocks.get(block)
+        if entries is None:
+            entries = self._blocks[block] = {}
+            while len(self._blocks) > _KEPT_BLOCKS:
+                self._blocks.popitem(last=False)
+        else:
+            self._blocks.move_to_end(block)
+        key = (model.info.obj_id, j)
+        if key not in entries:
+            entries[key] = self._render(block, model, j)
+        return entries[key]
+
+    def _render(self, block: int, model: ObjectModel, j: int) -> PoolEntry | None:
+        spec, comp = self.spec, self.comp
+        rng = pool_rng(spec.seed, block, model.info.obj_id, j)
+        vp = comp.viewpoints or spec.renders.viewpoints
+        K = np.asarray(spec.camera.K, np.float64)
+        d, el, az = sample_directions(rng, 1, vp.elevation_deg, vp.azimuth_deg)
+        distance = float(rng.uniform(*vp.distance_m)) / float(rng.uniform(*comp.scale))
+        R, t = pose_from_view(d[0], 0.0, distance, model.info.center_3d, K)
+        lighting = sample_lighting(rng, comp.lighting or spec.renders.lighting, R @ model.info.center_3d + t)
+        tiled = render_tile(self.renderer, model, R, t, K, lighting)
+        if tiled is None:
+            return None
+        out, x0, y0 = tiled
+        x, y, w, h = pixel_extent(out.depth > 0)
+        if w <= 0:
+            return None
+        return PoolEntry(out.rgb[y:y + h, x:x + w], out.depth[y:y + h, x:x + w], x0 + x, y0 + y, R, t, d[0],
+                         float(el[0]), float(az[0]), distance)
