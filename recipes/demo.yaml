@@ -37,6 +37,8 @@ composites:                         # Cut-and-Paste composites (Dwibedi et al. 2
   blending: [none, gaussian, box, motion, poisson]
   min_visib_fract: 0.1
   below_min: redraw
+  # pool: {uses: 8, block: 64}     # paste each rendered instance into 8 composites on average, turned
+                                    # to a new place and roll (exact poses, resampled pixels; faster)
 train:                              # pvnet-data train recipes/demo.yaml --out runs/demo
   data: [renders, composites]       # parts of output.dir (or paths to data sets)
   val_fraction: 0.05                # held out from the data above, never trained on

@@ -172,8 +172,9 @@ def test_pooled_whole_silhouette(pooled):
 
 @pytest.mark.gl
 def test_pooled_samples_do_not_depend_on_the_order_of_work(tmp_path):
-    """Two fresh workers making a block's composites in opposite orders give the
-    same bytes, and fewer renders than instances."""
+    """Two fresh workers making a block's composites (with pooled distractors)
+    in opposite orders give the same bytes, and fewer renders than layers."""
+    import trimesh
     import yaml
 
     from pvnet_data.generation.composites import composite_context
@@ -182,8 +183,12 @@ def test_pooled_samples_do_not_depend_on_the_order_of_work(tmp_path):
 
     from conftest import tiny_spec_dict
 
+    (tmp_path / "distractors").mkdir()
+    trimesh.creation.box(extents=[0.05, 0.04, 0.03]).export(tmp_path / "distractors" / "box.ply")
+    changes = {**POOL_CHANGES, "composites": {**POOL_CHANGES["composites"],
+                                              "distractors": {"dir": str(tmp_path / "distractors"), "count": [1, 2]}}}
     path = tmp_path / "pool.yaml"
-    path.write_text(yaml.safe_dump(tiny_spec_dict(tmp_path / "out", **POOL_CHANGES)))
+    path.write_text(yaml.safe_dump(tiny_spec_dict(tmp_path / "out", **changes)))
     spec = load_spec(path)
     factory = RendererFactory("osmesa", 1)
     a = composite_context(spec, factory)
@@ -197,7 +202,9 @@ def test_pooled_samples_do_not_depend_on_the_order_of_work(tmp_path):
         for key in ("rgb", "mask", "depth"):
             np.testing.assert_array_equal(x[key], y[key])
         assert x["params"] == y["params"]
-    assert len(renders) < sum(len(s["params"]["layers"]) for s in forward)
+    layers = [layer for s in forward for layer in s["params"]["layers"]]
+    assert any(layer["obj_id"] is None and layer["source"] == "pool" for layer in layers)  # distractors too
+    assert len(renders) < len(layers)
 
 
 def test_pool_needs_rendered_instances(tmp_path):

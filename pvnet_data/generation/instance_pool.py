@@ -43,7 +43,7 @@ import cv2
 import numpy as np
 
 from pvnet_data.assets.models import ObjectModel
-from pvnet_data.generation.sampling import pool_rng, pose_from_view, sample_directions, sample_lighting
+from pvnet_data.generation.sampling import Lighting, pool_rng, pose_from_view, sample_directions, sample_lighting
 from pvnet_data.generation.tiles import ObjectRender, render_tile
 from pvnet_data.geometry import pixel_extent
 from pvnet_data.placed import Placed
@@ -126,6 +126,7 @@ class PoolEntry:
     elevation_deg: float
     azimuth_deg: float
     distance_m: float
+    lighting: Lighting  # in the frame of the camera it was rendered from
 
 
 class InstancePool:
@@ -193,4 +194,4 @@ class InstancePool:
         if w <= 0:
             return None
         return PoolEntry(out.rgb[y:y + h, x:x + w], out.depth[y:y + h, x:x + w], x0 + x, y0 + y, R, t, d[0],
-                         float(el[0]), float(az[0]), distance)
+                         float(el[0]), float(az[0]), distance, lighting)
