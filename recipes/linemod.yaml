@@ -55,4 +55,6 @@ composites:                           # Cut-and-Paste, as in the paper: 10,000 p
   blending: [none, gaussian, box, motion, poisson]
   min_visib_fract: 0.1
   below_min: redraw
+  # pool: {uses: 8, block: 64}         # paste each rendered instance into 8 composites on average (faster;
+                                       # exact poses, resampled pixels: docs/spec.md)
 output: {dir: out/linemod, shard_size: 256, image_format: jpg}
