@@ -72,6 +72,11 @@ def inspect_dataset(path: str | Path, verify: bool = False) -> str:
         size_txt = ", ".join(f"{w}x{h}" for h, w in sorted(sizes))
         lines.append(f"part {part}: kind {entry.kind}, {made} samples in {len(files)} shards "
                      f"of {entry.shard_size}, {_size(nbytes)} ({_size(nbytes / max(made, 1))} a sample), {state}")
+        made_with = {k: v for k, v in entry.meta.items() if k != "per_object"}
+        if made_with:  # how the part was made: a composite's source, occlusion and pool, a truncation's range...
+            lines.append("  made with " + ", ".join(
+                f"{k} " + (" ".join(f"{a}={b}" for a, b in v.items()) if isinstance(v, dict) else str(v))
+                for k, v in made_with.items()))
         lines.append(f"  image size {size_txt}; instances per object "
                      + ", ".join(f"{k}: {v}" for k, v in sorted(per_obj.items())))
         if visib:
