@@ -64,11 +64,12 @@ def in_window_fractions(silhouette: np.ndarray, ox: int, oy: int, width: int, he
     inside a ``width`` x ``height`` window, for every top-left position (X, Y)
     where the window meets it: returns ``(fractions (ny, nx), X0, Y0)`` with
     ``fractions[j, i]`` for the window at (X0 + i, Y0 + j)."""
-    s = silhouette.astype(np.int64)
-    th, tw = s.shape
-    total = s.sum()
-    sat = np.zeros((th + 1, tw + 1), np.int64)
-    sat[1:, 1:] = s.cumsum(0).cumsum(1)
+    th, tw = silhouette.shape
+    total = int(np.count_nonzero(silhouette))
+    # A summed-area table in int32 (exact: a tile holds far fewer than 2**31 pixels), built in place.
+    sat = np.zeros((th + 1, tw + 1), np.int32)
+    np.cumsum(silhouette, axis=0, dtype=np.int32, out=sat[1:, 1:])
+    np.cumsum(sat[1:, 1:], axis=1, out=sat[1:, 1:])
     # Window [X, X + width) in tile coordinates [X - ox, X - ox + width), clipped to [0, tw].
     xs = np.arange(-width + 1, tw)  # tile-relative left edges that overlap
     ys = np.arange(-height + 1, th)
