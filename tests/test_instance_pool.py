@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pvnet_data import open_dataset
-from pvnet_data.generation.instance_pool import turn_camera
+from pvnet_data.generation.instance_pool import extend_edges, turn_camera
 from pvnet_data.geometry import rotation_about_axis
 
 from conftest import DEMO_MESH
@@ -24,7 +24,7 @@ def _disc_tile(x0, y0, size, centre, radius, z):
     depth = np.where(inside, z, 0.0).astype(np.float32)
     rgb = np.zeros((size, size, 3), np.uint8)
     rgb[inside] = (200, 40, 90)
-    return rgb, depth
+    return extend_edges(rgb, inside), depth
 
 
 def _source_points(R_turn, us, vs):
@@ -40,7 +40,8 @@ def test_turned_plane_against_ray_plane_intersection(axis, angle):
     """A disc on the plane z = 0.5 m: after turning, each pixel's depth is where
     its ray meets that plane (exact up to float32), the silhouette holds every
     pixel whose ray meets the disc 1 px inside its rim and none 1 px outside,
-    and the colour is the disc's own, even at the rim (no dark fringe)."""
+    and the colour is the disc's own, even at the rim (no dark fringe: the
+    ring around it carries its colour, extend_edges)."""
     centre, radius, z = (150.0, 110.0), 30.0, 0.5
     rgb, depth = _disc_tile(100, 60, 96, centre, radius, z)
     R_turn = rotation_about_axis(np.asarray(axis, float) / np.linalg.norm(axis), np.radians(angle))

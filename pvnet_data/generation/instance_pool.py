@@ -48,7 +48,7 @@ from pvnet_data.generation.tiles import ObjectRender, render_tile
 from pvnet_data.geometry import pixel_extent
 from pvnet_data.placed import Placed
 
-__all__ = ["PoolEntry", "InstancePool", "turn_camera"]
+__all__ = ["PoolEntry", "InstancePool", "turn_camera", "extend_edges"]
 
 #: Blocks of entries a worker keeps.
 _KEPT_BLOCKS = 2
@@ -56,12 +56,14 @@ _KEPT_BLOCKS = 2
 
 def turn_camera(rgb: np.ndarray, depth: np.ndarray, x0: int, y0: int, K: np.ndarray, R_turn: np.ndarray,
                 width: int, height: int) -> ObjectRender | None:
-    """A rendered tile or crop of one (``rgb`` (h, w, 3) uint8 and ``depth`` (h, w) float32
-    metres, 0 off the object, top-left pixel at (x0, y0) of the image of ``K``)
-    as the camera sees it after turning by ``R_turn`` about its centre (new
-    camera frame from old): placed in a ``width`` x ``height`` image of the
-    same K, with the whole silhouette's count and box. None when part of the
-    object would go behind the turned camera (or the tile is empty)."""
+    """A rendered tile or a crop of one (``rgb`` (h, w, 3) uint8, its ring of
+    one pixel around the silhouette filled with object colours by
+    :func:`extend_edges`, and ``depth`` (h, w) float32 metres, 0 off the object;
+    top-left pixel at (x0, y0) of the image of ``K``) as the camera sees it
+    after turning by ``R_turn`` about its centre (new camera frame from old):
+    placed in a ``width`` x ``height`` image of the same K, with the whole
+    silhouette's count and box. None when part of the object would go behind
+    the turned camera (or the tile is empty)."""
     K = np.asarray(K, np.float64)
     (fx, skew, cx), (_, fy, cy) = K[0], K[1]
     K_inv = np.array([[1.0 / fx, -skew / (fx * fy), (skew * cy - cx * fy) / (fx * fy)],
@@ -83,9 +85,12 @@ def turn_camera(rgb: np.ndarray, depth: np.ndarray, x0: int, y0: int, K: np.ndar
     hi = np.ceil(uv.max(axis=0)).astype(int) + 1
     bw, bh = int(hi[0] - lo[0] + 1), int(hi[1] - lo[1] + 1)
     T_box = np.array([[1.0, 0.0, lo[0]], [0.0, 1.0, lo[1]], [0.0, 0.0, 1.0]])
+    # The silhouette's box and a ring of one pixel (for the colour's bilinear taps), inside the tile.
+    x, y = max(0, x - 1), max(0, y - 1)
+    w, h = min(depth.shape[1] - x, w + 2), min(depth.shape[0] - y, h + 2)
     T_src = np.array([[1.0, 0.0, -(x0 + x)], [0.0, 1.0, -(y0 + y)], [0.0, 0.0, 1.0]])
-    M = T_src @ H_inv @ T_box  # new box pixel -> pixel of the old silhouette's box
-    sil, depth, rgb = sil[y:y + h, x:x + w], depth[y:y + h, x:x + w], rgb[y:y + h, x:x + w]
+    M = T_src @ H_inv @ T_box  # new box pixel -> pixel of that box
+    depth, rgb = depth[y:y + h, x:x + w], rgb[y:y + h, x:x + w]
     inverse = cv2.WARP_INVERSE_MAP
     z = cv2.warpPerspective(np.ascontiguousarray(depth), M, (bw, bh), flags=cv2.INTER_NEAREST | inverse,
                             borderValue=0)
@@ -94,26 +99,37 @@ def turn_camera(rgb: np.ndarray, depth: np.ndarray, x0: int, y0: int, K: np.ndar
     q3 = H_inv[2, 0] * us[None, :] + H_inv[2, 1] * vs[:, None] + H_inv[2, 2]
     on = z > 0
     z = np.where(on, z / q3, 0.0).astype(np.float32)
-    # Colour over the object's own pixels: premultiplied (0 off the object), then divided by the coverage.
-    rgba = np.empty((h, w, 4), np.float32)
-    rgba[..., :3] = rgb
-    rgba[..., 3] = sil
-    rgba[..., :3] *= rgba[..., 3:]
-    warped = cv2.warpPerspective(rgba, M, (bw, bh), flags=cv2.INTER_LINEAR | inverse)
-    colour = warped[..., :3] / np.maximum(warped[..., 3:], 1e-6)
-    colour += 0.5
-    np.clip(colour, 0, 255, out=colour)
-    out = colour.astype(np.uint8)
+    # Colour: bilinear; the ring around the silhouette carries object colours
+    # (extend_edges), so no background is mixed in at the rim.
+    out = cv2.warpPerspective(np.ascontiguousarray(rgb), M, (bw, bh), flags=cv2.INTER_LINEAR | inverse,
+                              borderMode=cv2.BORDER_REPLICATE)
     out *= on[..., None]
     whole = Placed(on, int(lo[0]), int(lo[1]))
     return ObjectRender(Placed(out, int(lo[0]), int(lo[1])).inside(width, height),
                         Placed(z, int(lo[0]), int(lo[1])).inside(width, height), whole.count, whole.bbox())
 
 
+def extend_edges(rgb: np.ndarray, silhouette: np.ndarray) -> np.ndarray:
+    """``rgb`` with each pixel just outside ``silhouette`` (an 8-neighbour of it)
+    set to the mean colour of its neighbours on the object, so that bilinear
+    sampling next to the rim mixes object colours only (no dark fringe)."""
+    sil = silhouette.astype(np.float32)
+    weight = cv2.boxFilter(sil, -1, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    ring = (weight > 0) & ~silhouette
+    if not ring.any():
+        return rgb
+    total = cv2.boxFilter(rgb.astype(np.float32) * sil[..., None], -1, (3, 3), normalize=False,
+                          borderType=cv2.BORDER_CONSTANT)
+    out = rgb.copy()
+    out[ring] = np.clip(total[ring] / weight[ring][:, None] + 0.5, 0, 255).astype(np.uint8)
+    return out
+
+
 @dataclass(frozen=True)
 class PoolEntry:
     """One rendered instance of a pool: its silhouette's box of the rendered
-    tile, placed at (x0, y0) of the image, the pose it was rendered at
+    tile with a ring of one pixel (colours extended into it), placed at (x0,
+    y0) of the image, the pose it was rendered at
     (centre on the optical axis, no roll) and the view it came from."""
 
     rgb: np.ndarray  # (S, S, 3) uint8
@@ -190,8 +206,13 @@ class InstancePool:
         if tiled is None:
             return None
         out, x0, y0 = tiled
-        x, y, w, h = pixel_extent(out.depth > 0)
+        sil = out.depth > 0
+        x, y, w, h = pixel_extent(sil)
         if w <= 0:
             return None
-        return PoolEntry(out.rgb[y:y + h, x:x + w], out.depth[y:y + h, x:x + w], x0 + x, y0 + y, R, t, d[0],
+        # The silhouette's box and a ring of one pixel (the tile has a margin around the projection).
+        x, y = max(0, x - 1), max(0, y - 1)
+        w, h = min(sil.shape[1] - x, w + 2), min(sil.shape[0] - y, h + 2)
+        box = np.s_[y:y + h, x:x + w]
+        return PoolEntry(extend_edges(out.rgb[box], sil[box]), out.depth[box], x0 + x, y0 + y, R, t, d[0],
                          float(el[0]), float(az[0]), distance, lighting)
