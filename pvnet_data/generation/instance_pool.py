@@ -20,8 +20,9 @@ every pose exact:
 * **Resampling.** The pixels are resampled (:func:`turn_camera`): silhouette and
   depth by nearest neighbour (a pixel shows the surface point of the nearest
   source pixel, its depth taken to the new optical axis, ``z' = z / q_3`` with
-  ``q = H^-1 (u, v, 1)``), colour bilinearly over the object's own pixels
-  only. That sampling is all that differs from rendering at the new pose:
+  ``q = H^-1 (u, v, 1)``), colour bilinearly from an entry whose ring of one
+  pixel around the silhouette carries object colours (:func:`extend_edges`),
+  so that no background is mixed in at the rim. That sampling is all that differs from rendering at the new pose:
   the silhouettes agree up to boundary pixels; depth agrees to the surface's
   slope over half a pixel.
 * **Pools.** Composites are taken in blocks of B consecutive indices. For each
@@ -132,8 +133,8 @@ class PoolEntry:
     y0) of the image, the pose it was rendered at
     (centre on the optical axis, no roll) and the view it came from."""
 
-    rgb: np.ndarray  # (S, S, 3) uint8
-    depth: np.ndarray  # (S, S) float32
+    rgb: np.ndarray  # (h, w, 3) uint8, the ring extended
+    depth: np.ndarray  # (h, w) float32, 0 off the object
     x0: int
     y0: int
     R: np.ndarray
