@@ -3,8 +3,9 @@
     .venv/bin/python benchmarks/pool_accuracy.py [--count 200] [--figure docs/images/pool_vs_render.jpg]
 
 For ``--count`` pasted instances of the demo recipe (640x480, LINEMOD's K, the
-composites' views and lights), each a pool entry turned to a random place and
-roll (``pvnet_data.generation.instance_pool.turn_camera``), the object is also
+composites' views and lights), each a pool entry turned to a random roll and a
+random place in the middle 80 % of the image (composites use all of it, so
+the largest turns, towards the corners, are left out here) (``pvnet_data.generation.instance_pool.turn_camera``), the object is also
 rendered afresh at the pasted pose, with the entry's lights turned with the
 camera, and the two are compared inside the image: silhouette IoU and the
 share of differing pixels that lie on the rendered silhouette's rim; depth on
@@ -51,9 +52,12 @@ def main() -> None:
     rng = np.random.default_rng(0)
     kernel = np.ones((3, 3), np.uint8)
     stats = {k: [] for k in ("iou", "off_rim", "depth_med", "depth_p95", "colour")}
-    examples, t_turn, t_render = [], 0.0, 0.0
+    examples, t_turn, t_render, refused = [], 0.0, 0.0, 0
     for k in range(args.count):
         entry = ctx.pool.entry(k // 32, model, k % 32)
+        if entry is None:  # too near to tile: composites render such an instance afresh
+            refused += 1
+            continue
         inplane = float(rng.uniform(*vp.inplane_deg) + rng.uniform(*comp.inplane_deg))
         center = rng.uniform([0.1 * W, 0.1 * H], [0.9 * W, 0.9 * H])
         R, t = pose_from_view(entry.direction, inplane, entry.distance_m, model.info.center_3d, K, center)
@@ -61,6 +65,9 @@ def main() -> None:
         t0 = time.perf_counter()
         pasted = turn_camera(entry.rgb, entry.depth, entry.x0, entry.y0, K, R_turn, W, H)
         t1 = time.perf_counter()
+        if pasted is None:  # a grazing turn: composites render such an instance afresh
+            refused += 1
+            continue
         lights = Lighting(tuple(PointLight(R_turn @ l.position_cam, l.color, l.intensity)
                                 for l in entry.lighting.lights), entry.lighting.ambient)
         rendered = render_object(ctx.renderer, model, R, t, K, W, H, lights)
@@ -91,7 +98,9 @@ def main() -> None:
             size = (160, int(160 * row[0].shape[0] / row[0].shape[1]))
             examples.append(np.concatenate([cv2.resize(r, size, interpolation=cv2.INTER_NEAREST) for r in row], 1))
     s = {k: np.asarray(v) for k, v in stats.items()}
-    print(f"{args.count} pasted instances against renders at the same pose and lights ({args.gl}):")
+    done = args.count - refused
+    print(f"{done} pasted instances against renders at the same pose and lights ({args.gl}; "
+          f"{refused} refused and rendered afresh):")
     print(f"  silhouette IoU: median {np.median(s['iou']):.4f}, worst {s['iou'].min():.4f}")
     print(f"  differing pixels off the rendered rim, per rendered pixel: median {np.median(s['off_rim']):.5f}, "
           f"worst {s['off_rim'].max():.5f}")
@@ -99,8 +108,8 @@ def main() -> None:
           f"median of 95th percentiles {np.median(s['depth_p95']):.3f} mm, worst 95th {s['depth_p95'].max():.3f} mm")
     print(f"  colour, off the rim: mean abs difference median {np.median(s['colour']):.2f}, "
           f"worst {s['colour'].max():.2f} (of 255)")
-    print(f"  time: turn_camera {t_turn / args.count * 1000:.2f} ms, the colour render it replaces "
-          f"{t_render / args.count * 1000:.2f} ms (x{t_render / t_turn:.1f})")
+    print(f"  time: turn_camera {t_turn / done * 1000:.2f} ms, the colour render it replaces "
+          f"{t_render / done * 1000:.2f} ms (x{t_render / t_turn:.1f})")
     if args.figure and examples:
         width = max(e.shape[1] for e in examples)
         grid = np.concatenate([np.pad(e, ((0, 4), (0, width - e.shape[1]), (0, 0)), constant_values=255)

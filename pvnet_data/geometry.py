@@ -65,8 +65,9 @@ def rotation_about_axis(axis: np.ndarray, angle_rad: float) -> np.ndarray:
 
 
 def cross3(a, b) -> np.ndarray:
-    """``np.cross`` of two 3-vectors, the same float operations in the same
-    order (so the same bits), without its overhead for arrays of any shape."""
+    """``np.cross`` of two float64 3-vectors, the same float operations in the
+    same order (so the same bits), without its overhead for arrays of any
+    shape. Inputs are taken as float64 (float32 ones would round differently)."""
     a0, a1, a2 = (float(v) for v in a)
     b0, b1, b2 = (float(v) for v in b)
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])

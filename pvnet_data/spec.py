@@ -166,7 +166,7 @@ class PoolSpec(_Frozen):
     """``composites.pool``: see :mod:`pvnet_data.generation.instance_pool`."""
 
     uses: int = Field(8, ge=1, le=1000, description="composites a rendered instance appears in, on average")
-    block: int = Field(64, ge=1, le=100_000, description="consecutive composites that share one pool")
+    block: int = Field(64, ge=1, le=1024, description="composites sharing a pool (two blocks kept in memory)")
 
 
 class CompositeSpec(_Frozen):

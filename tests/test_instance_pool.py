@@ -80,10 +80,61 @@ def test_whole_silhouette_counts_what_leaves_the_image():
     assert np.count_nonzero(out.visible) <= np.count_nonzero(inside & (r < radius + 1)) < out.px_count_all
 
 
-def test_turning_behind_the_camera_is_refused():
+def test_turning_behind_or_grazing_is_refused():
+    """Behind the camera, or within a few degrees of grazing (where the image
+    would stretch without bound): None, so that the instance is rendered afresh."""
     rgb, depth = _disc_tile(100, 60, 96, (150.0, 110.0), 30.0, 0.5)
-    assert turn_camera(rgb, depth, 100, 60, K, rotation_about_axis(np.array([0.0, 1.0, 0.0]), np.radians(100)),
-                       320, 240) is None
+    for angle in (100.0, 89.9, 86.0):
+        R_turn = rotation_about_axis(np.array([0.0, 1.0, 0.0]), np.radians(angle))
+        assert turn_camera(rgb, depth, 100, 60, K, R_turn, 320, 240) is None, angle
+
+
+def test_turned_slanted_plane_depth_within_a_pixel_of_sampling():
+    """A slanted plane: each turned pixel's depth is the exact ray-plane depth at
+    a point within a pixel of it (nearest-neighbour sampling), so its error is
+    bounded by how much the exact depth changes over one pixel there."""
+    n, d = np.array([0.3, -0.2, 1.0]), 0.5  # the plane n . X = d, old camera frame
+    x0, y0, size = 100, 60, 96
+    vv, uu = np.mgrid[y0:y0 + size, x0:x0 + size].astype(np.float64)
+    rays = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(uu)], axis=-1)
+    inside = (uu - 150) ** 2 + (vv - 110) ** 2 <= 30 ** 2
+    depth = np.where(inside, d / (rays @ n), 0.0).astype(np.float32)
+    rgb = extend_edges(np.where(inside[..., None], np.uint8(128), np.zeros(3, np.uint8)).astype(np.uint8), inside)
+    R_turn = rotation_about_axis(np.array([0.3, 1.0, -0.2]) / np.linalg.norm([0.3, 1.0, -0.2]), np.radians(11.0))
+    out = turn_camera(rgb, depth, x0, y0, K, R_turn, 320, 240)
+    got = np.zeros((240, 320), np.float32)
+    out.depth.draw_into(got, 0, 0)
+    vv, uu = np.mgrid[0:240, 0:320].astype(np.float64)
+    new_rays = np.stack([(uu - K[0, 2]) / K[0, 0], (vv - K[1, 2]) / K[1, 1], np.ones_like(uu)], axis=-1)
+    n_new = R_turn @ n  # the plane in the new frame: (R n) . X' = d
+    exact = d / (new_rays @ n_new)
+    step = np.maximum(np.abs(np.gradient(exact, axis=0)), np.abs(np.gradient(exact, axis=1)))
+    on = got > 0
+    assert on.sum() > 2000
+    err = np.abs(got[on] - exact[on])
+    assert np.all(err <= 1.5 * step[on] + 1e-6)
+    assert np.median(err) > 0  # really sampled, not exact: the bound is what is tested
+
+
+def test_entry_counts_follow_the_expected_draws():
+    """ceil(E / uses) per object and block: E counts the heads of the block's
+    composites that are the object's, plus its share of the other instances."""
+    from types import SimpleNamespace as NS
+
+    from pvnet_data.generation.instance_pool import InstancePool
+
+    comp = NS(count=10, instances=(2, 4), pool=NS(uses=2, block=8), distractors=NS(count=(0, 3)))
+    models = [NS(info=NS(obj_id=1)), NS(info=NS(obj_id=2))]
+    box = NS(info=NS(obj_id=10**6))
+    pool = InstancePool(NS(composites=comp), None, models, [box])
+    # Block 1 holds composites 8..15: heads 8, 9 of object 1 and 10..15 of object 2; 2 other instances each on
+    # average, shared by the two objects: 8 each.
+    assert pool.entry_count(1, models[0]) == int(np.ceil((2 + 8) / 2))
+    assert pool.entry_count(1, models[1]) == int(np.ceil((6 + 8) / 2))
+    # The last block holds composites 16..19 only, all of object 2.
+    assert pool.entry_count(2, models[0]) == int(np.ceil((0 + 4) / 2))
+    assert pool.entry_count(2, models[1]) == int(np.ceil((4 + 4) / 2))
+    assert pool.entry_count(0, box) == int(np.ceil(8 * 1.5 / 2))
 
 
 # --- composites from a pool (OpenGL) ----------------------------------------------
@@ -173,8 +224,10 @@ def test_pooled_whole_silhouette(pooled):
 
 @pytest.mark.gl
 def test_pooled_samples_do_not_depend_on_the_order_of_work(tmp_path):
-    """Two fresh workers making a block's composites (with pooled distractors)
-    in opposite orders give the same bytes, and fewer renders than layers."""
+    """Two fresh workers making composites (with pooled distractors) in
+    different orders, one in index order, the other jumping between blocks
+    (blocks of 2: each kept block evicted and its entries rendered again), give
+    the same bytes; the first renders fewer instances than it pastes."""
     import trimesh
     import yaml
 
@@ -186,7 +239,7 @@ def test_pooled_samples_do_not_depend_on_the_order_of_work(tmp_path):
 
     (tmp_path / "distractors").mkdir()
     trimesh.creation.box(extents=[0.05, 0.04, 0.03]).export(tmp_path / "distractors" / "box.ply")
-    changes = {**POOL_CHANGES, "composites": {**POOL_CHANGES["composites"],
+    changes = {**POOL_CHANGES, "composites": {**POOL_CHANGES["composites"], "pool": {"uses": 4, "block": 2},
                                               "distractors": {"dir": str(tmp_path / "distractors"), "count": [1, 2]}}}
     path = tmp_path / "pool.yaml"
     path.write_text(yaml.safe_dump(tiny_spec_dict(tmp_path / "out", **changes)))
@@ -198,11 +251,14 @@ def test_pooled_samples_do_not_depend_on_the_order_of_work(tmp_path):
     a.renderer.render = lambda *args: renders.append(1) or inner(*args)
     forward = [a.make_sample(i) for i in range(8)]
     b = composite_context(spec, factory)
-    backward = [b.make_sample(i) for i in reversed(range(8))][::-1]
-    for x, y in zip(forward, backward):
+    jumping = [0, 2, 4, 1, 6, 3, 5, 7]  # blocks 0, 1, 2, 0 (evicted by 2: rendered again), 3, 1, 2, 3
+    made = {i: b.make_sample(i) for i in jumping}
+    for i, x in enumerate(forward):
+        y = made[i]
         for key in ("rgb", "mask", "depth"):
             np.testing.assert_array_equal(x[key], y[key])
         assert x["params"] == y["params"]
+    assert {layer["entry"][0] for s in forward for layer in s["params"]["layers"]} == {0, 1, 2, 3}
     layers = [layer for s in forward for layer in s["params"]["layers"]]
     assert any(layer["obj_id"] is None and layer["source"] == "pool" for layer in layers)  # distractors too
     assert len(renders) < len(layers)

@@ -45,7 +45,7 @@ import numpy as np
 
 from pvnet_data.assets.models import ObjectModel
 from pvnet_data.generation.sampling import Lighting, pool_rng, pose_from_view, sample_directions, sample_lighting
-from pvnet_data.generation.tiles import ObjectRender, render_tile
+from pvnet_data.generation.tiles import TILE_SIZES, ObjectRender, render_tile
 from pvnet_data.geometry import pixel_extent
 from pvnet_data.placed import Placed
 
@@ -53,6 +53,11 @@ __all__ = ["PoolEntry", "InstancePool", "turn_camera", "extend_edges"]
 
 #: Blocks of entries a worker keeps.
 _KEPT_BLOCKS = 2
+
+#: A turn that leaves a corner of the silhouette's box at less than this share
+#: of its depth (within about 84 degrees of grazing it) is refused: the image
+#: would stretch without bound; the instance is rendered afresh instead.
+MIN_DEPTH_RATIO = 0.1
 
 
 def turn_camera(rgb: np.ndarray, depth: np.ndarray, x0: int, y0: int, K: np.ndarray, R_turn: np.ndarray,
@@ -63,8 +68,9 @@ def turn_camera(rgb: np.ndarray, depth: np.ndarray, x0: int, y0: int, K: np.ndar
     top-left pixel at (x0, y0) of the image of ``K``) as the camera sees it
     after turning by ``R_turn`` about its centre (new camera frame from old):
     placed in a ``width`` x ``height`` image of the same K, with the whole
-    silhouette's count and box. None when part of the object would go behind
-    the turned camera (or the tile is empty)."""
+    silhouette's count and box. None when the turn would graze the object
+    (a corner of its box nearer than :data:`MIN_DEPTH_RATIO` of its depth, or
+    behind the camera), stretch it past the largest tile, or the tile is empty."""
     K = np.asarray(K, np.float64)
     (fx, skew, cx), (_, fy, cy) = K[0], K[1]
     K_inv = np.array([[1.0 / fx, -skew / (fx * fy), (skew * cy - cx * fy) / (fx * fy)],
@@ -78,13 +84,16 @@ def turn_camera(rgb: np.ndarray, depth: np.ndarray, x0: int, y0: int, K: np.ndar
     corners = np.array([[x - 0.5, y - 0.5, 1.0], [x + w - 0.5, y - 0.5, 1.0], [x - 0.5, y + h - 0.5, 1.0],
                         [x + w - 0.5, y + h - 0.5, 1.0]]) + [x0, y0, 0.0]
     hom = corners @ H.T
-    if np.any(hom[:, 2] <= 1e-9):
+    # hom[:, 2] is each corner's new depth over its old: near 0, the turn grazes the object.
+    if np.any(hom[:, 2] < MIN_DEPTH_RATIO):
         return None
     # All corners in front: the box maps to the convex hull of its corners' images.
     uv = hom[:, :2] / hom[:, 2:]
     lo = np.floor(uv.min(axis=0)).astype(int) - 1
     hi = np.ceil(uv.max(axis=0)).astype(int) + 1
     bw, bh = int(hi[0] - lo[0] + 1), int(hi[1] - lo[1] + 1)
+    if max(bw, bh) > TILE_SIZES[-1]:  # stretched past any tile: render it instead
+        return None
     T_box = np.array([[1.0, 0.0, lo[0]], [0.0, 1.0, lo[1]], [0.0, 0.0, 1.0]])
     # The silhouette's box and a ring of one pixel (for the colour's bilinear taps), inside the tile.
     x, y = max(0, x - 1), max(0, y - 1)
