@@ -172,13 +172,15 @@ class TruncateContext:
 
 def exact_mask_parts(ds) -> dict[str, bool]:
     """Per part of ``ds``: whether its masks were drawn by our renderer from the
-    meshes (renders, and composites of rendered instances), so that a wholly
-    visible instance's mask is its whole silhouette exactly. Imported and cut
-    instances' masks are not (another renderer, annotators, a warp)."""
+    meshes (renders, and composites of freshly rendered instances), so that a
+    wholly visible instance's mask is its whole silhouette exactly. Imported and
+    cut instances' masks are not (another renderer, annotators, a warp), nor are
+    those of composites from an instance pool (resampled by the camera's turn)."""
     out = {}
     for name, entry in ds.manifest.parts.items():
         meta = entry.meta or {}
-        out[name] = entry.kind == "render" or (entry.kind == "composite" and meta.get("source") == "render")
+        fresh = entry.kind == "composite" and meta.get("source") == "render" and not meta.get("pool")
+        out[name] = entry.kind == "render" or fresh
     return out
 
 
