@@ -23,8 +23,8 @@ from pvnet_data.keypoints import surface_keypoints
 from pvnet_data.store.files import atomic_path
 
 __all__ = ["UNIT_SCALE", "MESH_SUFFIXES", "ModelInfo", "ObjectModel", "hull_points", "exact_diameter",
-           "load_mesh", "load_model", "spec_models", "vertex_colors", "model_ply_bytes", "write_ply", "model_from_dataset", "scale_symmetries", "symmetries_in_metres",
-           "spec_symmetries"]
+           "load_mesh", "load_model", "spec_models", "vertex_colors", "model_ply_bytes", "write_ply",
+           "model_from_dataset", "scale_symmetries", "symmetries_in_metres", "spec_symmetries"]
 
 #: Metres per unit of a mesh file.
 UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
