@@ -10,7 +10,8 @@ loader, ``pvnet.loader.make_loader``: whole compact batches filled in the
 workers), and their ratio is printed. The trainer's batches carry no vector
 targets (the trainer makes them on its device, ``pvnet.targets.batch_targets``):
 the rate is also printed with that work done here on ``--device`` after loading
-(on a CPU it competes with the workers for the same cores).
+(on a CPU it competes with the workers for the same cores). A training step also makes
+its targets on the device first, as ``Trainer.run_step`` does.
 
     .venv/bin/python benchmarks/train_throughput.py [--data out/demo] [--batch-size 4] [--device cpu]
 
@@ -62,19 +63,22 @@ def main() -> None:
         picks = (picks * (need // max(len(picks), 1) + 1))[:need]
 
         def with_targets(b):  # what a training step starts with: the vector targets made on the device
-            b = {**b, **batch_targets(b, dev)}
+            batch_targets(b, dev)
             if dev.type == "cuda":
                 torch.cuda.synchronize()
-            return b
 
         def rate(loader, finish=None):
+            """Loading rate, and with ``finish`` run on each batch; returns the
+            batches as loaded (their targets are made again by each step, as
+            in training, not kept: at 640x480 they are ~0.9 GB a batch)."""
             it = iter(loader)
             next(it)  # workers started
             t0 = time.perf_counter()
             got = [next(it) for _ in range(args.batches)]
             t_load = time.perf_counter() - t0
             if finish is not None:
-                got = [finish(b) for b in got]
+                for b in got:
+                    finish(b)
             t_all = time.perf_counter() - t0
             n = args.batches * args.batch_size
             return n / t_load, n / t_all, got
@@ -95,9 +99,10 @@ def main() -> None:
         model = PVNet(classes.num_classes, classes.num_keypoints).to(dev)
         opt = torch.optim.Adam(model.parameters(), 1e-3)
 
-        def step(b):
+        def step(b):  # as Trainer.run_step: the targets made on the device, then forward and backward
+            t = batch_targets(b, dev)
             seg, vertex = model(normalize(b["image"].to(dev)))
-            loss, _, _ = pvnet_loss(seg, vertex, b["label"], b["vertex"])
+            loss, _, _ = pvnet_loss(seg, vertex, t["label"], t["vertex"])
             opt.zero_grad()
             loss.backward()
             opt.step()

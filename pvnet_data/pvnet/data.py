@@ -97,15 +97,9 @@ class PVNetData(torch.utils.data.Dataset):
         """The most instances a sample of ``items`` holds (the batch's
         ``instance_keypoints`` rows), read from the annotation tables."""
         if self._max_instances is None:
-            counts: dict = {}
-            for d in {d for d, _ in self.items}:
-                index = getattr(self.datasets[d], "instance_index", None)
-                if index is not None:
-                    for sample, inst, _, _ in index():
-                        counts[(d, sample)] = max(counts.get((d, sample), 0), inst + 1)
-                else:
-                    counts.update({(d, j): len(self.datasets[d][j]["instances"]) for dd, j in self.items if dd == d})
-            self._max_instances = max([counts.get(item, 0) for item in self.items] + [1])
+            counts = {d: np.bincount(self.datasets[d].instance_table()["sample"], minlength=len(self.datasets[d]))
+                      for d in {d for d, _ in self.items}}
+            self._max_instances = max([int(counts[d][j]) for d, j in self.items] + [1])
         return self._max_instances
 
     def __len__(self) -> int:
@@ -159,12 +153,6 @@ class PVNetData(torch.utils.data.Dataset):
             remap[old + 1] = new + 1
         return remap[mask], [kps[k] for k in keep], [self.classes.index(instances[k]["obj_id"]) for k in keep]
 
-    def _stored(self, d: int, j: int):
-        """Sample ``j`` of data set ``d`` as stored: ``(bgr, mask crop, origin,
-        instances)``, or None where the data set is not read from shards."""
-        read_boxed = getattr(self.datasets[d], "read_boxed", None)
-        return None if read_boxed is None else read_boxed(j, bgr=True)
-
     def fill(self, i, out: dict, b: int) -> None:
         """Crop ``i`` (an index or ``(epoch, i)``) into row ``b`` of the batch
         tensors ``out`` (:func:`pvnet_data.pvnet.loader.empty_batch`): the crop,
@@ -177,17 +165,10 @@ class PVNetData(torch.utils.data.Dataset):
         d, j = self.items[i]
         rng = np.random.default_rng([self.seed, epoch, i])
         focus = None if self.augment_spec is not None else 0
-        stored = self._stored(d, j)
-        if stored is None:
-            sample = self.datasets[d][j]
-            instances = sample["instances"]
-            kps = [self.keypoints(x) for x in instances]
-            img, mask, kps, _ = augment(rng, sample, kps, self.input_size, self.augment_spec, focus=focus)
-        else:
-            bgr, crop, origin, instances = stored
-            kps = [self.keypoints(x) for x in instances]
-            img, mask, kps, _ = augment_stored(rng, bgr, crop, origin, instances, kps, self.input_size,
-                                               self.augment_spec, focus=focus)
+        bgr, crop, origin, instances = self.datasets[d].read_boxed(j, bgr=True)  # as stored: no whole-image work
+        kps = [self.keypoints(x) for x in instances]
+        img, mask, kps, _ = augment_stored(rng, bgr, crop, origin, instances, kps, self.input_size,
+                                           self.augment_spec, focus=focus)
         mask, kps, classes = self._known(instances, mask, kps)
         if len(kps) > out["instance_keypoints"].shape[1]:
             raise DatasetError(self.datasets[d].root, f"sample {j}: {len(kps)} instances, more than the "

@@ -84,8 +84,6 @@ def empty_batch(n: int, num_keypoints: int, input_size, max_instances: int = 1, 
     would be nearly 20 times the bytes of the rest, to make, share between
     processes and copy to the GPU; :func:`pvnet_data.pvnet.targets.batch_targets`
     makes them from ``mask`` and ``instance_keypoints`` where the batch goes."""
-    if max_instances > 255:
-        raise ValueError(f"a sample holds {max_instances} instances; the batch's uint8 mask holds at most 255")
     H, W = input_size
     return {"image": _new_tensor((n, H, W, 3), torch.uint8, shared),
             "mask": _new_tensor((n, H, W), torch.uint8, shared),
@@ -140,7 +138,9 @@ def make_loader(data, batch_size: int, workers: int, seed: int = 0, rank: int = 
                                                                steps_per_epoch)
     if data.classes.num_classes > 254:
         raise ValueError(f"{data.classes.num_classes} classes: the batch's uint8 labels hold at most 254")
-    data.max_instances  # counted here once, before the workers take their copies of the data set
+    # Counted here once, before the workers take their copies of the data set.
+    if data.max_instances > 255:
+        raise ValueError(f"a sample holds {data.max_instances} instances; the batch's uint8 mask holds at most 255")
     extra = dict(persistent_workers=True, prefetch_factor=prefetch_factor) if workers > 0 else {}
     return torch.utils.data.DataLoader(Batched(data), batch_sampler=sampler, num_workers=workers,
                                        collate_fn=_as_is, pin_memory=pin_memory, **extra)

@@ -50,7 +50,7 @@ def predict_poses_batch(model, classes, images: list[np.ndarray], Ks: list[np.nd
     for all of them, then voting per image on the device. Returns one list of
     instances per image."""
     seeds = list(range(len(images))) if seeds is None else seeds
-    x = torch.from_numpy(np.ascontiguousarray(np.stack(images))).to(device)
+    x = torch.from_numpy(np.stack(images)).to(device)
     seg, vertex = model(normalize(x))
     return [poses_from_outputs(seg[b], vertex[b], classes, K, pnp, seed, min_pixels)
             for b, (K, seed) in enumerate(zip(Ks, seeds))]

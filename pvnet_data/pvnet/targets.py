@@ -64,7 +64,6 @@ def batch_targets(batch: dict, device) -> dict:
     """What the loss and validation need from a loader batch, on ``device``:
     ``label`` and ``mask`` (B, H, W) int64 and ``vertex`` (B, K+1, 2, H, W) float32
     (:func:`vector_field`), made there rather than carried from the workers."""
-    mask = batch["mask"].to(device, non_blocking=True)
-    return {"label": batch["label"].to(device, non_blocking=True).to(torch.int64),
-            "mask": mask.to(torch.int64),
+    mask = batch["mask"].to(device, non_blocking=True).to(torch.int64)
+    return {"label": batch["label"].to(device, non_blocking=True).to(torch.int64), "mask": mask,
             "vertex": vector_field(mask, batch["instance_keypoints"].to(device, non_blocking=True))}
