@@ -298,3 +298,20 @@ def test_a_spec_without_a_pool_keeps_its_hash(tmp_path):
     assert "pool" not in load_spec(path).to_dict()["composites"]
     path.write_text(yaml.safe_dump(tiny_spec_dict(tmp_path / "out", **POOL_CHANGES)))
     assert load_spec(path).to_dict()["composites"]["pool"] == {"uses": 4, "block": 16}
+
+
+def test_only_freshly_rendered_masks_count_as_whole_silhouettes():
+    """A wholly visible instance's stored mask stands for its whole silhouette
+    only where our renderer drew it at that pose: renders and fresh-render
+    composites, not cut, imported or pooled (resampled) instances."""
+    from types import SimpleNamespace as NS
+
+    from pvnet_data.generation.truncation import exact_mask_parts
+
+    parts = {"renders": NS(kind="render", meta={}),
+             "composites": NS(kind="composite", meta={"source": "render", "occlusion": "depth"}),
+             "pooled": NS(kind="composite", meta={"source": "render", "pool": {"uses": 8, "block": 64}}),
+             "cut": NS(kind="composite", meta={"source": "out/demo/renders"}),
+             "train": NS(kind="real", meta={"layout": "bop"})}
+    assert exact_mask_parts(NS(manifest=NS(parts=parts))) == {
+        "renders": True, "composites": True, "pooled": False, "cut": False, "train": False}

@@ -135,19 +135,3 @@ def test_stored_silhouettes_are_reused_only_where_exact(make_dataset, tmp_path, 
     assert reused == every
     assert n_reused < n_every
 
-
-def test_only_freshly_rendered_masks_count_as_whole_silhouettes():
-    """A wholly visible instance's stored mask stands for its whole silhouette
-    only where our renderer drew it at that pose: renders and fresh-render
-    composites, not cut, imported or pooled (resampled) instances."""
-    from types import SimpleNamespace as NS
-
-    from pvnet_data.generation.truncation import exact_mask_parts
-
-    parts = {"renders": NS(kind="render", meta={}),
-             "composites": NS(kind="composite", meta={"source": "render", "occlusion": "depth"}),
-             "pooled": NS(kind="composite", meta={"source": "render", "pool": {"uses": 8, "block": 64}}),
-             "cut": NS(kind="composite", meta={"source": "out/demo/renders"}),
-             "train": NS(kind="real", meta={"layout": "bop"})}
-    assert exact_mask_parts(NS(manifest=NS(parts=parts))) == {
-        "renders": True, "composites": True, "pooled": False, "cut": False, "train": False}
