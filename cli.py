@@ -417,6 +417,8 @@ def main(argv: list[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
+    # PyOpenGL says at INFO that its optional accelerator is not installed: nothing a user must act on.
+    logging.getLogger("OpenGL").setLevel(logging.WARNING)
     try:
         return int(args.func(args) or 0)
     except PvnetDataError as exc:

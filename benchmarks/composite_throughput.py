@@ -1,18 +1,23 @@
-"""Composites per second at 640x480 with 3 to 5 instances, per blending mode, and
-truncation samples per second, each end to end into shards (worker start-up
-included), with plain renders measured in the same run as the reference.
+"""Composites per second at 640x480, per blending mode, and truncation samples
+per second, each end to end into shards (worker start-up included), with plain
+renders measured in the same run as the reference.
 
     .venv/bin/python benchmarks/composite_throughput.py [--count 200] [--workers 2] [--gl osmesa] [--repeat 3]
 
 Rows: renders (the demo recipe's renders part, the reference, 1.0x); composites
-with every blending mode drawn at random, the same from an instance pool
-(``composites.pool: {uses: 8, block: 64}``: each rendered instance pasted into
-8 composites on average), then with one mode each, then all modes with
-``renders.shading=phong``; truncation of the renders into 256x256
-windows keeping 40 to 60 % of the object. Each repetition measures every row
-in turn; each ratio is against the renders of its own repetition, and the
-median over the repetitions is printed. ``render_throughput.py --composites N``
-runs the quick set (renders, composites all modes, truncation) in its own run.
+of the recipe's own mix, 1 to 4 instances and 0 to 2 distractors (the speed
+issue's setting; the distractors are a sphere of 5,120 triangles and a box,
+written by the benchmark), with every blending mode drawn at random, fresh and
+from an instance pool (``composites.pool: {uses: 8, block: 64}``: each
+rendered instance pasted into 8 composites on average); the same for 3 to 5
+instances without distractors (the heavier setting of the earlier passes);
+then, for 3 to 5 instances, one blending mode each, and all modes with
+``renders.shading=phong``; truncation of the renders into 256x256 windows
+keeping 40 to 60 % of the object. Each repetition measures every row in turn;
+each ratio is against the renders of its own repetition, and the median over
+the repetitions is printed. ``render_throughput.py --composites N`` runs the
+quick set (renders, the four composite rows of all modes, truncation) in its
+own run.
 """
 
 from __future__ import annotations
@@ -29,9 +34,28 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 ALL = "[none, gaussian, box, motion, poisson]"
-MODES = [("all modes at random", ALL), ("all modes, pool of 8 uses", ALL),
-         ("none", "[none]"), ("gaussian", "[gaussian]"), ("box", "[box]"), ("motion", "[motion]"),
-         ("poisson", "[poisson]")]
+POOL = "composites.pool={uses: 8, block: 64}"
+RECIPE_MIX = ["composites.instances=[1, 4]", "composites.distractors.count=[0, 2]"]  # + distractors.dir
+HEAVY = ["composites.instances=[3, 5]"]
+#: (label, overrides) of the composite rows; the first four are the quick set.
+ROWS = [("1-4 instances + 0-2 distractors, all modes at random", RECIPE_MIX + [f"composites.blending={ALL}"]),
+        ("1-4 instances + 0-2 distractors, all modes, pool of 8 uses",
+         RECIPE_MIX + [f"composites.blending={ALL}", POOL]),
+        ("3-5 instances, all modes at random", HEAVY + [f"composites.blending={ALL}"]),
+        ("3-5 instances, all modes, pool of 8 uses", HEAVY + [f"composites.blending={ALL}", POOL])]
+ROWS += [(f"3-5 instances, {m}", HEAVY + [f"composites.blending=[{m}]"])
+         for m in ("none", "gaussian", "box", "motion", "poisson")]
+ROWS += [("3-5 instances, all modes, shading phong", HEAVY + [f"composites.blending={ALL}", "renders.shading=phong"])]
+
+
+def write_distractors(folder: Path) -> Path:
+    """Two distractor meshes in metres: a sphere of 5,120 triangles and a box."""
+    import trimesh
+
+    folder.mkdir(parents=True, exist_ok=True)
+    trimesh.creation.icosphere(subdivisions=4, radius=0.04).export(folder / "sphere.ply")
+    trimesh.creation.box(extents=[0.08, 0.05, 0.03]).export(folder / "box.ply")
+    return folder
 
 
 def composite_rows(count: int, workers: int, gl: str, tmp: Path, quick: bool = False) -> list[dict]:
@@ -57,16 +81,14 @@ def composite_rows(count: int, workers: int, gl: str, tmp: Path, quick: bool = F
     base = [f"output.shard_size={shard}", f"renders.count={count}"]
     renders = load_spec(recipe, base + [f"output.dir={tmp / 'renders'}", "composites.count=0"])
     timed("renders (reference)", lambda: render_dataset(renders, factory, workers, progress=False), count)
-    modes = MODES[:2] if quick else MODES + [("all modes, shading phong", ALL)]
-    for label, blending in modes:
-        extra = ["renders.shading=phong"] if "phong" in label else []
-        extra += ["composites.pool={uses: 8, block: 64}"] if "pool" in label else []
-        spec = load_spec(recipe, [f"output.shard_size={shard}", "renders.count=0",
-                                  f"composites.count={count}", "composites.instances=[3, 5]",
-                                  f"composites.blending={blending}", *extra,
-                                  f"output.dir={tmp / ('c-' + label.replace(' ', '_').replace(',', ''))}"])
-        timed(f"composites, 3-5 instances, {label}",
-              lambda spec=spec: render_dataset(spec, factory, workers, progress=False), count)
+    distractors = write_distractors(tmp / "distractors")
+    for label, extra in ROWS[:4] if quick else ROWS:
+        if any(e.startswith("composites.distractors") for e in extra):
+            extra = extra + [f"composites.distractors.dir={distractors}"]
+        name = "c-" + "".join(c if c.isalnum() else "_" for c in label)
+        spec = load_spec(recipe, [f"output.shard_size={shard}", "renders.count=0", f"composites.count={count}",
+                                  *extra, f"output.dir={tmp / name}"])
+        timed(f"composites, {label}", lambda spec=spec: render_dataset(spec, factory, workers, progress=False), count)
     settings = TruncateSettings(tmp / "renders", tmp / "trunc", (0.4, 0.6), (256, 256), shard_size=shard)
     timed("truncation of the renders, 256x256", lambda: truncate_dataset(settings, factory, workers, progress=False),
           count)
@@ -89,9 +111,9 @@ def summarize(reps: list[list[dict]]) -> list[dict]:
 
 
 def print_rows(rows: list[dict], count: int, workers: int, gl: str, repeat: int) -> None:
-    print(f"{'row':<46} {'img/s':>7} {'x renders':>10}")
+    print(f"{'row':<72} {'img/s':>7} {'x renders':>10}")
     for r in rows:
-        print(f"{r['row']:<46} {r['img_per_s']:7.1f} {r['ratio']:10.2f}")
+        print(f"{r['row']:<72} {r['img_per_s']:7.1f} {r['ratio']:10.2f}")
     print(f"({count} images of 640x480 per row, {workers} workers, {gl}; median of {repeat} repetitions, "
           "each ratio against the renders of its own repetition)")
 
@@ -103,7 +125,7 @@ def main() -> None:
     ap.add_argument("--gl", default="osmesa")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--quick", action="store_true",
-                    help="renders, composites with all modes (fresh and pooled), truncation only")
+                    help="renders, the four composite rows of all modes (fresh and pooled), truncation only")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:

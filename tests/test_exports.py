@@ -218,6 +218,37 @@ def test_refused_export_leaves_nothing_and_out_is_never_mixed(make_dataset, rend
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old"]
 
 
+@pytest.mark.parametrize("fmt", ["bop", "clean-pvnet"])
+def test_a_failed_image_write_names_the_file_and_leaves_no_export(renders, tmp_path, monkeypatch, fmt):
+    """cv2.imwrite only returns False (a full disk, say): the export stops,
+    naming the file, and nothing of it is left, however many writes were under way."""
+    real = cv2.imwrite
+
+    def full_disk(path, image, params=()):
+        return False if path.endswith("000003.png") or path.endswith("/3.png") else real(path, image, params)
+
+    monkeypatch.setattr(cv2, "imwrite", full_disk)
+    out = tmp_path / "out"
+    with pytest.raises(DatasetError, match=r"(000003|/3)\.png.*cannot be written"):
+        if fmt == "bop":
+            export_bop(renders, out, FACTORY, progress=False)
+        else:
+            export_clean_pvnet(renders, out, progress=False)
+    assert not list(tmp_path.iterdir())
+
+
+def test_read_mask_is_the_samples_mask_without_its_images(composites):
+    ds = open_dataset(composites)
+    for i in range(len(ds)):
+        mask, instances = ds.read_mask(i)
+        s = ds[i]
+        assert mask.shape == s["rgb"].shape[:2]
+        assert np.array_equal(mask.full(), s["mask"])
+        assert [(x["obj_id"], x["px_count_visib"]) for x in instances] == \
+            [(x["obj_id"], x["px_count_visib"]) for x in s["instances"]]
+        assert all(np.array_equal(a["R"], b["R"]) for a, b in zip(instances, s["instances"]))
+
+
 def test_import_warns_and_counts_overlapping_masks(bop_composites, tmp_path, caplog):
     import shutil
 

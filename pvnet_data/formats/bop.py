@@ -14,14 +14,13 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
 from pvnet_data.assets.models import model_from_dataset, model_ply_bytes, scale_symmetries, symmetries_in_metres
 from pvnet_data.errors import DatasetError, PvnetDataError
-from pvnet_data.formats.common import (ImportSettings, RealContext, json_field, k_from_file, k_to_file, load_checked,
-                                       read_image, read_json, staged_output)
+from pvnet_data.formats.common import (ImageWriter, ImportSettings, RealContext, json_field, k_from_file, k_to_file,
+                                       load_checked, read_image, read_json, staged_output)
 from pvnet_data.generation.annotations import instance_annotation
 from pvnet_data.generation.tiles import render_object
 from pvnet_data.geometry import bop_bbox
@@ -157,16 +156,18 @@ class BopContext(RealContext):
 BOP_VISIB_DELTA_MM = 15.0
 
 
-def distance_image(depth_mm: np.ndarray, K: np.ndarray) -> np.ndarray:
+def distance_image(depth_mm: np.ndarray, K: np.ndarray, x0: int = 0, y0: int = 0) -> np.ndarray:
     """Distance from the camera centre (mm) of each pixel's depth, as BOP's
     ``misc.depth_im_to_dist_im_fast`` computes it with the K it reads (pixel
-    (u, v) at integer coordinates u, v of that K)."""
+    (u, v) at integer coordinates u, v of that K). ``depth_mm`` may be a window
+    of the image with its top-left pixel at (x0, y0): each pixel's distance
+    depends on its own depth and coordinates alone, so a window gives the very
+    numbers of the whole image there."""
     H, W = depth_mm.shape
-    xs, ys = np.meshgrid(np.arange(W), np.arange(H))
-    X = (xs - K[0, 2]) / np.float64(K[0, 0])
-    Y = (ys - K[1, 2]) / np.float64(K[1, 1])
+    X = (np.arange(x0, x0 + W) - K[0, 2]) / np.float64(K[0, 0])
+    Y = (np.arange(y0, y0 + H) - K[1, 2]) / np.float64(K[1, 1])
     d = depth_mm.astype(np.float64)
-    return np.sqrt((X * d) ** 2 + (Y * d) ** 2 + d ** 2)
+    return np.sqrt((X[None, :] * d) ** 2 + (Y[:, None] * d) ** 2 + d ** 2)
 
 
 def bop_visible(d_obj: np.ndarray, d_scene: np.ndarray, delta: float = BOP_VISIB_DELTA_MM) -> np.ndarray:
@@ -224,36 +225,44 @@ class _Scene:
         write_json_atomic(self.folder / "scene_gt_info.json", self.info)
 
 
-def _export_sample(scene: _Scene, s: dict, renderer, models: dict, convention: str) -> None:
-    """One image: rgb, depth, per-instance masks by BOP's rules, and its entries."""
+def _export_sample(scene: _Scene, s: dict, renderer, models: dict, convention: str, writer: ImageWriter) -> None:
+    """One image: rgb, depth, per-instance masks by BOP's rules, and its entries.
+    Each instance is rendered, and tested against the scene's depth, within its
+    silhouette's box only: outside it BOP's visible mask is empty."""
     im, key = s["index"], str(s["index"])
     H, W = s["rgb"].shape[:2]
     K_file = k_to_file(s["K"], convention)
-    cv2.imwrite(str(scene.folder / "rgb" / f"{im:06d}.png"), s["rgb"][..., ::-1])
+    writer.write(scene.folder / "rgb" / f"{im:06d}.png", s["rgb"][..., ::-1])
     scene.camera[key] = {"cam_K": K_file.ravel().tolist(), "depth_scale": BOP_DEPTH_SCALE}
     depth_mm = None
     if s["depth"] is not None:
         stored = np.clip(np.round(s["depth"] * 1000.0 / BOP_DEPTH_SCALE), 0, 65535).astype(np.uint16)
-        cv2.imwrite(str(scene.folder / "depth" / f"{im:06d}.png"), stored)
+        writer.write(scene.folder / "depth" / f"{im:06d}.png", stored)
         depth_mm = stored.astype(np.float32) * BOP_DEPTH_SCALE  # what BOP's scripts will read
-        d_scene = distance_image(depth_mm, K_file)  # once an image, not once an instance
     scene.gt[key], scene.info[key] = [], []
     for g, inst in enumerate(s["instances"]):
         scene.gt[key].append({"obj_id": int(inst["obj_id"]), "cam_R_m2c": np.asarray(inst["R"]).ravel().tolist(),
                               "cam_t_m2c": (np.asarray(inst["t"]) * 1000.0).tolist()})
         whole = render_object(renderer, models[inst["obj_id"]], inst["R"], inst["t"], s["K"], W, H, None)
-        obj_mm = whole.depth.full() * np.float32(1000.0)
-        silhouette = obj_mm > 0
+        box = whole.depth  # the silhouette's box inside the image
+        obj_mm = box.crop * np.float32(1000.0)
+        on = obj_mm > 0
+        window = (slice(box.y, box.y + box.height), slice(box.x, box.x + box.width))
+        silhouette = np.zeros((H, W), np.uint8)
+        silhouette[window] = on * np.uint8(255)
         if depth_mm is not None:
-            visible = bop_visible(distance_image(obj_mm, K_file), d_scene)
-            valid = int(np.count_nonzero(depth_mm[silhouette] > 0))
+            scene_mm = depth_mm[window]
+            visible = np.zeros((H, W), bool)
+            visible[window] = bop_visible(distance_image(obj_mm, K_file, box.x, box.y),
+                                          distance_image(scene_mm, K_file, box.x, box.y))
+            valid = int(np.count_nonzero(scene_mm[on] > 0))
         else:  # no depth to test against: our own visible mask
             visible, valid = s["mask"] == g + 1, 0
         px_visib = int(np.count_nonzero(visible))
         px_all = whole.px_count_all
         name = f"{im:06d}_{g:06d}.png"
-        cv2.imwrite(str(scene.folder / "mask" / name), silhouette.astype(np.uint8) * 255)
-        cv2.imwrite(str(scene.folder / "mask_visib" / name), visible.astype(np.uint8) * 255)
+        writer.write(scene.folder / "mask" / name, silhouette)
+        writer.write(scene.folder / "mask_visib" / name, visible.astype(np.uint8) * 255)
         scene.info[key].append({
             "bbox_obj": [int(v) for v in whole.bbox_obj] if px_visib > 0 else [-1, -1, -1, -1],
             "bbox_visib": bop_bbox(visible), "px_count_all": int(px_all), "px_count_valid": valid,
@@ -306,7 +315,7 @@ def export_bop(path, out, renderer_factory, split: str = "train", convention: st
         for obj_id, o in ds.objects.items():
             models[obj_id] = model_from_dataset(o, o["model_path"])
             renderer.add_object(obj_id, models[obj_id].mesh)
-        with staged_output(out, overwrite) as tmp:
+        with staged_output(out, overwrite) as tmp, ImageWriter() as writer:
             _models(ds, models, tmp / "models")
             shutil.copytree(tmp / "models", tmp / "models_eval")  # BOP's evaluation reads the same models there
             gts, first = {}, None
@@ -315,7 +324,7 @@ def export_bop(path, out, renderer_factory, split: str = "train", convention: st
                 scene = _Scene(tmp / split / f"{scene_id:06d}")
                 for i in tqdm(range(len(sub)), desc=f"export {part}", disable=not progress, unit="img"):
                     s = sub[i]
-                    _export_sample(scene, s, renderer, models, convention)
+                    _export_sample(scene, s, renderer, models, convention, writer)
                     if i == 0:
                         camera = _camera_json(k_to_file(s["K"], convention), s["rgb"].shape[1], s["rgb"].shape[0])
                         write_json_atomic(tmp / f"camera_{part}.json", camera)

@@ -1,6 +1,7 @@
 """What the real-data formats share: import settings, strict readers that
-name the file and the entry of every malformed input, the unit guard, and the
-base of the importers' worker contexts."""
+name the file and the entry of every malformed input, the unit guard, the
+base of the importers' worker contexts, and the exports' staged folder and
+image writer."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import json
 import logging
 import os
 import shutil
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +24,7 @@ from pvnet_data.errors import DatasetError
 from pvnet_data.generation.tiles import whole_silhouette
 
 __all__ = ["ImportSettings", "read_json", "json_field", "read_image", "check_units", "load_checked", "RealContext",
-           "PIXEL_CONVENTIONS", "k_from_file", "k_to_file", "staged_output"]
+           "PIXEL_CONVENTIONS", "k_from_file", "k_to_file", "staged_output", "write_image", "ImageWriter"]
 
 #: Where a file format puts the centre of pixel (u, v), for its K:
 #: ``opencv`` at (u, v), as pvnet-data and OpenCV do; ``corner`` at
@@ -171,3 +174,54 @@ def staged_output(out: str | Path, overwrite: bool) -> Iterator[Path]:
             os.replace(tmp, out)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def write_image(path: Path, image: np.ndarray, params: tuple = ()) -> None:
+    """``cv2.imwrite`` that raises, naming the file, where OpenCV only returns
+    False (a full disk, a missing folder, an unknown extension)."""
+    try:
+        ok = cv2.imwrite(str(path), image, list(params))
+    except cv2.error as e:
+        raise DatasetError(path, f"cannot be written: {e}") from None
+    if not ok:
+        raise DatasetError(path, "cannot be written (is the disk full or the folder gone?)")
+
+
+class ImageWriter:
+    """Image files of an export written by a few threads: OpenCV's encoders run
+    without the GIL, so PNG and JPEG encoding overlaps the caller's decoding
+    and rendering. Each write is checked (:func:`write_image`); the first error
+    is raised by the next :meth:`write` or by :meth:`close`, which waits for
+    them all. At most ``pending`` writes wait at a time, so memory stays
+    bounded. The caller must not change an image after handing it over."""
+
+    def __init__(self, threads: int | None = None, pending: int = 64):
+        self._pool = ThreadPoolExecutor(max_workers=threads or min(4, os.cpu_count() or 1),
+                                        thread_name_prefix="pvnet-data-write")
+        self._pending: deque = deque()
+        self._limit = max(1, int(pending))
+
+    def write(self, path: Path, image: np.ndarray, params: tuple = ()) -> None:
+        self._pending.append(self._pool.submit(write_image, path, image, params))
+        while len(self._pending) > self._limit or (self._pending and self._pending[0].done()):
+            self._pending.popleft().result()
+
+    def close(self) -> None:
+        try:
+            while self._pending:
+                self._pending.popleft().result()
+        finally:
+            for f in self._pending:
+                f.cancel()
+            self._pool.shutdown(wait=True)
+
+    def __enter__(self) -> "ImageWriter":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:  # an error already: wait for the threads, drop what they say
+            for f in self._pending:
+                f.cancel()
+            self._pool.shutdown(wait=True)

@@ -16,10 +16,13 @@ from tqdm import tqdm
 
 from pvnet_data.assets.models import load_mesh, model_ply_bytes, scale_symmetries
 from pvnet_data.errors import DatasetError, PvnetDataError
-from pvnet_data.formats.common import ImportSettings, RealContext, load_checked, read_image, staged_output
+from pvnet_data.formats.common import (ImageWriter, ImportSettings, RealContext, load_checked, read_image,
+                                       staged_output)
 from pvnet_data.generation.annotations import instance_annotation
 from pvnet_data.geometry import bop_bbox, project_points
+from pvnet_data.placed import Placed
 from pvnet_data.store.dataset import open_dataset
+from pvnet_data.store.shards import decode_image
 from pvnet_data.store.files import write_json_atomic
 
 log = logging.getLogger(__name__)
@@ -215,6 +218,11 @@ def _write_image(ds, sample: int, folder: Path, stem: str) -> str:
     return name
 
 
+def _instance_mask(mask: Placed, g: int) -> np.ndarray:
+    """Instance ``g``'s visible mask, 0/255 uint8, in the whole image."""
+    return (mask.full() == g + 1).astype(np.uint8) * 255
+
+
 def _coco(ds, obj_id: int, entries: list[dict], cls: str, ann_type: str) -> dict:
     """clean-pvnet's COCO-style annotation file (as its ``custom_to_coco`` and
     ``linemod_to_coco`` write it), with our keypoints and exact poses."""
@@ -270,24 +278,25 @@ def export_clean_pvnet(path, out, obj_id: int | None = None, data_root: str = "d
         raise DatasetError(ds.root, f"has no image with exactly one instance of object {obj_id} to export")
     K0 = _check_one_K(ds, selection, Ks)
     o = ds.objects[obj_id]
-    with staged_output(out, overwrite) as tmp:
+    ids = ds.sample_ids()
+    with staged_output(out, overwrite) as tmp, ImageWriter() as writer:
         for d in ("rgb", "mask", "pose"):
             (tmp / d).mkdir()
         (tmp / "model.ply").write_bytes(ascii_model_ply(o["model_path"]))
         entries, index = [], []
         for n, (sample, g) in enumerate(tqdm(selection, desc="export clean-pvnet", disable=not progress,
                                              unit="img")):
-            s = ds[sample]
-            inst = s["instances"][g]
+            mask, instances = ds.read_mask(sample)  # the colour image is copied as stored, never decoded
+            inst = instances[g]
             name = _write_image(ds, sample, tmp / "rgb", str(n))
-            cv2.imwrite(str(tmp / "mask" / f"{n}.png"), (s["mask"] == g + 1).astype(np.uint8) * 255)
+            writer.write(tmp / "mask" / f"{n}.png", _instance_mask(mask, g))
             np.save(tmp / "pose" / f"pose{n}.npy", np.concatenate([inst["R"], inst["t"][:, None]], 1))
-            H, W = s["rgb"].shape[:2]
+            H, W = mask.shape
             entries.append({"file_name": f"{data_root}/rgb/{name}", "mask_path": f"{data_root}/mask/{n}.png",
                             "data_root": f"{data_root}/rgb", "height": H, "width": W, "R": inst["R"],
                             "t": inst["t"], "K": inst["K"]})
             index.append({"file": f"rgb/{name}", "mask": f"mask/{n}.png", "pose": f"pose/pose{n}.npy",
-                          "sample": s["id"], "instance": g})
+                          "sample": ids[sample], "instance": g})
         np.savetxt(tmp / "camera.txt", K0)
         (tmp / "diameter.txt").write_text(f"{o['diameter']}\n")
         np.savetxt(tmp / "fps.txt", np.asarray(o["keypoints_3d"])[:-1])
@@ -333,7 +342,8 @@ def export_linemod(path, out, obj_id: int | None = None, cls: str | None = None,
         raise DatasetError(ds.root, f"has {len(selection)} image(s) with one instance of object {obj_id}; "
                                     "clean-pvnet's split-file reader needs at least 2")
     _check_one_K(ds, selection, Ks, LINEMOD_K, "LINEMOD's, which clean-pvnet's LINEMOD code hard-codes")
-    with staged_output(out, overwrite) as tmp:
+    ids = ds.sample_ids()
+    with staged_output(out, overwrite) as tmp, ImageWriter() as writer:
         d = tmp / cls
         for sub in ("JPEGImages", "mask", "pose"):
             (d / sub).mkdir(parents=True)
@@ -341,18 +351,19 @@ def export_linemod(path, out, obj_id: int | None = None, cls: str | None = None,
         np.savetxt(d / "farthest.txt", np.asarray(o["keypoints_3d"])[:-1])
         lines, index = [], []
         for n, (sample, g) in enumerate(tqdm(selection, desc="export linemod", disable=not progress, unit="img")):
-            s = ds[sample]
-            inst = s["instances"][g]
+            mask, instances = ds.read_mask(sample)
+            inst = instances[g]
             data, fmt = ds.encoded_rgb(sample)
-            if fmt == "jpg":
+            if fmt == "jpg":  # the stored bytes: no decoding, no loss
                 (d / "JPEGImages" / f"{n:06d}.jpg").write_bytes(data)
             else:  # its reader takes .jpg names only
-                cv2.imwrite(str(d / "JPEGImages" / f"{n:06d}.jpg"), s["rgb"][..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 100])
-            m = (s["mask"] == g + 1).astype(np.uint8) * 255
-            cv2.imwrite(str(d / "mask" / f"{n:04d}.png"), np.dstack([m, m, m]))
+                rgb = decode_image(np.frombuffer(data, np.uint8), color=True, bgr=True)
+                writer.write(d / "JPEGImages" / f"{n:06d}.jpg", rgb, (cv2.IMWRITE_JPEG_QUALITY, 100))
+            m = _instance_mask(mask, g)
+            writer.write(d / "mask" / f"{n:04d}.png", np.dstack([m, m, m]))
             np.save(d / "pose" / f"pose{n}.npy", np.concatenate([inst["R"], inst["t"][:, None]], 1))
             lines.append(f"data/linemod/{cls}/JPEGImages/{n:06d}.jpg")
-            index.append({"file": f"{cls}/JPEGImages/{n:06d}.jpg", "sample": s["id"], "instance": g,
+            index.append({"file": f"{cls}/JPEGImages/{n:06d}.jpg", "sample": ids[sample], "instance": g,
                           "reencoded": fmt != "jpg"})
         (d / f"{split}.txt").write_text("\n".join(lines) + "\n")
         write_json_atomic(d / "symmetry.json", _symmetry(o))

@@ -100,6 +100,13 @@ class Dataset(Sequence):
         part, reader, j = self._locate(i)
         return reader.read_placed(j, part, bgr)
 
+    def read_mask(self, i: int):
+        """Sample ``i``'s instance mask (a :class:`~pvnet_data.placed.Placed` box
+        in its image's size) and instances, without decoding its images (see
+        :meth:`pvnet_data.store.shards.ShardReader.read_mask`)."""
+        _, reader, j = self._locate(i)
+        return reader.read_mask(j)
+
     def encoded_rgb(self, i: int) -> tuple[bytes, str]:
         """Sample ``i``'s colour image as stored (encoded bytes and 'jpg' or 'png'),
         for writers that copy it without decoding and encoding it again."""

@@ -253,20 +253,35 @@ class ShardReader:
         f = self._open()
         return bytes(np.asarray(f["rgb"][i], np.uint8)), str(f["rgb"].attrs.get("format", "jpg"))
 
+    def _decoded(self, i: int, dataset: str, color: bool, bgr: bool = False) -> np.ndarray:
+        try:
+            return decode_image(self._open()[dataset][i], color=color, bgr=bgr)
+        except ValueError as exc:
+            raise DatasetError(self.path, f"sample {i}: {exc}") from None
+
+    def _mask_box(self, i: int) -> tuple[np.ndarray, int, int]:
+        """Sample ``i``'s mask crop as stored and its top-left pixel (x, y)."""
+        crop = self._decoded(i, "mask", color=False)
+        if self._origins is None:
+            self._origins = self._open()["mask_origin"][()]
+        x, y = (int(v) for v in self._origins[i])
+        return crop, x, y
+
     def read_boxed(self, i: int, bgr: bool = False) -> tuple[np.ndarray, np.ndarray, tuple[int, int], list[dict]]:
         """Sample ``i`` as stored, for readers that crop it anyway: ``(image, mask
         crop, (x, y) of the crop in the image, instances)``; the image in OpenCV's
         BGR order when ``bgr`` (no channel swap), else RGB."""
-        f = self._open()
-        try:
-            image = decode_image(f["rgb"][i], color=True, bgr=bgr)
-            crop = decode_image(f["mask"][i], color=False)
-        except ValueError as exc:
-            raise DatasetError(self.path, f"sample {i}: {exc}") from None
-        if self._origins is None:
-            self._origins = f["mask_origin"][()]
-        x, y = (int(v) for v in self._origins[i])
+        image = self._decoded(i, "rgb", color=True, bgr=bgr)
+        crop, x, y = self._mask_box(i)
         return image, crop, (x, y), self.instances(i)
+
+    def read_mask(self, i: int) -> tuple[Placed, list[dict]]:
+        """Sample ``i``'s instance mask, as the box it is stored as (placed in its
+        image's size), and its instances, without decoding the colour image or
+        reading the depth: for writers that need the masks alone."""
+        crop, x, y = self._mask_box(i)
+        height, width = (int(v) for v in self._sample_columns()["size"][i])
+        return Placed(crop, x, y, (height, width)), self.instances(i)
 
     def read_placed(self, i: int, prefix: str, bgr: bool = False) -> dict:
         """Sample ``i`` as :meth:`read` gives it, but with ``mask`` and ``depth``
@@ -291,13 +306,13 @@ class ShardReader:
         }
 
     def _sample_columns(self) -> dict:
-        """The per-sample columns a read needs (index, kind, K, params as stored,
-        the samples with depth), read once per shard: one HDF5 element read
+        """The per-sample columns a read needs (index, kind, K, size, params as
+        stored, the samples with depth), read once per shard: one HDF5 element read
         costs more than a whole small column."""
         if self._columns is None:
             f = self._open()
             self._columns = {"index": self.indices(), "kind": self.kinds(), "K": self.intrinsics(),
-                             "params": f["params"][()], "depth_keys": set(f["depth"].keys())}
+                             "size": self.sizes(), "params": f["params"][()], "depth_keys": set(f["depth"].keys())}
         return self._columns
 
     def read(self, i: int, prefix: str) -> dict:
