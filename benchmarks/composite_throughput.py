@@ -9,14 +9,16 @@ of the recipe's own mix, 1 to 4 instances and 0 to 2 distractors (the speed
 issue's setting; the distractors are a sphere of 5,120 triangles and a box,
 written by the benchmark), with every blending mode drawn at random, fresh and
 from an instance pool (``composites.pool: {uses: 8, block: 64}``: each
-rendered instance pasted into 8 composites on average); the same for 3 to 5
-instances without distractors (the heavier setting of the earlier passes);
+rendered instance pasted into 8 composites on average); pooled without
+distractors (the demo recipe as shipped has no distractor folder); fresh and
+pooled for 3 to 5 instances without distractors (the heavier setting of the
+earlier passes);
 then, for 3 to 5 instances, one blending mode each, and all modes with
 ``renders.shading=phong``; truncation of the renders into 256x256 windows
 keeping 40 to 60 % of the object. Each repetition measures every row in turn;
 each ratio is against the renders of its own repetition, and the median over
 the repetitions is printed. ``render_throughput.py --composites N`` runs the
-quick set (renders, the four composite rows of all modes, truncation) in its
+quick set (renders, the five composite rows of all modes, truncation) in its
 own run.
 """
 
@@ -37,10 +39,12 @@ ALL = "[none, gaussian, box, motion, poisson]"
 POOL = "composites.pool={uses: 8, block: 64}"
 RECIPE_MIX = ["composites.instances=[1, 4]", "composites.distractors.count=[0, 2]"]  # + distractors.dir
 HEAVY = ["composites.instances=[3, 5]"]
-#: (label, overrides) of the composite rows; the first four are the quick set.
+#: (label, overrides) of the composite rows; the first five are the quick set.
 ROWS = [("1-4 instances + 0-2 distractors, all modes at random", RECIPE_MIX + [f"composites.blending={ALL}"]),
         ("1-4 instances + 0-2 distractors, all modes, pool of 8 uses",
          RECIPE_MIX + [f"composites.blending={ALL}", POOL]),
+        ("1-4 instances, no distractors (demo.yaml as shipped), pool of 8 uses",
+         ["composites.instances=[1, 4]", f"composites.blending={ALL}", POOL]),
         ("3-5 instances, all modes at random", HEAVY + [f"composites.blending={ALL}"]),
         ("3-5 instances, all modes, pool of 8 uses", HEAVY + [f"composites.blending={ALL}", POOL])]
 ROWS += [(f"3-5 instances, {m}", HEAVY + [f"composites.blending=[{m}]"])
@@ -82,7 +86,7 @@ def composite_rows(count: int, workers: int, gl: str, tmp: Path, quick: bool = F
     renders = load_spec(recipe, base + [f"output.dir={tmp / 'renders'}", "composites.count=0"])
     timed("renders (reference)", lambda: render_dataset(renders, factory, workers, progress=False), count)
     distractors = write_distractors(tmp / "distractors")
-    for label, extra in ROWS[:4] if quick else ROWS:
+    for label, extra in ROWS[:5] if quick else ROWS:
         if any(e.startswith("composites.distractors") for e in extra):
             extra = extra + [f"composites.distractors.dir={distractors}"]
         name = "c-" + "".join(c if c.isalnum() else "_" for c in label)
@@ -111,9 +115,9 @@ def summarize(reps: list[list[dict]]) -> list[dict]:
 
 
 def print_rows(rows: list[dict], count: int, workers: int, gl: str, repeat: int) -> None:
-    print(f"{'row':<72} {'img/s':>7} {'x renders':>10}")
+    print(f"{'row':<84} {'img/s':>7} {'x renders':>10}")
     for r in rows:
-        print(f"{r['row']:<72} {r['img_per_s']:7.1f} {r['ratio']:10.2f}")
+        print(f"{r['row']:<84} {r['img_per_s']:7.1f} {r['ratio']:10.2f}")
     print(f"({count} images of 640x480 per row, {workers} workers, {gl}; median of {repeat} repetitions, "
           "each ratio against the renders of its own repetition)")
 
@@ -125,7 +129,7 @@ def main() -> None:
     ap.add_argument("--gl", default="osmesa")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--quick", action="store_true",
-                    help="renders, the four composite rows of all modes (fresh and pooled), truncation only")
+                    help="renders, the five composite rows of all modes (fresh and pooled), truncation only")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:

@@ -14,7 +14,7 @@ import trimesh
 from pvnet_data import open_dataset
 from pvnet_data.errors import DatasetError
 from pvnet_data import export_bop, export_clean_pvnet
-from pvnet_data.formats.common import ImportSettings, check_units
+from pvnet_data.formats.common import ImportSettings, check_units, resolve_image_format
 from pvnet_data.formats.linemod import LINEMOD_K
 from pvnet_data.formats.real import import_dataset
 from pvnet_data.renderers import RendererFactory
@@ -131,6 +131,29 @@ def test_linemod_splits_are_kept_apart(tmp_path):
         np.testing.assert_allclose(s["K"], LINEMOD_K)
         assert inst["px_count_all"] == mask.sum()  # fully in view: the whole silhouette is the mask
     assert not te.objects[6]["symmetric"]
+
+
+def test_imports_store_image_files_as_they_are(ours, tmp_path):
+    """A colour file already in the shards' format is stored byte for byte
+    (never decoded and encoded again); ``auto`` keeps JPEG sources as JPEG."""
+    write_linemod(tmp_path / "linemod", n=2)
+    files = [tmp_path / "linemod" / "cat" / "JPEGImages" / "000000.jpg"]
+    for fmt, verbatim in (("auto", True), ("jpg", True), ("png", False)):
+        ds = open_dataset(import_dataset(ImportSettings("linemod", tmp_path / "linemod", tmp_path / fmt,
+                                                        split="train", image_format=fmt), FACTORY, progress=False))
+        data, stored = ds.encoded_rgb(0)
+        assert stored == ("png" if fmt == "png" else "jpg")
+        assert (data == files[0].read_bytes()) is verbatim
+        assert np.array_equal(ds[0]["rgb"], cv2.imread(str(files[0]))[..., ::-1])  # the file's pixels either way
+    root, _ = ours
+    bop = export_bop(root, tmp_path / "bop", FACTORY, split="test", progress=False)
+    back = open_dataset(import_dataset(ImportSettings("bop", bop, tmp_path / "bop-back", split="test"), FACTORY,
+                                       progress=False))
+    for i in range(len(back)):
+        assert back.encoded_rgb(i) == ((bop / "test" / "000001" / "rgb" / f"{i:06d}.png").read_bytes(), "png")
+    assert resolve_image_format("auto", {".jpg", ".JPEG"}) == "jpg"
+    assert resolve_image_format("auto", {".jpg", ".png"}) == "png"  # one PNG: lossless for all
+    assert resolve_image_format("auto", set()) == "png" and resolve_image_format("jpg", {".png"}) == "jpg"
 
 
 def test_clean_pvnet_export_and_custom_import(ours, tmp_path):

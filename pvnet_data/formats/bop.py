@@ -20,15 +20,15 @@ from tqdm import tqdm
 from pvnet_data.assets.models import model_from_dataset, model_ply_bytes, scale_symmetries, symmetries_in_metres
 from pvnet_data.errors import DatasetError, PvnetDataError
 from pvnet_data.formats.common import (ImageWriter, ImportSettings, RealContext, json_field, k_from_file, k_to_file,
-                                       load_checked, read_image, read_json, staged_output)
+                                       load_checked, read_color_image, read_image, read_json, staged_output)
 from pvnet_data.generation.annotations import instance_annotation
 from pvnet_data.generation.tiles import render_object
 from pvnet_data.geometry import bop_bbox
 from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import write_json_atomic
 
-__all__ = ["BOP_DEPTH_SCALE", "BOP_VISIB_DELTA_MM", "bop_models", "bop_items", "BopContext", "distance_image",
-           "bop_visible", "check_bop_exportable", "export_bop"]
+__all__ = ["BOP_DEPTH_SCALE", "BOP_VISIB_DELTA_MM", "bop_models", "bop_items", "bop_rgb_suffixes", "BopContext",
+           "distance_image", "bop_visible", "check_bop_exportable", "export_bop"]
 
 #: Depth PNG units of the exported BOP depth images: value x 0.1 = millimetres
 #: (uint16 covers 6.5 m); larger depths are clipped, never wrapped.
@@ -61,6 +61,17 @@ def bop_models(settings: ImportSettings) -> dict:
     if not models:
         raise DatasetError(mdir / "models_info.json", f"no object of {list(settings.objects)} here")
     return models
+
+
+def bop_rgb_suffixes(settings: ImportSettings, items) -> set[str]:
+    """The file suffixes in the colour folders (``rgb/`` or ``gray/``) of the scenes of ``items``."""
+    split = _bop_split_dir(Path(settings.source), settings.split)
+    out = set()
+    for scene in sorted({scene for scene, _ in items}):
+        d = split / scene
+        folder = d / ("rgb" if (d / "rgb").is_dir() else "gray")
+        out |= {p.suffix for p in folder.iterdir()} if folder.is_dir() else set()
+    return out
 
 
 def bop_items(settings: ImportSettings) -> list[tuple[str, int]]:
@@ -110,7 +121,7 @@ class BopContext(RealContext):
             raise DatasetError(d / "scene_camera.json", f"entry {key}: missing (scene_gt.json has it)")
         K = k_from_file(json_field(d / "scene_camera.json", cam, key, "cam_K", (3, 3)), self.settings.pixel_convention)
         rgb_dir = "rgb" if (d / "rgb").is_dir() else "gray"
-        rgb = read_image(self._image_path(d, rgb_dir, im), color=True)
+        rgb, encoded = read_color_image(self._image_path(d, rgb_dir, im))
         H, W = rgb.shape[:2]
         depth = None
         dpath = self._image_path(d, "depth", im)
@@ -143,9 +154,10 @@ class BopContext(RealContext):
             px_all = max(px_all, int(visible.sum()))
             instances.append(instance_annotation(obj_id, R, t, K, self.models[obj_id].info.keypoints_3d, visible,
                                                  px_all, box))
-        return {"index": index, "kind": "real", "rgb": rgb, "depth": depth, "mask": mask, "K": K,
-                "instances": instances, "params": {"source": f"{self.split.name}/{scene}/{im:06d}",
-                                                   "mask_visib_overlap_px": overlap, "unknown_objects": unknown}}
+        return {"index": index, "kind": "real", "rgb": rgb, "rgb_encoded": encoded, "depth": depth, "mask": mask,
+                "K": K, "instances": instances,
+                "params": {"source": f"{self.split.name}/{scene}/{im:06d}", "mask_visib_overlap_px": overlap,
+                           "unknown_objects": unknown}}
 
 
 

@@ -22,9 +22,11 @@ import numpy as np
 from pvnet_data.assets.models import load_model
 from pvnet_data.errors import DatasetError
 from pvnet_data.generation.tiles import whole_silhouette
+from pvnet_data.store.shards import decode_image
 
-__all__ = ["ImportSettings", "read_json", "json_field", "read_image", "check_units", "load_checked", "RealContext",
-           "PIXEL_CONVENTIONS", "k_from_file", "k_to_file", "staged_output", "write_image", "ImageWriter"]
+__all__ = ["ImportSettings", "read_json", "json_field", "read_image", "read_color_image", "resolve_image_format",
+           "check_units", "load_checked", "RealContext", "PIXEL_CONVENTIONS", "k_from_file", "k_to_file",
+           "staged_output", "write_image", "ImageWriter"]
 
 #: Where a file format puts the centre of pixel (u, v), for its K:
 #: ``opencv`` at (u, v), as pvnet-data and OpenCV do; ``corner`` at
@@ -47,7 +49,7 @@ class ImportSettings:
     objects: tuple = ()
     classes: tuple = ()  # linemod: class folders to import (default: all)
     shard_size: int = 256
-    image_format: str = "png"
+    image_format: str = "auto"  # png, jpg, or auto (resolve_image_format)
     keypoints: int = 8
     pixel_convention: str = "corner"  # bop: where its K puts pixel centres (PIXEL_CONVENTIONS)
 
@@ -87,6 +89,39 @@ def read_image(path: Path, color: bool):
     if color:
         return np.ascontiguousarray(img[..., ::-1])
     return img
+
+
+def read_color_image(path: Path) -> tuple[np.ndarray, tuple[np.ndarray, str] | None]:
+    """A colour image file as RGB, decoded by the shards' own reader
+    (:func:`pvnet_data.store.shards.decode_image`), with its bytes and format
+    (``png`` or ``jpg``, by their signature; None for others): a shard of that
+    format can then store the file's bytes as they are, which its reader
+    decodes to these very pixels (no encoding, no loss)."""
+    try:
+        data = np.fromfile(path, np.uint8)
+    except OSError:
+        data = None
+    image = None
+    if data is not None and data.size:
+        try:
+            image = decode_image(data, color=True)
+        except ValueError:
+            image = None
+    if image is None:
+        raise DatasetError(path, "cannot read this image (missing, or not a png/jpg)")
+    head = data[:8].tobytes()
+    fmt = "png" if head.startswith(b"\x89PNG\r\n\x1a\n") else "jpg" if head.startswith(b"\xff\xd8\xff") else None
+    return image, (data, fmt) if fmt else None
+
+
+def resolve_image_format(image_format: str, suffixes) -> str:
+    """``auto``: ``jpg`` when every colour image to import is a JPEG file (by
+    its suffix), so that their bytes are stored as they are; else ``png``
+    (lossless). Other values are returned as they are."""
+    if image_format != "auto":
+        return image_format
+    suffixes = {s.lower() for s in suffixes}
+    return "jpg" if suffixes and suffixes <= {".jpg", ".jpeg"} else "png"
 
 
 def check_units(path, diameter_m: float, units: str) -> str | None:

@@ -16,8 +16,8 @@ from tqdm import tqdm
 
 from pvnet_data.assets.models import load_mesh, model_ply_bytes, scale_symmetries
 from pvnet_data.errors import DatasetError, PvnetDataError
-from pvnet_data.formats.common import (ImageWriter, ImportSettings, RealContext, load_checked, read_image,
-                                       staged_output)
+from pvnet_data.formats.common import (ImageWriter, ImportSettings, RealContext, load_checked, read_color_image,
+                                       read_image, staged_output)
 from pvnet_data.generation.annotations import instance_annotation
 from pvnet_data.geometry import bop_bbox, project_points
 from pvnet_data.placed import Placed
@@ -105,6 +105,15 @@ def linemod_items(settings: ImportSettings) -> list[tuple[str, int]]:
     return items
 
 
+def linemod_rgb_suffixes(settings: ImportSettings, items) -> set[str]:
+    """The suffixes of the colour images of ``items``: LINEMOD's ``JPEGImages/``
+    holds JPEGs; the custom layout's ``rgb/`` may hold either."""
+    if settings.layout != "custom":
+        return {".jpg"}
+    folder = Path(settings.source) / "rgb"
+    return {p.suffix for p in folder.iterdir()} if folder.is_dir() else set()
+
+
 class LinemodContext(RealContext):
     def __init__(self, settings: ImportSettings, renderer_factory):
         self.settings = settings
@@ -132,7 +141,7 @@ class LinemodContext(RealContext):
         else:
             img_path = d / "JPEGImages" / f"{i:06d}.jpg"
             mask_path = d / "mask" / f"{i:04d}.png"
-        rgb = read_image(img_path, color=True)
+        rgb, encoded = read_color_image(img_path)
         m = read_image(mask_path, color=False)
         if m.ndim == 3:
             m = m.max(axis=2)
@@ -151,7 +160,8 @@ class LinemodContext(RealContext):
         else:
             px_all, box = max(sil.count, int(visible.sum())), sil.bbox()
         inst = instance_annotation(obj_id, R, t, self.K, self.models[obj_id].info.keypoints_3d, visible, px_all, box)
-        return {"index": index, "kind": "real", "rgb": rgb, "depth": None, "mask": visible.astype(np.uint16),
+        return {"index": index, "kind": "real", "rgb": rgb, "rgb_encoded": encoded, "depth": None,
+                "mask": visible.astype(np.uint16),
                 "K": self.K.copy(), "instances": [inst], "params": {"source": str(img_path.relative_to(self.root))}}
 
 

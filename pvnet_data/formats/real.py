@@ -11,9 +11,9 @@ import logging
 from pathlib import Path
 
 from pvnet_data.errors import DatasetError
-from pvnet_data.formats.bop import BopContext, bop_items, bop_models
-from pvnet_data.formats.common import ImportSettings
-from pvnet_data.formats.linemod import LinemodContext, linemod_items, linemod_models
+from pvnet_data.formats.bop import BopContext, bop_items, bop_models, bop_rgb_suffixes
+from pvnet_data.formats.common import ImportSettings, resolve_image_format
+from pvnet_data.formats.linemod import LinemodContext, linemod_items, linemod_models, linemod_rgb_suffixes
 from pvnet_data.generation.jobs import Job, PartPlan, run_job
 from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import listing_digest
@@ -43,8 +43,12 @@ def import_job(settings: ImportSettings) -> Job:
         raise DatasetError(settings.source, "no such folder")
     if settings.layout == "bop":
         models, items = bop_models(settings), bop_items(settings)
+        suffixes = bop_rgb_suffixes(settings, items)
     else:
         models, items = linemod_models(settings), linemod_items(settings)
+        suffixes = linemod_rgb_suffixes(settings, items)
+    # Where the shards' format is the files', their bytes are stored as they are.
+    image_format = resolve_image_format(settings.image_format, suffixes)
     plan = PartPlan(settings.split, "real", len(items), settings.shard_size, import_context,
                     {"layout": settings.layout})
     return Job(root=Path(settings.out), digest=_source_digest(settings, items),
@@ -53,7 +57,7 @@ def import_job(settings: ImportSettings) -> Job:
                                       "split": settings.split, "name": Path(settings.source).name, "spec_hash": ""},
                            "import": settings.to_dict(), "spec": None},
                objects=[(m, {"num_keypoints": settings.keypoints, **extra}) for m, extra in models.values()],
-               plans=[plan], image_format=settings.image_format)
+               plans=[plan], image_format=image_format)
 
 
 def import_dataset(settings: ImportSettings, renderer_factory, workers: int = 1, progress: bool = True,

@@ -83,7 +83,9 @@ def _write_images(f, samples: list[dict], image_format: str, jpeg_quality: int) 
     depth = f.create_group("depth", track_order=False)
     ds = None
     for i, s in enumerate(samples):
-        rgb[i] = encode_image(s["rgb"], image_format, jpeg_quality)
+        given = s.get("rgb_encoded")  # (bytes, format) of a file that decodes to s["rgb"] (imports)
+        rgb[i] = given[0] if given is not None and given[1] == image_format else \
+            encode_image(s["rgb"], image_format, jpeg_quality)
         # Mask and depth are stored as a box holding their non-zero pixels.
         mask = Placed.tight(s["mask"])
         crop = mask.crop.astype(np.uint8) if mask.crop.max(initial=0) < 256 else mask.crop.astype(np.uint16)
