@@ -177,6 +177,7 @@ class ShardReader:
         self._file = None
         self._pid = None
         self._instances = self._origins = self._columns = None
+        self._handles: dict = {}
 
     def _open(self):
         if self._file is None or self._pid != os.getpid():
@@ -190,7 +191,17 @@ class ShardReader:
                                               "(made by a newer pvnet-data?)")
             self._pid = os.getpid()
             self._instances = self._origins = self._columns = None
+            self._handles = {}
         return self._file
+
+    def _handle(self, name: str):
+        """The file's dataset or group ``name``, looked up once: a lookup costs
+        several times the read of one sample's bytes."""
+        f = self._open()
+        handle = self._handles.get(name)
+        if handle is None:
+            handle = self._handles[name] = f[name]
+        return handle
 
     @property
     def attrs(self) -> dict:
@@ -252,12 +263,12 @@ class ShardReader:
 
     def encoded_rgb(self, i: int) -> tuple[bytes, str]:
         """Sample ``i``'s colour image as stored: its encoded bytes and format (jpg or png)."""
-        f = self._open()
-        return bytes(np.asarray(f["rgb"][i], np.uint8)), str(f["rgb"].attrs.get("format", "jpg"))
+        rgb = self._handle("rgb")
+        return bytes(np.asarray(rgb[i], np.uint8)), str(rgb.attrs.get("format", "jpg"))
 
     def _decoded(self, i: int, dataset: str, color: bool, bgr: bool = False) -> np.ndarray:
         try:
-            return decode_image(self._open()[dataset][i], color=color, bgr=bgr)
+            return decode_image(self._handle(dataset)[i], color=color, bgr=bgr)
         except ValueError as exc:
             raise DatasetError(self.path, f"sample {i}: {exc}") from None
 
@@ -290,14 +301,13 @@ class ShardReader:
         as the :class:`~pvnet_data.placed.Placed` boxes they are stored as (not
         whole frames) and ``rgb`` in BGR order when ``bgr``: for readers that
         crop anyway."""
-        f = self._open()
         rgb, crop, (x, y), instances = self.read_boxed(i, bgr)
         shape = rgb.shape[:2]
         columns = self._sample_columns()
         key = f"{i:06d}"
         depth = None
         if key in columns["depth_keys"]:
-            stored = f["depth"][key]
+            stored = self._handle("depth")[key]
             dx, dy = (int(v) for v in stored.attrs["origin_xy"])
             depth = Placed(stored[()], dx, dy, shape)
         index = int(columns["index"][i])
@@ -328,6 +338,7 @@ class ShardReader:
         return sample
 
     def close(self):
+        self._handles = {}
         if self._file is not None:
             self._file.close()
             self._file = None
