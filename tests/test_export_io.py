@@ -1,5 +1,6 @@
-"""What the exports are written with, without OpenGL: BOP's distance images
-over a window of the image, and the checked, threaded image writer."""
+"""What the exports are written with and the imports read with, without
+OpenGL: BOP's distance images over a window of the image, the checked,
+threaded image writer, and which colour files a shard may store as they are."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ import pytest
 
 from pvnet_data import DatasetError
 from pvnet_data.formats.bop import bop_visible, distance_image
-from pvnet_data.formats.common import ImageWriter, write_image
+from pvnet_data.formats.common import ImageWriter, plain_rgb_format, read_color_image, write_image
+from pvnet_data.store.shards import decode_image
 
 from conftest import LINEMOD_K
 
@@ -53,3 +55,33 @@ def test_image_writer_writes_everything_and_names_the_file_it_cannot_write(tmp_p
         writer.close()
     with pytest.raises(DatasetError, match="cannot be written"):
         write_image(tmp_path / "c.unknown-extension", images[0])
+
+
+def test_only_plain_rgb_files_are_stored_as_they_are(tmp_path):
+    import io
+
+    from PIL import Image
+
+    rng = np.random.default_rng(5)
+    bgr = rng.integers(0, 256, (24, 40, 3), dtype=np.uint8)
+    files = {"rgb.png": cv2.imencode(".png", bgr)[1], "rgb.jpg": cv2.imencode(".jpg", bgr)[1],
+             "grey.png": cv2.imencode(".png", bgr[..., 0])[1], "grey.jpg": cv2.imencode(".jpg", bgr[..., 0])[1],
+             "rgba.png": cv2.imencode(".png", np.dstack([bgr, bgr[..., :1]]))[1],
+             "deep.png": cv2.imencode(".png", bgr.astype(np.uint16) * 257)[1]}
+    exif = Image.Exif()
+    exif[0x0112] = 6  # orientation: rotate 90 degrees on display
+    buf = io.BytesIO()
+    Image.fromarray(bgr[..., ::-1]).save(buf, "JPEG", exif=exif.tobytes(), quality=95)
+    files["exif.jpg"] = np.frombuffer(buf.getvalue(), np.uint8)
+    expected = {"rgb.png": "png", "rgb.jpg": "jpg"}
+    for name, data in files.items():
+        (tmp_path / name).write_bytes(data.tobytes())
+        assert plain_rgb_format(data.tobytes()) == expected.get(name), name
+        rgb, given = read_color_image(tmp_path / name)
+        assert rgb.shape == (24, 40, 3), name  # the file's own grid: EXIF's rotation ignored
+        if given is not None:  # what a shard stores is what its reader gives back, pixel for pixel
+            assert given[1] == expected[name] and np.array_equal(decode_image(given[0], color=True), rgb)
+    assert plain_rgb_format(files["rgb.jpg"].tobytes()[:30]) is None  # cut short: no frame header
+    assert plain_rgb_format(b"GIF89a") is None
+    with pytest.raises(DatasetError, match="missing.png.*cannot read"):
+        read_color_image(tmp_path / "missing.png")

@@ -22,11 +22,10 @@ import numpy as np
 from pvnet_data.assets.models import load_model
 from pvnet_data.errors import DatasetError
 from pvnet_data.generation.tiles import whole_silhouette
-from pvnet_data.store.shards import decode_image
 
-__all__ = ["ImportSettings", "read_json", "json_field", "read_image", "read_color_image", "resolve_image_format",
-           "check_units", "load_checked", "RealContext", "PIXEL_CONVENTIONS", "k_from_file", "k_to_file",
-           "staged_output", "write_image", "ImageWriter"]
+__all__ = ["ImportSettings", "read_json", "json_field", "read_image", "read_color_image", "plain_rgb_format",
+           "resolve_image_format", "check_units", "load_checked", "RealContext", "PIXEL_CONVENTIONS", "k_from_file",
+           "k_to_file", "staged_output", "write_image", "ImageWriter"]
 
 #: Where a file format puts the centre of pixel (u, v), for its K:
 #: ``opencv`` at (u, v), as pvnet-data and OpenCV do; ``corner`` at
@@ -92,26 +91,66 @@ def read_image(path: Path, color: bool):
 
 
 def read_color_image(path: Path) -> tuple[np.ndarray, tuple[np.ndarray, str] | None]:
-    """A colour image file as RGB, decoded by the shards' own reader
-    (:func:`pvnet_data.store.shards.decode_image`), with its bytes and format
-    (``png`` or ``jpg``, by their signature; None for others): a shard of that
-    format can then store the file's bytes as they are, which its reader
-    decodes to these very pixels (no encoding, no loss)."""
+    """A colour image file as RGB, with its bytes and format where a shard may
+    store them as they are: ``(rgb, (bytes, 'png' or 'jpg'))``, or
+    ``(rgb, None)`` for files that are not plain 8-bit RGB (:func:`plain_rgb_format`).
+
+    The pixels are the file's own grid: an EXIF orientation is ignored, as
+    the annotation tools (PIL, imageio) and the masks beside the file ignore
+    it. A plain file has none, and the shards' reader decodes its bytes to
+    these very pixels, so storing them loses nothing and encodes nothing."""
     try:
         data = np.fromfile(path, np.uint8)
     except OSError:
-        data = None
-    image = None
-    if data is not None and data.size:
-        try:
-            image = decode_image(data, color=True)
-        except ValueError:
-            image = None
+        data = np.zeros(0, np.uint8)
+    image = cv2.imdecode(data, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION) if data.size else None
     if image is None:
         raise DatasetError(path, "cannot read this image (missing, or not a png/jpg)")
-    head = data[:8].tobytes()
-    fmt = "png" if head.startswith(b"\x89PNG\r\n\x1a\n") else "jpg" if head.startswith(b"\xff\xd8\xff") else None
-    return image, (data, fmt) if fmt else None
+    fmt = plain_rgb_format(data.tobytes())
+    return np.ascontiguousarray(image[..., ::-1]), ((data, fmt) if fmt else None)
+
+
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def plain_rgb_format(data: bytes) -> str | None:
+    """``png`` or ``jpg`` when the file's headers say 8-bit, three-channel
+    colour with no EXIF block (which could rotate it on decoding); else None
+    (grey, 16-bit, CMYK, palette or alpha images, EXIF, other formats)."""
+    if data.startswith(b"\x89PNG\r\n\x1a\n"):
+        if len(data) < 33 or data[12:16] != b"IHDR" or data[24] != 8 or data[25] != 2:
+            return None
+        pos = 8
+        while pos + 8 <= len(data):
+            length, kind = int.from_bytes(data[pos:pos + 4], "big"), data[pos + 4:pos + 8]
+            if kind == b"eXIf":
+                return None
+            if kind == b"IDAT":
+                return "png"
+            pos += 12 + length
+        return None
+    if not data.startswith(b"\xff\xd8"):
+        return None
+    pos = 2
+    while pos + 4 <= len(data):
+        if data[pos] != 0xFF:
+            return None
+        marker = data[pos + 1]
+        if marker == 0xFF:  # fill byte
+            pos += 1
+            continue
+        if marker == 0x01 or 0xD0 <= marker <= 0xD8:  # markers without a length
+            pos += 2
+            continue
+        length = int.from_bytes(data[pos + 2:pos + 4], "big")
+        if marker == 0xE1 and data[pos + 4:pos + 8] == b"Exif":
+            return None
+        if marker in _JPEG_SOF:
+            return "jpg" if len(data) > pos + 9 and data[pos + 4] == 8 and data[pos + 9] == 3 else None
+        if marker == 0xDA:  # scan data before any frame header
+            return None
+        pos += 2 + length
+    return None
 
 
 def resolve_image_format(image_format: str, suffixes) -> str:
