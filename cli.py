@@ -355,8 +355,8 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--shard-size", type=int, default=256)
     im.add_argument("--image-format", choices=["auto", "png", "jpg"], default="auto",
                     help="how the shards store the colour images: auto (default) keeps JPEG files as they are "
-                         "when every one is a JPEG, else png; a file already in the chosen format is stored as it "
-                         "is, never decoded and encoded again")
+                         "when every one is a JPEG, else png; a plain 8-bit RGB file already in the chosen format "
+                         "is stored as it is, never decoded and encoded again")
     im.add_argument("--pixel-convention", choices=["corner", "opencv"], default="corner",
                     help="bop: where the data set's K puts pixel centres: corner (BOP's convention: principal point "
                          "from the top-left pixel's corner; default) or opencv (at integers, as ours)")

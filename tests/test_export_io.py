@@ -4,6 +4,8 @@ threaded image writer, and which colour files a shard may store as they are."""
 
 from __future__ import annotations
 
+import zlib
+
 import cv2
 import numpy as np
 import pytest
@@ -81,6 +83,25 @@ def test_only_plain_rgb_files_are_stored_as_they_are(tmp_path):
         assert rgb.shape == (24, 40, 3), name  # the file's own grid: EXIF's rotation ignored
         if given is not None:  # what a shard stores is what its reader gives back, pixel for pixel
             assert given[1] == expected[name] and np.array_equal(decode_image(given[0], color=True), rgb)
+    # EXIF where decoders still find it: a JPEG's APP1 between its frame header
+    # and its scan, a PNG's eXIf chunk after the image data.
+    tiff = exif.tobytes()
+    tiff = tiff[6:] if tiff.startswith(b"Exif\x00\x00") else tiff
+    jpg = files["rgb.jpg"].tobytes()
+    sos = jpg.index(b"\xff\xda")
+    app1 = b"\xff\xe1" + (len(tiff) + 8).to_bytes(2, "big") + b"Exif\x00\x00" + tiff
+    png = files["rgb.png"].tobytes()
+    iend = png.rindex(b"IEND") - 4
+    chunk = len(tiff).to_bytes(4, "big") + b"eXIf" + tiff + zlib.crc32(b"eXIf" + tiff).to_bytes(4, "big")
+    late = {"late-exif.jpg": jpg[:sos] + app1 + jpg[sos:], "late-exif.png": png[:iend] + chunk + png[iend:]}
+    for name, data in late.items():
+        assert cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR).shape == (40, 24, 3)  # found: rotates
+        assert plain_rgb_format(data) is None, name
+        (tmp_path / name).write_bytes(data)
+        rgb, given = read_color_image(tmp_path / name)
+        assert rgb.shape == (24, 40, 3) and given is None
+        # The shards' reader ignores the orientation too, whatever bytes it is given.
+        assert decode_image(np.frombuffer(data, np.uint8), color=True).shape == (24, 40, 3)
     assert plain_rgb_format(files["rgb.jpg"].tobytes()[:30]) is None  # cut short: no frame header
     assert plain_rgb_format(b"GIF89a") is None
     with pytest.raises(DatasetError, match="missing.png.*cannot read"):

@@ -16,7 +16,7 @@ from pvnet_data.errors import DatasetError
 from pvnet_data import export_bop, export_clean_pvnet
 from pvnet_data.formats.common import ImportSettings, check_units, resolve_image_format
 from pvnet_data.formats.linemod import LINEMOD_K
-from pvnet_data.formats.real import import_dataset
+from pvnet_data.formats.real import import_dataset, import_job
 from pvnet_data.renderers import RendererFactory
 
 from conftest import DEMO_MESH
@@ -151,6 +151,10 @@ def test_imports_store_image_files_as_they_are(ours, tmp_path):
                                        progress=False))
     for i in range(len(back)):
         assert back.encoded_rgb(i) == ((bop / "test" / "000001" / "rgb" / f"{i:06d}.png").read_bytes(), "png")
+    # auto resolves before the resume key is made: an import begun as png resumes under auto.
+    key = {fmt: import_job(ImportSettings("bop", bop, tmp_path / "k", split="test", image_format=fmt)).digest
+           for fmt in ("auto", "png", "jpg")}
+    assert key["auto"] == key["png"] != key["jpg"]
     assert resolve_image_format("auto", {".jpg", ".JPEG"}) == "jpg"
     assert resolve_image_format("auto", {".jpg", ".png"}) == "png"  # one PNG: lossless for all
     assert resolve_image_format("auto", set()) == "png" and resolve_image_format("jpg", {".png"}) == "jpg"

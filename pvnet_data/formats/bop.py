@@ -63,12 +63,13 @@ def bop_models(settings: ImportSettings) -> dict:
     return models
 
 
-def bop_rgb_suffixes(settings: ImportSettings, items) -> set[str]:
-    """The file suffixes in the colour folders (``rgb/`` or ``gray/``) of the scenes of ``items``."""
+def bop_rgb_suffixes(settings: ImportSettings) -> set[str]:
+    """The file suffixes in the colour folders (``rgb/`` or ``gray/``) of the scenes to import."""
     split = _bop_split_dir(Path(settings.source), settings.split)
     out = set()
-    for scene in sorted({scene for scene, _ in items}):
-        d = split / scene
+    for d in sorted(p for p in split.iterdir() if p.is_dir() and p.name.isdigit()):
+        if settings.scenes and int(d.name) not in settings.scenes:
+            continue
         folder = d / ("rgb" if (d / "rgb").is_dir() else "gray")
         out |= {p.suffix for p in folder.iterdir()} if folder.is_dir() else set()
     return out
@@ -122,6 +123,7 @@ class BopContext(RealContext):
         K = k_from_file(json_field(d / "scene_camera.json", cam, key, "cam_K", (3, 3)), self.settings.pixel_convention)
         rgb_dir = "rgb" if (d / "rgb").is_dir() else "gray"
         rgb, encoded = read_color_image(self._image_path(d, rgb_dir, im))
+        encoded = encoded if encoded is not None and encoded[1] == self.settings.image_format else None
         H, W = rgb.shape[:2]
         depth = None
         dpath = self._image_path(d, "depth", im)

@@ -115,8 +115,10 @@ _JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0
 
 def plain_rgb_format(data: bytes) -> str | None:
     """``png`` or ``jpg`` when the file's headers say 8-bit, three-channel
-    colour with no EXIF block (which could rotate it on decoding); else None
-    (grey, 16-bit, CMYK, palette or alpha images, EXIF, other formats)."""
+    colour with no EXIF block anywhere a decoder looks for one (which could
+    rotate it on decoding): every PNG chunk up to ``IEND``, every JPEG segment
+    up to the first scan; else None (grey, 16-bit, CMYK, palette or alpha
+    images, EXIF, truncated files, other formats)."""
     if data.startswith(b"\x89PNG\r\n\x1a\n"):
         if len(data) < 33 or data[12:16] != b"IHDR" or data[24] != 8 or data[25] != 2:
             return None
@@ -125,13 +127,13 @@ def plain_rgb_format(data: bytes) -> str | None:
             length, kind = int.from_bytes(data[pos:pos + 4], "big"), data[pos + 4:pos + 8]
             if kind == b"eXIf":
                 return None
-            if kind == b"IDAT":
+            if kind == b"IEND":
                 return "png"
             pos += 12 + length
         return None
     if not data.startswith(b"\xff\xd8"):
         return None
-    pos = 2
+    pos, frame_ok = 2, None
     while pos + 4 <= len(data):
         if data[pos] != 0xFF:
             return None
@@ -146,9 +148,9 @@ def plain_rgb_format(data: bytes) -> str | None:
         if marker == 0xE1 and data[pos + 4:pos + 8] == b"Exif":
             return None
         if marker in _JPEG_SOF:
-            return "jpg" if len(data) > pos + 9 and data[pos + 4] == 8 and data[pos + 9] == 3 else None
-        if marker == 0xDA:  # scan data before any frame header
-            return None
+            frame_ok = len(data) > pos + 9 and data[pos + 4] == 8 and data[pos + 9] == 3
+        if marker == 0xDA:  # the first scan: the headers end here
+            return "jpg" if frame_ok else None
         pos += 2 + length
     return None
 

@@ -105,7 +105,7 @@ def linemod_items(settings: ImportSettings) -> list[tuple[str, int]]:
     return items
 
 
-def linemod_rgb_suffixes(settings: ImportSettings, items) -> set[str]:
+def linemod_rgb_suffixes(settings: ImportSettings) -> set[str]:
     """The suffixes of the colour images of ``items``: LINEMOD's ``JPEGImages/``
     holds JPEGs; the custom layout's ``rgb/`` may hold either."""
     if settings.layout != "custom":
@@ -142,6 +142,7 @@ class LinemodContext(RealContext):
             img_path = d / "JPEGImages" / f"{i:06d}.jpg"
             mask_path = d / "mask" / f"{i:04d}.png"
         rgb, encoded = read_color_image(img_path)
+        encoded = encoded if encoded is not None and encoded[1] == self.settings.image_format else None
         m = read_image(mask_path, color=False)
         if m.ndim == 3:
             m = m.max(axis=2)

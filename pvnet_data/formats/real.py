@@ -8,6 +8,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+from dataclasses import replace
 from pathlib import Path
 
 from pvnet_data.errors import DatasetError
@@ -20,7 +21,7 @@ from pvnet_data.store.files import listing_digest
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ImportSettings", "import_context", "import_job", "import_dataset", "import_warnings"]
+__all__ = ["ImportSettings", "resolved_settings", "import_context", "import_job", "import_dataset", "import_warnings"]
 
 
 def import_context(settings, renderer_factory):
@@ -37,18 +38,28 @@ def _source_digest(settings: ImportSettings, items) -> str:
     return listing_digest(h, root, sorted(root.rglob("*.json"))[:2000], end="").hexdigest()[:16]
 
 
+def resolved_settings(settings: ImportSettings) -> ImportSettings:
+    """``settings`` with ``image_format: auto`` resolved from the colour files'
+    suffixes (:func:`pvnet_data.formats.common.resolve_image_format`), so that
+    the workers, the resume key and the manifest see the format the shards
+    hold: an import of PNG files under ``auto`` resumes one begun as ``png``."""
+    if settings.image_format != "auto":
+        return settings
+    if not Path(settings.source).is_dir():
+        raise DatasetError(settings.source, "no such folder")
+    suffixes = bop_rgb_suffixes(settings) if settings.layout == "bop" else linemod_rgb_suffixes(settings)
+    return replace(settings, image_format=resolve_image_format("auto", suffixes))
+
+
 def import_job(settings: ImportSettings) -> Job:
     """The job of ``pvnet-data import``: one part named after the split."""
     if not Path(settings.source).is_dir():
         raise DatasetError(settings.source, "no such folder")
+    settings = resolved_settings(settings)
     if settings.layout == "bop":
         models, items = bop_models(settings), bop_items(settings)
-        suffixes = bop_rgb_suffixes(settings, items)
     else:
         models, items = linemod_models(settings), linemod_items(settings)
-        suffixes = linemod_rgb_suffixes(settings, items)
-    # Where the shards' format is the files', their bytes are stored as they are.
-    image_format = resolve_image_format(settings.image_format, suffixes)
     plan = PartPlan(settings.split, "real", len(items), settings.shard_size, import_context,
                     {"layout": settings.layout})
     return Job(root=Path(settings.out), digest=_source_digest(settings, items),
@@ -57,7 +68,7 @@ def import_job(settings: ImportSettings) -> Job:
                                       "split": settings.split, "name": Path(settings.source).name, "spec_hash": ""},
                            "import": settings.to_dict(), "spec": None},
                objects=[(m, {"num_keypoints": settings.keypoints, **extra}) for m, extra in models.values()],
-               plans=[plan], image_format=image_format)
+               plans=[plan], image_format=settings.image_format)
 
 
 def import_dataset(settings: ImportSettings, renderer_factory, workers: int = 1, progress: bool = True,
@@ -65,6 +76,7 @@ def import_dataset(settings: ImportSettings, renderer_factory, workers: int = 1,
     """``pvnet-data import``: the data set at ``settings.source`` into ``settings.out``;
     what the layout had that could not be kept as it is (masks two instances
     claim, annotations of objects without a model) is warned about and counted."""
+    settings = resolved_settings(settings)
     root = run_job(settings, (), lambda: import_job(settings), renderer_factory, max(1, int(workers)), progress,
                    overwrite, gl)
     for line in import_warnings(open_dataset(root)):

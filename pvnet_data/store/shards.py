@@ -55,7 +55,8 @@ def encode_image(image: np.ndarray, fmt: str, jpeg_quality: int = 95) -> np.ndar
 def decode_image(data: np.ndarray, color: bool, bgr: bool = False) -> np.ndarray:
     """Decoded image bytes: colour in RGB order (BGR, OpenCV's own, when ``bgr``),
     or single-channel as stored."""
-    flags = cv2.IMREAD_COLOR if color else cv2.IMREAD_UNCHANGED
+    # An EXIF orientation is ignored: the pixels are the file's own grid, as its masks and K are.
+    flags = (cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION) if color else cv2.IMREAD_UNCHANGED
     image = cv2.imdecode(np.asarray(data, np.uint8), flags)
     if image is None:
         raise ValueError("undecodable image bytes")
