@@ -122,8 +122,7 @@ class BopContext(RealContext):
             raise DatasetError(d / "scene_camera.json", f"entry {key}: missing (scene_gt.json has it)")
         K = k_from_file(json_field(d / "scene_camera.json", cam, key, "cam_K", (3, 3)), self.settings.pixel_convention)
         rgb_dir = "rgb" if (d / "rgb").is_dir() else "gray"
-        rgb, encoded = read_color_image(self._image_path(d, rgb_dir, im))
-        encoded = encoded if encoded is not None and encoded[1] == self.settings.image_format else None
+        rgb, encoded = read_color_image(self._image_path(d, rgb_dir, im), self.settings.image_format)
         H, W = rgb.shape[:2]
         depth = None
         dpath = self._image_path(d, "depth", im)

@@ -90,10 +90,11 @@ def read_image(path: Path, color: bool):
     return img
 
 
-def read_color_image(path: Path) -> tuple[np.ndarray, tuple[np.ndarray, str] | None]:
+def read_color_image(path: Path, store_as: str | None = None) -> tuple[np.ndarray, tuple[np.ndarray, str] | None]:
     """A colour image file as RGB, with its bytes and format where a shard may
     store them as they are: ``(rgb, (bytes, 'png' or 'jpg'))``, or
-    ``(rgb, None)`` for files that are not plain 8-bit RGB (:func:`plain_rgb_format`).
+    ``(rgb, None)`` for files that are not plain 8-bit RGB (:func:`plain_rgb_format`)
+    or, given ``store_as`` (the shards' format), not in that format.
 
     The pixels are the file's own grid: an EXIF orientation is ignored, as
     the annotation tools (PIL, imageio) and the masks beside the file ignore
@@ -107,7 +108,8 @@ def read_color_image(path: Path) -> tuple[np.ndarray, tuple[np.ndarray, str] | N
     if image is None:
         raise DatasetError(path, "cannot read this image (missing, or not a png/jpg)")
     fmt = plain_rgb_format(data.tobytes())
-    return np.ascontiguousarray(image[..., ::-1]), ((data, fmt) if fmt else None)
+    keep = fmt is not None and store_as in (None, fmt)
+    return np.ascontiguousarray(image[..., ::-1]), ((data, fmt) if keep else None)
 
 
 _JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
@@ -287,9 +289,7 @@ class ImageWriter:
             while self._pending:
                 self._pending.popleft().result()
         finally:
-            for f in self._pending:
-                f.cancel()
-            self._pool.shutdown(wait=True)
+            self._pool.shutdown(wait=True, cancel_futures=True)
 
     def __enter__(self) -> "ImageWriter":
         return self
@@ -298,6 +298,4 @@ class ImageWriter:
         if exc_type is None:
             self.close()
         else:  # an error already: wait for the threads, drop what they say
-            for f in self._pending:
-                f.cancel()
-            self._pool.shutdown(wait=True)
+            self._pool.shutdown(wait=True, cancel_futures=True)

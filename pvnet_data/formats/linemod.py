@@ -141,8 +141,7 @@ class LinemodContext(RealContext):
         else:
             img_path = d / "JPEGImages" / f"{i:06d}.jpg"
             mask_path = d / "mask" / f"{i:04d}.png"
-        rgb, encoded = read_color_image(img_path)
-        encoded = encoded if encoded is not None and encoded[1] == self.settings.image_format else None
+        rgb, encoded = read_color_image(img_path, self.settings.image_format)
         m = read_image(mask_path, color=False)
         if m.ndim == 3:
             m = m.max(axis=2)

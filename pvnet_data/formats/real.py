@@ -43,19 +43,17 @@ def resolved_settings(settings: ImportSettings) -> ImportSettings:
     suffixes (:func:`pvnet_data.formats.common.resolve_image_format`), so that
     the workers, the resume key and the manifest see the format the shards
     hold: an import of PNG files under ``auto`` resumes one begun as ``png``."""
-    if settings.image_format != "auto":
-        return settings
     if not Path(settings.source).is_dir():
         raise DatasetError(settings.source, "no such folder")
+    if settings.image_format != "auto":
+        return settings
     suffixes = bop_rgb_suffixes(settings) if settings.layout == "bop" else linemod_rgb_suffixes(settings)
     return replace(settings, image_format=resolve_image_format("auto", suffixes))
 
 
 def import_job(settings: ImportSettings) -> Job:
     """The job of ``pvnet-data import``: one part named after the split."""
-    if not Path(settings.source).is_dir():
-        raise DatasetError(settings.source, "no such folder")
-    settings = resolved_settings(settings)
+    settings = resolved_settings(settings)  # refuses a missing source folder
     if settings.layout == "bop":
         models, items = bop_models(settings), bop_items(settings)
     else:

@@ -95,9 +95,7 @@ def turn_camera(rgb: np.ndarray, depth: np.ndarray, x0: int, y0: int, K: np.ndar
     if max(bw, bh) > TILE_SIZES[-1]:  # stretched past any tile: render it instead
         return None
     T_box = np.array([[1.0, 0.0, lo[0]], [0.0, 1.0, lo[1]], [0.0, 0.0, 1.0]])
-    # The silhouette's box and a ring of one pixel (for the colour's bilinear taps), inside the tile.
-    x, y = max(0, x - 1), max(0, y - 1)
-    w, h = min(depth.shape[1] - x, w + 2), min(depth.shape[0] - y, h + 2)
+    x, y, w, h = _with_ring(x, y, w, h, depth.shape)  # for the colour's bilinear taps
     T_src = np.array([[1.0, 0.0, -(x0 + x)], [0.0, 1.0, -(y0 + y)], [0.0, 0.0, 1.0]])
     M = T_src @ H_inv @ T_box  # new box pixel -> pixel of that box
     depth, rgb = depth[y:y + h, x:x + w], rgb[y:y + h, x:x + w]
@@ -117,6 +115,12 @@ def turn_camera(rgb: np.ndarray, depth: np.ndarray, x0: int, y0: int, K: np.ndar
     whole = Placed(on, int(lo[0]), int(lo[1]))
     return ObjectRender(Placed(out, int(lo[0]), int(lo[1])).inside(width, height),
                         Placed(z, int(lo[0]), int(lo[1])).inside(width, height), whole.count, whole.bbox())
+
+
+def _with_ring(x: int, y: int, w: int, h: int, shape) -> tuple[int, int, int, int]:
+    """The box (x, y, w, h) grown by a ring of one pixel, inside an array of ``shape``."""
+    x, y = max(0, x - 1), max(0, y - 1)
+    return x, y, min(shape[1] - x, w + 2), min(shape[0] - y, h + 2)
 
 
 def extend_edges(rgb: np.ndarray, silhouette: np.ndarray) -> np.ndarray:
@@ -220,9 +224,7 @@ class InstancePool:
         x, y, w, h = pixel_extent(sil)
         if w <= 0:
             return None
-        # The silhouette's box and a ring of one pixel (the tile has a margin around the projection).
-        x, y = max(0, x - 1), max(0, y - 1)
-        w, h = min(sil.shape[1] - x, w + 2), min(sil.shape[0] - y, h + 2)
+        x, y, w, h = _with_ring(x, y, w, h, sil.shape)  # the tile has a margin around the projection
         box = np.s_[y:y + h, x:x + w]
         return PoolEntry(extend_edges(out.rgb[box], sil[box]), out.depth[box], x0 + x, y0 + y, R, t, d[0],
                          float(el[0]), float(az[0]), distance, lighting)

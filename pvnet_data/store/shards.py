@@ -177,7 +177,7 @@ class ShardReader:
         self.path = Path(path)
         self._file = None
         self._pid = None
-        self._instances = self._origins = self._columns = None
+        self._instances = self._columns = None
         self._handles: dict = {}
 
     def _open(self):
@@ -191,7 +191,7 @@ class ShardReader:
                 raise DatasetError(self.path, f"format_version: expected one of {READABLE_VERSIONS}, got {version!r} "
                                               "(made by a newer pvnet-data?)")
             self._pid = os.getpid()
-            self._instances = self._origins = self._columns = None
+            self._instances = self._columns = None
             self._handles = {}
         return self._file
 
@@ -276,9 +276,7 @@ class ShardReader:
     def _mask_box(self, i: int) -> tuple[np.ndarray, int, int]:
         """Sample ``i``'s mask crop as stored and its top-left pixel (x, y)."""
         crop = self._decoded(i, "mask", color=False)
-        if self._origins is None:
-            self._origins = self._open()["mask_origin"][()]
-        x, y = (int(v) for v in self._origins[i])
+        x, y = (int(v) for v in self._sample_columns()["mask_origin"][i])
         return crop, x, y
 
     def read_boxed(self, i: int, bgr: bool = False) -> tuple[np.ndarray, np.ndarray, tuple[int, int], list[dict]]:
@@ -319,13 +317,14 @@ class ShardReader:
         }
 
     def _sample_columns(self) -> dict:
-        """The per-sample columns a read needs (index, kind, K, size, params as
-        stored, the samples with depth), read once per shard: one HDF5 element read
+        """The per-sample columns a read needs (index, kind, K, size, mask
+        origin, params as stored, the samples with depth), read once per shard: one HDF5 element read
         costs more than a whole small column."""
         if self._columns is None:
             f = self._open()
             self._columns = {"index": self.indices(), "kind": self.kinds(), "K": self.intrinsics(),
-                             "size": self.sizes(), "params": f["params"][()], "depth_keys": set(f["depth"].keys())}
+                             "size": self.sizes(), "mask_origin": f["mask_origin"][()], "params": f["params"][()],
+                             "depth_keys": set(f["depth"].keys())}
         return self._columns
 
     def read(self, i: int, prefix: str) -> dict:
