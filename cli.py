@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import sys
 from pathlib import Path
@@ -25,6 +26,28 @@ def _workers(args) -> int:
 
         start_worker_server()
     return workers
+
+
+def _int_in(lo: int | None = None, hi: int | None = None, bounds=None):
+    """An argparse type: an integer in ``[lo, hi]`` (``bounds``: a spec model and
+    field whose range to take, so an option checks what the spec field does)."""
+    if bounds is not None:
+        from pvnet_data.spec import field_range
+
+        lo, hi = field_range(*bounds)
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            want = f"from {lo} to {hi}" if lo is not None and hi is not None else \
+                (f">= {lo}" if lo is not None else f"<= {hi}")
+            raise argparse.ArgumentTypeError(f"expected an integer {want}, got {value}")
+        return value
+
+    return parse
 
 
 def _render(args) -> int:
@@ -79,44 +102,80 @@ def _truncate(args) -> int:
 
 
 def _train(args) -> int:
+    import re
+
     from pvnet_data.errors import PvnetDataError
 
     try:
-        from pvnet_data.pvnet.train import resume, train_from_spec
+        from pvnet_data.pvnet.device import resolve_device
+        from pvnet_data.pvnet.train import RunFinished, resume, train_from_spec
     except ImportError as exc:
         raise PvnetDataError(f"training needs torch ({exc}); install it with `pip install -e '.[train]'` "
                              "(on a CPU-only machine: pip install torch==2.13.0 first)") from None
+    if args.device:
+        resolve_device(args.device)  # before anything is read or written
+    input_size = None
+    if args.input_size is not None:
+        size = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", args.input_size)
+        w, h = (int(size[1]), int(size[2])) if size else (0, 0)
+        if min(w, h) < 32 or w % 8 or h % 8:
+            why = (" ('source' is for truncate: a training batch needs crops of one size)"
+                   if args.input_size.strip().lower() in ("source", "none") else "")
+            raise PvnetDataError("--input-size: training crops are one fixed size: expected WIDTHxHEIGHT, each a "
+                                 f"multiple of 8 and at least 32, such as 256x256, got {args.input_size!r}{why}")
+        input_size = [h, w]
+    if args.prefetch_factor < 1:
+        raise PvnetDataError(f"--prefetch-factor: expected an integer >= 1 (batches each DataLoader worker makes "
+                             f"ahead), got {args.prefetch_factor}")
     options = {"epochs": args.epochs, "batch_size": args.batch_size, "workers": args.workers,
                "backbone_weights": args.backbone_weights, "steps_per_epoch": args.steps_per_epoch,
-               "input_size": list(args.input_size)[::-1] if args.input_size else None}
-    if args.resume:
-        given = {**options, "spec": args.spec, "data": args.data, "val": args.val, "set": args.set,
-                 "out": args.out if args.out and Path(args.out) != Path(args.resume) else None}
-        resume(args.resume, given, device=args.device, progress=not args.quiet, compile=args.compile,
-               prefetch_factor=args.prefetch_factor)
+               "input_size": input_size}
+    main_process = int(os.environ.get("RANK", "0")) == 0
+    try:
+        if args.resume:
+            given = {**options, "spec": args.spec, "data": args.data, "val": args.val, "set": args.set,
+                     "out": args.out if args.out and Path(args.out) != Path(args.resume) else None}
+            out = resume(args.resume, given, device=args.device, progress=not args.quiet, compile=args.compile,
+                         prefetch_factor=args.prefetch_factor)
+        else:
+            if not args.out:
+                raise PvnetDataError("--out RUN is required: the run folder to make (or --resume RUN to continue one)")
+            out = train_from_spec(args.out, args.spec, args.set, args.data, args.val, options, device=args.device,
+                                  progress=not args.quiet, compile=args.compile,
+                                  prefetch_factor=args.prefetch_factor)
+    except RunFinished as done:
+        if main_process:
+            print(done)
         return 0
-    if not args.out:
-        raise PvnetDataError("train: --out RUN is required (or --resume RUN)")
-    out = train_from_spec(args.out, args.spec, args.set, args.data, args.val, options, device=args.device,
-                          progress=not args.quiet, compile=args.compile, prefetch_factor=args.prefetch_factor)
-    if int(os.environ.get("RANK", "0")) == 0:
+    if main_process:
         print(f"wrote {out} (model.pt, metrics.jsonl, loss.png)")
     return 0
 
 
 def _evaluate(args) -> int:
-    from pvnet_data.pvnet.evaluate import evaluate, format_table
+    from pvnet_data.errors import PvnetDataError
 
-    device = args.device or "cpu"
-    out = Path(args.out or Path(args.model) / "eval")
+    try:
+        from pvnet_data.pvnet.device import resolve_device
+        from pvnet_data.pvnet.evaluate import evaluate, format_table
+    except ImportError as exc:
+        raise PvnetDataError(f"evaluate needs torch ({exc}); install it with `pip install -e '.[train]'` "
+                             "(on a CPU-only machine: pip install torch==2.13.0 first)") from None
+    device = resolve_device(args.device, default="cpu")
+    if args.limit is not None and args.limit < 1:
+        raise PvnetDataError(f"--limit: expected a number of samples >= 1, got {args.limit}")
+    model = Path(args.model)
+    out = Path(args.out) if args.out else (model.parent if model.is_file() else model) / "eval"
     result = evaluate(args.model, [Path(p) for p in args.data], out, pnp=args.pnp, device=device, limit=args.limit,
-                      progress=not args.quiet)
+                      progress=not args.quiet, overwrite=args.overwrite)
     print(format_table(result))
     print(f"wrote {out}/results.json, results.csv, curves.png and result pictures")
     return 0
 
 
 def _parse_K(text: str):
+    import re
+
     import numpy as np
 
     from pvnet_data.errors import PvnetDataError
@@ -127,14 +186,23 @@ def _parse_K(text: str):
             values = [float(v) for v in path.read_text().replace(",", " ").replace("[", " ").replace("]", " ").split()]
         else:
             values = [float(v) for v in text.replace(",", " ").split()]
+    except OSError as exc:
+        raise PvnetDataError(f"--K {text}: cannot read this file ({exc.strerror})") from None
     except ValueError:
-        raise PvnetDataError(f"--K: expected fx,fy,cx,cy, nine numbers, or a file of them, got {text!r}") from None
+        hint = " (no such file)" if not path.is_file() and re.search(r"[A-DF-Za-df-z_/\\]", text) else ""
+        raise PvnetDataError(f"--K: expected fx,fy,cx,cy, nine numbers, or a file of them, got {text!r}{hint}") \
+            from None
     if len(values) == 4:
         fx, fy, cx, cy = values
-        return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
-    if len(values) == 9:
-        return np.array(values).reshape(3, 3)
-    raise PvnetDataError(f"--K: expected 4 (fx,fy,cx,cy) or 9 numbers, got {len(values)}")
+        K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+    elif len(values) == 9:
+        K = np.array(values).reshape(3, 3)
+    else:
+        raise PvnetDataError(f"--K: expected 4 (fx,fy,cx,cy) or 9 numbers, got {len(values)}")
+    if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0 or K[1, 0] != 0 or K[2].tolist() != [0, 0, 1]:
+        raise PvnetDataError("--K: expected positive focal lengths in pixels and the matrix "
+                             f"[[fx, s, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}")
+    return K
 
 
 def _predict(args) -> int:
@@ -144,38 +212,70 @@ def _predict(args) -> int:
     import numpy as np
 
     from pvnet_data.errors import PvnetDataError
-    from pvnet_data.pvnet.checkpoint import load_model
-    from pvnet_data.pvnet.evaluate import draw_poses
-    from pvnet_data.pvnet.predict import predict_poses
 
-    device = args.device or "cpu"
-    model, classes = load_model(args.model, device)
+    try:
+        from pvnet_data.pvnet.checkpoint import load_model
+        from pvnet_data.pvnet.device import resolve_device
+        from pvnet_data.pvnet.evaluate import draw_poses
+        from pvnet_data.pvnet.predict import predict_poses
+    except ImportError as exc:
+        raise PvnetDataError(f"predict needs torch ({exc}); install it with `pip install -e '.[train]'` "
+                             "(on a CPU-only machine: pip install torch==2.13.0 first)") from None
+    from pvnet_data.store.files import write_json_atomic
+    from pvnet_data.store.images import read_image_file
+    from pvnet_data.store.outputs import staged_output
+
+    def read_rgb(image_path: str):
+        """The image as RGB; a damaged or unreadable file is an error naming it, and
+        OpenCV prints no warning of its own (pvnet_data.store.images)."""
+        path = Path(image_path)
+        if not path.is_file():
+            raise PvnetDataError(f"{image_path}: cannot read this image: "
+                                 f"{'a folder' if path.is_dir() else 'no such file'} (expected a jpg or png file)")
+        return np.ascontiguousarray(read_image_file(path, cv2.IMREAD_COLOR)[..., ::-1])
+
+    # Everything is checked before --out is made: the device, K, every image, the model.
+    device = resolve_device(args.device, default="cpu")
     K = _parse_K(args.K)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    for image_path in args.images:
+        read_rgb(image_path)
+    model, classes = load_model(args.model, device)
     corners = {}
-    settings = Path(args.model) / "settings.json"
+    model_path = Path(args.model)
+    settings = (model_path if model_path.is_dir() else model_path.parent) / "settings.json"
     if settings.is_file():
         from pvnet_data import open_dataset
 
-        for d in json.loads(settings.read_text())["data"]:
-            for oid, info in open_dataset(d).objects.items():
-                corners.setdefault(oid, info["corners_3d"])
+        try:
+            data_sets = json.loads(settings.read_text())["data"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise PvnetDataError(f"{settings}: not the settings of a pvnet-data run ({type(exc).__name__}: {exc})") \
+                from None
+        try:
+            for d in data_sets:
+                for oid, info in open_dataset(d).objects.items():
+                    corners.setdefault(oid, info["corners_3d"])
+        except PvnetDataError as exc:  # the poses need no data set; only the pictures' 3D boxes do
+            corners = {}
+            print(f"pvnet-data predict: note: no pose pictures: the objects' 3D boxes come from the data sets "
+                  f"in {settings}, and {exc}", file=sys.stderr)
+    out = Path(args.out)
+    model_file = model_path if model_path.is_file() else model_path / "model.pt"
     results = []
-    for image_path in args.images:
-        bgr = cv2.imread(image_path, cv2.IMREAD_COLOR)
-        if bgr is None:
-            raise PvnetDataError(f"{image_path}: cannot read this image (expected a jpg or png)")
-        rgb = np.ascontiguousarray(bgr[..., ::-1])
-        poses = predict_poses(model, classes, rgb, K, device, args.pnp)
-        results.append({"image": image_path, "instances": [
-            {"obj_id": p["obj_id"], "name": p["name"], "R": p["R"].tolist(), "t": p["t"].tolist(),
-             "keypoints_2d": p["keypoints_2d"].tolist(), "pixels": p["pixels"]} for p in poses]})
-        if corners:
-            img = draw_poses(rgb, K, [(p["obj_id"], p["R"], p["t"]) for p in poses if p["obj_id"] in corners],
-                             corners, (40, 90, 255))
-            cv2.imwrite(str(out / (Path(image_path).stem + "_pose.png")), img[..., ::-1])
-    (out / "poses.json").write_text(json.dumps(results, indent=1) + "\n")
+    with staged_output(out, args.overwrite, [model_file, *args.images], kind="predictions") as tmp:
+        for image_path in args.images:
+            rgb = read_rgb(image_path)
+            poses = predict_poses(model, classes, rgb, K, device, args.pnp)
+            results.append({"image": image_path, "instances": [
+                {"obj_id": p["obj_id"], "name": p["name"], "R": p["R"].tolist(), "t": p["t"].tolist(),
+                 "keypoints_2d": p["keypoints_2d"].tolist(), "pixels": p["pixels"]} for p in poses]})
+            if corners:
+                img = draw_poses(rgb, K, [(p["obj_id"], p["R"], p["t"]) for p in poses if p["obj_id"] in corners],
+                                 corners, (40, 90, 255))
+                picture = tmp / (Path(image_path).stem + "_pose.png")
+                if not cv2.imwrite(str(picture), img[..., ::-1]):
+                    raise PvnetDataError(f"{out / picture.name}: cannot write this picture")
+        write_json_atomic(tmp / "poses.json", results)
     print(f"wrote {out}/poses.json ({sum(len(r['instances']) for r in results)} poses in {len(results)} images)")
     return 0
 
@@ -197,8 +297,10 @@ def _import(args) -> int:
     gl = args.gl or default_gl()
     root = import_dataset(settings, RendererFactory(gl, llvmpipe_threads=1), workers=workers,
                           progress=not args.quiet, overwrite=args.overwrite, gl=gl)
-    part = read_manifest(root).parts[args.split]
-    print(f"wrote {root}/{args.split}: {part.count} real samples ({layout} layout); "
+    manifest = read_manifest(root)
+    split = manifest.source["split"]  # the split --split auto chose
+    part = manifest.parts[split]
+    print(f"wrote {root}/{split}: {part.count} real samples ({layout} layout); "
           f"open it with pvnet_data.open_dataset('{root}')")
     return 0
 
@@ -225,7 +327,7 @@ def _export(args) -> int:
 def _stats(args) -> int:
     from pvnet_data import write_report
 
-    page = write_report(args.dataset, args.out)
+    page = write_report(args.dataset, args.out, overwrite=args.overwrite)
     print(f"wrote {page} (and stats.json, plots)")
     return 0
 
@@ -235,14 +337,21 @@ def _keypoints(args) -> int:
 
     import numpy as np
 
-    from pvnet_data.assets.models import load_model
+    from pvnet_data.assets.models import UNIT_SCALE, load_model
 
     model = load_model(args.model, args.units, keypoint_count=args.count, surface_samples=args.surface_samples)
     info = model.info
     if args.json:
         print(json.dumps(info.to_json(), indent=1))
         return 0
-    print(f"{args.model}: {len(model.faces)} faces, diameter {info.diameter:.6f} m")
+    print(f"{args.model}: {len(model.faces)} faces, diameter {info.diameter:.6f} m (read with --units {args.units})")
+    if not 0.001 <= info.diameter <= 10.0:
+        raw = info.diameter / UNIT_SCALE[args.units]  # the diameter in the file's own numbers
+        likely = min((u for u in UNIT_SCALE if u != args.units), key=lambda u: abs(math.log(raw * UNIT_SCALE[u] / 0.1)))
+        hint = f"; if the file is in {likely}, pass --units {likely}" \
+            if 0.001 <= raw * UNIT_SCALE[likely] <= 10.0 else ""
+        print(f"pvnet-data keypoints: warning: a diameter of {info.diameter:.6g} m is implausible for an object "
+              f"to pose{hint}", file=sys.stderr)
     print(f"bounding box min {np.round(info.bbox_min, 6).tolist()} size {np.round(info.bbox_size, 6).tolist()}")
     print(f"{args.count} FPS keypoints and the centre (metres, object frame):")
     for i, p in enumerate(info.keypoints_3d):
@@ -252,22 +361,27 @@ def _keypoints(args) -> int:
 
 
 def _inspect(args) -> int:
-    from pvnet_data import inspect_dataset
+    from pvnet_data.reports.inspect import summarize
 
-    print(inspect_dataset(args.dataset, verify=args.verify))
-    return 0
+    report, problems = summarize(args.dataset, verify=not args.quick)
+    print(report, flush=True)
+    for line in problems:
+        print(f"pvnet-data inspect: error: {line}", file=sys.stderr)
+    return 2 if problems else 0
 
 
 def _preview(args) -> int:
     from pvnet_data import write_preview
 
     out = write_preview(args.dataset, args.out, count=args.count, columns=args.columns, seed=args.seed,
-                        zoom=args.zoom)
+                        zoom=args.zoom, overwrite=args.overwrite)
     print(f"wrote {out}")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from pvnet_data.spec import KeypointSpec, OutputSpec
+
     p = argparse.ArgumentParser(prog="pvnet-data", description="Training and test data for PVNet-style 6DoF pose "
                                 "estimation: renders, keypoints, HDF5 shards.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -275,84 +389,149 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="render a data set from a spec file (resumable)")
     r.add_argument("spec", help="dataset spec file (YAML), e.g. recipes/demo.yaml")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a spec field, e.g. --set renders.count=100 (repeatable)")
-    r.add_argument("--workers", type=int, default=None, help="worker processes (default: the CPU count)")
+                   help="override a spec field, e.g. --set renders.count=100 (repeatable; default: none)")
+    r.add_argument("--workers", type=_int_in(1), default=None,
+                   help=f"worker processes (default: the CPU count, {os.cpu_count() or 1} here)")
     r.add_argument("--gl", choices=["osmesa", "egl"], default=None,
                    help="OpenGL platform: osmesa (CPU) or egl (GPU); default: egl with an NVIDIA GPU, else osmesa")
-    r.add_argument("--overwrite", action="store_true", help="replace an output made from another spec")
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace a data set in output.dir made from another spec (default: refuse it; the same "
+                        "spec resumes); only what pvnet-data wrote is replaced, never a folder holding other files")
     r.add_argument("--executor", choices=["local", "ray"], default="local",
                    help="local: a process pool (default); ray: shards as tasks on a Ray cluster")
     r.add_argument("--ray-address", default=None,
                    help="the Ray cluster to join (e.g. auto, or HOST:6379); default: start a local Ray")
-    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    r.add_argument("--quiet", action="store_true", help="no progress bar (default: show one)")
     r.set_defaults(func=_render)
 
     t = sub.add_parser("truncate", help="a Truncation LINEMOD-style set: crops keeping part of each object")
     t.add_argument("source", help="data set folder or part to crop from (renders, composites, imported data)")
-    t.add_argument("--out", required=True, help="folder of the truncated data set")
+    t.add_argument("--out", required=True, help="folder of the truncated data set (required; never the source "
+                   "nor inside it)")
     t.add_argument("--visible", nargs=2, type=float, default=(0.4, 0.6), metavar=("LO", "HI"),
                    help="fraction of the object's whole projected area kept in the crop (default 0.4 0.6)")
     t.add_argument("--size", type=_size, default=(256, 256), help="crop size WIDTHxHEIGHT, or 'source' (default 256x256)")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--shard-size", type=int, default=256)
-    t.add_argument("--image-format", choices=["jpg", "png"], default="jpg")
-    t.add_argument("--workers", type=int, default=None, help="worker processes (default: the CPU count)")
-    t.add_argument("--gl", choices=["osmesa", "egl"], default=None)
-    t.add_argument("--overwrite", action="store_true")
-    t.add_argument("--quiet", action="store_true")
+    t.add_argument("--seed", type=_int_in(0), default=0, help="seed of the windows' placement (default: 0)")
+    t.add_argument("--shard-size", type=_int_in(bounds=(OutputSpec, "shard_size")), default=256,
+                   help="samples per HDF5 shard (default: 256 samples)")
+    t.add_argument("--image-format", choices=["jpg", "png"], default="jpg",
+                   help="how the shards store the crops' colour (default: jpg, quality 95)")
+    t.add_argument("--workers", type=_int_in(1), default=None,
+                   help=f"worker processes (default: the CPU count, {os.cpu_count() or 1} here)")
+    t.add_argument("--gl", choices=["osmesa", "egl"], default=None,
+                   help="OpenGL platform for whole silhouettes: osmesa (CPU) or egl (GPU); default: egl with an "
+                        "NVIDIA GPU, else osmesa")
+    t.add_argument("--overwrite", action="store_true",
+                   help="replace a data set in --out made from another source or settings (default: refuse it; "
+                        "the same command resumes)")
+    t.add_argument("--quiet", action="store_true", help="no progress bar (default: show one)")
     t.set_defaults(func=_truncate)
 
-    tr = sub.add_parser("train", help="train the bundled PVNet on data sets (resumable)")
-    tr.add_argument("spec", nargs="?", help="spec file whose train: section and output to use")
-    tr.add_argument("--data", nargs="+", help="data set folders or parts to train on (instead of a spec)")
-    tr.add_argument("--val", nargs="+", help="held-out data sets to validate on")
-    tr.add_argument("--out", help="run folder")
-    tr.add_argument("--resume", metavar="RUN", help="continue the run in RUN after an interruption")
+    tr = sub.add_parser("train", help="train the bundled PVNet on data sets (resumable)",
+                        description="Train the bundled PVNet. With a spec file, its train: section gives the "
+                        "settings and data sets (parts of its output.dir); without one, --data gives the data sets "
+                        "and each setting has the default of docs/training.md. Options override both.")
+    tr.add_argument("spec", nargs="?", help="spec file (YAML) whose train: section and output.dir to use, e.g. "
+                    "recipes/demo.yaml (default: none; then give --data)")
+    tr.add_argument("--data", nargs="+", metavar="DATASET",
+                    help="data set folders or parts to train on, without a spec file (e.g. out/duck/renders "
+                         "out/duck/composites; default: none, required without a spec file)")
+    tr.add_argument("--val", nargs="+", metavar="DATASET",
+                    help="held-out data sets to validate on, without a spec file (default: none: no validation, "
+                         "unless --set train.val_fraction=F holds out a share F of --data)")
+    tr.add_argument("--out", metavar="RUN", help="the run folder to make (required unless --resume)")
+    tr.add_argument("--resume", metavar="RUN",
+                    help="continue the run in RUN from its last finished epoch, with its saved settings (only "
+                         "--epochs, to train longer, and --workers may change; default: none, a new run)")
     tr.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override a spec field, e.g. --set train.epochs=10")
-    tr.add_argument("--epochs", type=int)
-    tr.add_argument("--batch-size", type=int)
-    tr.add_argument("--steps-per-epoch", type=int)
-    tr.add_argument("--input-size", type=_size, help="training crop WIDTHxHEIGHT (multiples of 8)")
-    tr.add_argument("--workers", type=int, help="DataLoader workers")
-    tr.add_argument("--backbone-weights", help="torchvision ResNet-18 weights (a local .pth file)")
-    tr.add_argument("--compile", action="store_true", help="train through torch.compile (a GPU run's speed-up)")
-    tr.add_argument("--prefetch-factor", type=int, default=4, help="batches each DataLoader worker makes ahead")
-    tr.add_argument("--device", help="cpu, cuda, cuda:1 (default: cuda when there is one)")
-    tr.add_argument("--quiet", action="store_true")
+                    help="override a setting, VALUE as YAML (repeatable). With a spec file, any spec field: "
+                         "--set train.epochs=10, --set output.dir=out/try (paths as in the file: relative to it, "
+                         "output.dir to the working folder); without one, a train setting: --set train.lr=0.01 "
+                         "or --set lr=0.01 (default: none)")
+    tr.add_argument("--epochs", type=int, metavar="N",
+                    help="epochs to train (default: the spec's train.epochs, else 200)")
+    tr.add_argument("--batch-size", type=int, metavar="N",
+                    help="crops per optimizer step, per process under torchrun (default: the spec's "
+                         "train.batch_size, else 32)")
+    tr.add_argument("--steps-per-epoch", type=int, metavar="N",
+                    help="batches per epoch (default: the spec's train.steps_per_epoch, else none: the whole "
+                         "data set once)")
+    tr.add_argument("--input-size", metavar="WIDTHxHEIGHT",
+                    help="training crop size in pixels, each a multiple of 8 and at least 32 (default: the spec's "
+                         "train.input_size, else 256x256)")
+    tr.add_argument("--workers", type=int, metavar="N",
+                    help="DataLoader worker processes; 0: load in the training process (default: the spec's "
+                         "train.workers, else 2)")
+    tr.add_argument("--backbone-weights", metavar="FILE",
+                    help="torchvision ResNet-18 weights, a local .pth file (default: the spec's "
+                         "train.backbone_weights, else none: train from scratch)")
+    tr.add_argument("--compile", action="store_true",
+                    help="train through torch.compile, a GPU run's speed-up (default: off)")
+    tr.add_argument("--prefetch-factor", type=int, default=4, metavar="N",
+                    help="batches each DataLoader worker makes ahead (default: 4)")
+    tr.add_argument("--device", help="cpu, cuda or cuda:N (default: cuda when one is visible, else cpu; under "
+                    "torchrun, each process's local GPU)")
+    tr.add_argument("--quiet", action="store_true",
+                    help="no progress bars or validation lines on stderr (default: shown)")
     tr.set_defaults(func=_train)
 
     e = sub.add_parser("evaluate", help="poses and the paper's metrics of a trained run on data sets")
-    e.add_argument("--model", required=True, help="run folder (or its model.pt)")
-    e.add_argument("--data", nargs="+", required=True, help="data sets (or parts) to evaluate on")
-    e.add_argument("--pnp", choices=["uncertainty", "epnp"], default="uncertainty")
-    e.add_argument("--out", help="results folder (default RUN/eval)")
-    e.add_argument("--limit", type=int, help="evaluate on the first N samples of each data set")
-    e.add_argument("--device", help="cpu or cuda")
-    e.add_argument("--quiet", action="store_true")
+    e.add_argument("--model", required=True, metavar="RUN",
+                   help="run folder of pvnet-data train, or its model.pt (required)")
+    e.add_argument("--data", nargs="+", required=True, metavar="DATASET",
+                   help="data sets (or parts) to evaluate on (required)")
+    e.add_argument("--pnp", choices=["uncertainty", "epnp"], default="uncertainty",
+                   help="PnP from the voted keypoints: uncertainty (the paper's, weighted by each keypoint's "
+                        "covariance) or epnp (default: uncertainty)")
+    e.add_argument("--out", metavar="DIR", help="results folder (default: RUN/eval, beside the model.pt)")
+    e.add_argument("--limit", type=int, metavar="N",
+                   help="evaluate on the first N samples of each data set (default: all)")
+    e.add_argument("--device", help="cpu, cuda or cuda:N (default: cpu)")
+    e.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier evaluation in --out (default: refuse it); a folder holding anything "
+                        "else is never replaced")
+    e.add_argument("--quiet", action="store_true", help="no progress bar (default: shown)")
     e.set_defaults(func=_evaluate)
 
     pr = sub.add_parser("predict", help="poses of the objects in images, as JSON and overlay pictures")
-    pr.add_argument("--model", required=True, help="run folder (or its model.pt)")
-    pr.add_argument("images", nargs="+", help="jpg or png images")
-    pr.add_argument("--K", required=True, help="intrinsics: fx,fy,cx,cy, nine numbers, or a file of them")
-    pr.add_argument("--pnp", choices=["uncertainty", "epnp"], default="uncertainty")
-    pr.add_argument("--out", default="predictions")
-    pr.add_argument("--device", help="cpu or cuda")
+    pr.add_argument("--model", required=True, metavar="RUN",
+                    help="run folder of pvnet-data train, or its model.pt (required)")
+    pr.add_argument("images", nargs="+", metavar="IMAGE", help="jpg or png images (one or more; required)")
+    pr.add_argument("--K", required=True,
+                    help="camera intrinsics in pixels: fx,fy,cx,cy, nine numbers (the 3x3 K, row by row), or a "
+                         "file of them (required)")
+    pr.add_argument("--pnp", choices=["uncertainty", "epnp"], default="uncertainty",
+                    help="PnP from the voted keypoints: uncertainty (the paper's, weighted by each keypoint's "
+                         "covariance) or epnp (default: uncertainty)")
+    pr.add_argument("--out", default="predictions", metavar="DIR",
+                    help="folder for poses.json (poses in metres, object to camera) and IMAGE_pose.png pictures "
+                         "(default: ./predictions)")
+    pr.add_argument("--device", help="cpu, cuda or cuda:N (default: cpu)")
+    pr.add_argument("--overwrite", action="store_true",
+                    help="replace earlier predictions in --out (default: refuse them); a folder holding anything "
+                         "else is never replaced")
     pr.set_defaults(func=_predict)
 
     im = sub.add_parser("import", help="real data in: BOP, LINEMOD (clean-pvnet) or clean-pvnet's custom layout")
     im.add_argument("layout", choices=["bop", "linemod", "custom"],
-                    help="bop; linemod (class folders with JPEGImages/, or a custom folder with model.ply)")
+                    help="bop; linemod (class folders with JPEGImages/; a folder with model.ply and rgb/ is read "
+                         "as custom); custom (clean-pvnet's custom layout)")
     im.add_argument("source", help="the data set folder")
-    im.add_argument("--split", default="test", help="bop: train|val|test (or a prefix such as train_pbr); "
-                    "linemod: train|test (its train.txt/test.txt)")
-    im.add_argument("--out", required=True, help="folder of the imported data set")
-    im.add_argument("--scenes", nargs="+", type=int, help="bop: scene ids to import (default all)")
-    im.add_argument("--objects", nargs="+", type=int, help="bop: object ids to import; custom: the object's id")
-    im.add_argument("--classes", nargs="+", help="linemod: class folders to import (default all)")
-    im.add_argument("--keypoints", type=int, default=8, help="FPS keypoints per model")
-    im.add_argument("--shard-size", type=int, default=256)
+    im.add_argument("--split", default="auto",
+                    help="the split to import, and the name of the part it becomes (default: auto, the only split "
+                         "the source has; with several, the error names them). bop: a split folder: train, val, "
+                         "test, train_pbr, ... (test also takes a lone test_*/ such as test_primesense); linemod: "
+                         "a split file of every class folder, train or test (train.txt, test.txt); custom: "
+                         "{split}.txt selects the images when present, else all are taken (auto without split "
+                         "files: all, as train)")
+    im.add_argument("--out", required=True, help="folder of the imported data set (required)")
+    im.add_argument("--scenes", nargs="+", type=int, help="bop: scene ids to import (default: all)")
+    im.add_argument("--objects", nargs="+", type=int,
+                    help="bop: object ids to import (default: all); custom: the object's id (default: 1)")
+    im.add_argument("--classes", nargs="+", help="linemod: class folders to import (default: all)")
+    im.add_argument("--keypoints", type=int, default=8,
+                    help="FPS keypoints per model, the centre added after them (default: 8)")
+    im.add_argument("--shard-size", type=int, default=256, help="samples per HDF5 shard (default: 256 samples)")
     im.add_argument("--image-format", choices=["auto", "png", "jpg"], default="auto",
                     help="how the shards store the colour images: auto (default) keeps JPEG files as they are "
                          "when every one is a JPEG, else png; a plain 8-bit RGB file already in the chosen format "
@@ -360,57 +539,89 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--pixel-convention", choices=["corner", "opencv"], default="corner",
                     help="bop: where the data set's K puts pixel centres: corner (BOP's convention: principal point "
                          "from the top-left pixel's corner; default) or opencv (at integers, as ours)")
-    im.add_argument("--workers", type=int, default=None)
-    im.add_argument("--gl", choices=["osmesa", "egl"], default=None)
-    im.add_argument("--overwrite", action="store_true")
-    im.add_argument("--quiet", action="store_true")
+    im.add_argument("--workers", type=int, default=None,
+                    help=f"worker processes (default: the CPU count, {os.cpu_count() or 1} here)")
+    im.add_argument("--gl", choices=["osmesa", "egl"], default=None,
+                    help="OpenGL platform for the whole silhouettes a layout lacks (LINEMOD's, clean-pvnet's, BOP "
+                         "without scene_gt_info.json): osmesa (CPU) or egl (GPU); default: PYOPENGL_PLATFORM when "
+                         "set, else egl with an NVIDIA GPU, else osmesa")
+    im.add_argument("--overwrite", action="store_true",
+                    help="replace a data set in --out imported from another source or with other options "
+                         "(default: refuse it; the same import resumes); only what pvnet-data wrote is replaced")
+    im.add_argument("--quiet", action="store_true", help="no progress bar (default: show one)")
     im.set_defaults(func=_import)
 
     ex = sub.add_parser("export", help="our data sets out: BOP, clean-pvnet's custom layout, or LINEMOD's")
     ex.add_argument("dataset", help="data set folder or part")
     ex.add_argument("--format", choices=["bop", "clean-pvnet", "linemod"], required=True,
-                    help="bop: a BOP data set; clean-pvnet: its custom layout; linemod: LINEMOD as clean-pvnet ships it")
-    ex.add_argument("--out", required=True)
+                    help="bop: a BOP data set; clean-pvnet: its custom layout; linemod: LINEMOD as clean-pvnet ships "
+                         "it (required)")
+    ex.add_argument("--out", required=True,
+                    help="folder to write (required); never the data set nor inside it")
     ex.add_argument("--split", default="train",
-                    help="bop: the split folder (train, test, ...; test splits get the BOP 19/24 targets); "
-                         "linemod: the split file (train or test)")
-    ex.add_argument("--object", type=int, help="clean-pvnet, linemod: the object to export (default: the lowest id)")
-    ex.add_argument("--class", dest="cls", help="linemod: the LINEMOD class to file it under (default: its name)")
+                    help="bop: the split folder (default: train; test splits also get the BOP 19/24 targets); "
+                         "linemod: the split file, train or test (default: train); import's --split auto finds it")
+    ex.add_argument("--object", type=int,
+                    help="clean-pvnet, linemod: the object id to export (default: the lowest id)")
+    ex.add_argument("--class", dest="cls",
+                    help="linemod: which of the 13 LINEMOD classes clean-pvnet's code knows (ape, benchvise, cam, "
+                         "can, cat, driller, duck, eggbox, glue, holepuncher, iron, lamp, phone) to file the object "
+                         "under (default: the object's name)")
     ex.add_argument("--data-root", default="data/custom",
-                    help="clean-pvnet: where clean-pvnet will find the folder (paths in train.json start with it)")
+                    help="clean-pvnet: where clean-pvnet will find the folder; paths in train.json start with it "
+                         "(default: data/custom)")
     ex.add_argument("--pixel-convention", choices=["corner", "opencv"], default="corner",
                     help="bop: the convention of the written K: corner (BOP's renderers, BlenderProc: principal "
                          "point from the top-left pixel's corner, ours + 0.5; default) or opencv (as ours)")
-    ex.add_argument("--gl", choices=["osmesa", "egl"], default=None, help="bop: OpenGL platform for the masks")
-    ex.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
-    ex.add_argument("--quiet", action="store_true")
+    ex.add_argument("--gl", choices=["osmesa", "egl"], default=None,
+                    help="bop: OpenGL platform for the masks: osmesa (CPU) or egl (GPU); default: "
+                         "PYOPENGL_PLATFORM when set, else egl with an NVIDIA GPU, else osmesa")
+    ex.add_argument("--overwrite", action="store_true",
+                    help="replace an earlier export of pvnet-data in --out whole (default: refuse it); a folder "
+                         "holding anything pvnet-data did not write is never replaced")
+    ex.add_argument("--quiet", action="store_true", help="no progress bar (default: show one)")
     ex.set_defaults(func=_export)
 
     k = sub.add_parser("keypoints", help="model info and FPS keypoints of a mesh")
     k.add_argument("model", help="mesh file (.ply, .obj, .glb)")
-    k.add_argument("--count", type=int, default=8, help="FPS keypoints (the centre is added)")
-    k.add_argument("--units", choices=["m", "cm", "mm"], default="m", help="units of the mesh file")
-    k.add_argument("--surface-samples", type=int, default=20000, help="surface points FPS chooses from")
-    k.add_argument("--json", action="store_true", help="print the model info as JSON (metres)")
+    k.add_argument("--count", type=_int_in(bounds=(KeypointSpec, "count")), default=8,
+                   help="FPS keypoints, 1 to 64; the centre is added after them (default: 8)")
+    k.add_argument("--units", choices=["m", "cm", "mm"], default="m",
+                   help="units of the mesh file (default: m; LINEMOD's and BOP's .ply files are in mm)")
+    k.add_argument("--surface-samples", type=_int_in(bounds=(KeypointSpec, "surface_samples")), default=20000,
+                   help="surface points FPS chooses from (default: 20000)")
+    k.add_argument("--json", action="store_true", help="print the model info as JSON, in metres (default: text)")
     k.set_defaults(func=_keypoints)
 
     i = sub.add_parser("inspect", help="summarize a data set: counts, objects, shards, sizes, spec hash")
     i.add_argument("dataset", help="data set folder or one part of it")
-    i.add_argument("--verify", action="store_true", help="also check every shard's checksum")
+    i.add_argument("--quick", action="store_true",
+                   help="skip comparing every shard with its checksum (default: compare them all; exit 2 when one "
+                        "is damaged or unreadable)")
+    i.add_argument("--verify", action="store_true", help="compare every shard with its checksum (the default now; "
+                   "kept for scripts)")
     i.set_defaults(func=_inspect)
 
     st = sub.add_parser("stats", help="an HTML report with plots and a JSON of a data set's statistics")
     st.add_argument("dataset", help="data set folder or part")
-    st.add_argument("--out", default="report", help="folder for index.html, stats.json and the plots")
+    st.add_argument("--out", default="report",
+                    help="folder for index.html, stats.json and the plots (default: ./report)")
+    st.add_argument("--overwrite", action="store_true",
+                    help="replace an earlier report in --out (default: refuse it); a folder holding anything else "
+                         "is never replaced")
     st.set_defaults(func=_stats)
 
     v = sub.add_parser("preview", help="contact sheet of samples with masks, keypoints and 3D boxes")
     v.add_argument("dataset", help="data set folder or one part of it")
-    v.add_argument("--out", default="preview.png", help="PNG file to write")
-    v.add_argument("--count", type=int, default=16, help="samples to show")
-    v.add_argument("--columns", type=int, default=4)
-    v.add_argument("--seed", type=int, default=0, help="which samples (random but reproducible)")
-    v.add_argument("--zoom", action="store_true", help="cut each tile to the window around its instances")
+    v.add_argument("--out", default="preview.png", help="PNG file to write (default: ./preview.png)")
+    v.add_argument("--count", type=_int_in(1, 1024), default=16, help="samples to show, 1 to 1024 (default: 16)")
+    v.add_argument("--columns", type=_int_in(1, 64), default=4, help="tiles per row (default: 4)")
+    v.add_argument("--seed", type=_int_in(0), default=0, help="which samples (random but reproducible; default: 0)")
+    v.add_argument("--zoom", action="store_true",
+                   help="cut each tile to the window around its instances (default: whole images)")
+    v.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier preview at --out (default: refuse it); any other file is never "
+                        "replaced")
     v.set_defaults(func=_preview)
     return p
 
@@ -418,6 +629,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     from pvnet_data.errors import PvnetDataError
 
+    # OpenCV's own log lines ("[ WARN:0@2.2] global loadsave.cpp ...") never reach the user: every
+    # failure they report is one of ours, named (set before cv2 loads, so workers inherit it).
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
     # PyOpenGL says at INFO that its optional accelerator is not installed: nothing a user must act on.
@@ -430,6 +644,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"pvnet-data {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `pvnet-data inspect DS | head -1`: the reader left; say nothing more
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so that Python's final flush of stdout does not fail again
+        return 141
 
 
 if __name__ == "__main__":

@@ -38,6 +38,7 @@ _PUBLIC = {
     "SpecError": "pvnet_data.errors",
     "DatasetError": "pvnet_data.errors",
     "ModelError": "pvnet_data.errors",
+    "OutputError": "pvnet_data.errors",
 }
 
 __all__ = ["__version__", *_PUBLIC]

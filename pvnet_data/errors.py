@@ -10,7 +10,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["PvnetDataError", "SpecError", "ModelError", "DatasetError", "MissingDependencyError", "WorkerError"]
+__all__ = ["PvnetDataError", "SpecError", "ModelError", "DatasetError", "OutputError", "MissingDependencyError",
+           "WorkerError"]
 
 
 class PvnetDataError(Exception):
@@ -50,6 +51,11 @@ class ModelError(_AtPath):
 
 class DatasetError(_AtPath):
     """A data set on disk is missing, incomplete or damaged: ``PATH: ...``."""
+
+
+class OutputError(_AtPath):
+    """A command may not write where it was asked to: the path is an input, a
+    file, or holds what pvnet-data did not write (``pvnet_data.store.outputs``)."""
 
 
 class MissingDependencyError(PvnetDataError):

@@ -23,6 +23,7 @@ from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Fi
                       model_validator)
 
 from pvnet_data.errors import SpecError
+from pvnet_data.overrides import apply_overrides, override_of
 
 SCHEMA_VERSION = 1
 
@@ -108,9 +109,12 @@ class CameraSpec(_Frozen):
     @classmethod
     def _check_K(cls, K):
         if K[2] != (0.0, 0.0, 1.0) or K[1][0] != 0.0:
-            raise ValueError("expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]]")
+            raise ValueError("expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]")
         if K[0][0] <= 0 or K[1][1] <= 0:
             raise ValueError("expected positive focal lengths fx and fy")
+        if K[0][1] != 0.0:
+            raise ValueError(f"expected no skew (K[0][1] = 0), got {K[0][1]}: the renderer's pinhole camera has "
+                             "none; expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]")
         return K
 
 
@@ -343,35 +347,6 @@ def _format_message(err: dict) -> str:
     return msg[0].lower() + msg[1:] if msg and not msg.startswith("expected") else msg
 
 
-def apply_overrides(data: dict, overrides: list[str], file: Path | None = None) -> dict:
-    """Apply ``a.b=value`` overrides (value parsed as YAML) to nested spec data."""
-    for item in overrides:
-        if "=" not in item:
-            raise SpecError(file, item, "expected an override of the form key.path=value")
-        key, _, raw = item.partition("=")
-        try:
-            value = yaml.safe_load(raw)
-        except yaml.YAMLError as exc:
-            raise SpecError(file, key, f"override value {raw!r} is not valid YAML ({exc.problem})") from None
-        parts = key.strip().split(".")
-        node: Any = data
-        for i, part in enumerate(parts):
-            last = i == len(parts) - 1
-            if isinstance(node, list):
-                if not part.isdigit() or int(part) >= len(node):
-                    raise SpecError(file, key, f"expected a list index below {len(node)} at {part!r}")
-                part = int(part)
-            elif not isinstance(node, dict):
-                raise SpecError(file, key, f"cannot set a field inside a {type(node).__name__}")
-            if last:
-                node[part] = value
-            else:
-                if isinstance(node, dict) and (part not in node or node[part] is None):
-                    node[part] = {}
-                node = node[part]
-    return data
-
-
 def parse_spec(data: Any, file: Path | None = None) -> DatasetSpec:
     """Validate spec data (already loaded from YAML) into a :class:`DatasetSpec`."""
     if not isinstance(data, dict):
@@ -429,9 +404,27 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> DatasetSp
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
         raise SpecError(path, "", f"{where}not valid YAML ({getattr(exc, 'problem', exc)})") from None
-    if isinstance(data, dict):
-        data = apply_overrides(data, list(overrides or []), path)
-    return parse_spec(data, path)
+    if not isinstance(data, dict):
+        return parse_spec(data, path)
+    overrides = list(overrides or [])
+    data = apply_overrides(data, overrides, path)
+    try:
+        return parse_spec(data, path)
+    except SpecError as exc:
+        item = override_of(exc.field, overrides)
+        if item is None:
+            raise
+        raise SpecError(None, f"--set {item}", f"{exc.message} (it sets {exc.field or 'a field'} of {path})") from None
+
+
+def field_range(model: type[BaseModel], name: str) -> tuple[float | None, float | None]:
+    """The inclusive bounds ``(ge, le)`` a spec field allows (None: unbounded),
+    so that a command-line option of the same meaning checks the same range."""
+    lo = hi = None
+    for m in model.model_fields[name].metadata:
+        lo = getattr(m, "ge", lo)
+        hi = getattr(m, "le", hi)
+    return lo, hi
 
 
 def canonical_json(data: Any) -> str:

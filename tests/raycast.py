@@ -26,3 +26,37 @@ def raycast(mesh, R, t, K, width, height, x0=0, y0=0):
     z = np.zeros(len(dirs))
     z[ray_idx] = (locs @ np.asarray(R).T + np.asarray(t))[:, 2]
     return hit.reshape(height, width), z.reshape(height, width)
+
+
+class RaycastRenderer:
+    """The renderer interface (``pvnet_data.generation.renderer.Renderer``) by ray
+    casting: depth exact at pixel centres, colour a flat shade by surface depth.
+    It lets the job engine, the parts and the commands' library functions run in
+    tests without OpenGL (it needs embreex, the test extra)."""
+
+    def __init__(self):
+        self.meshes = {}
+
+    def add_object(self, obj_id, mesh):
+        self.meshes[obj_id] = mesh
+
+    def render(self, obj_id, R, t, K, width, height, lighting):
+        from pvnet_data.generation.renderer import RenderResult
+
+        hit, z = raycast(self.meshes[obj_id], R, t, K, width, height)
+        depth = np.where(hit, z, 0.0).astype(np.float32)
+        rgb = None
+        if lighting is not None:
+            shade = np.clip(255 - (z - z.max()) * -4000, 60, 255).astype(np.uint8)  # nearer: darker
+            rgb = np.stack([shade, shade // 2, 255 - shade], axis=-1) * hit[..., None].astype(np.uint8)
+        return RenderResult(rgb, depth)
+
+    def close(self):
+        self.meshes = {}
+
+
+class RaycastFactory:
+    """A picklable factory of :class:`RaycastRenderer` (workers call it)."""
+
+    def __call__(self):
+        return RaycastRenderer()

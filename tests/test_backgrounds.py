@@ -43,12 +43,27 @@ def test_folder_is_searched_recursively_and_crops_keep_aspect(tmp_path):
 
 
 def test_empty_folder_and_broken_photo(tmp_path, caplog):
-    with pytest.raises(SpecError, match="backgrounds.dir: expected jpg or png photos"):
-        Backgrounds(tmp_path)
+    spec_file = tmp_path / "mine.yaml"
+    with pytest.raises(SpecError, match=r"mine\.yaml: backgrounds\.dir: expected jpg or png photos"):
+        Backgrounds(tmp_path, spec_file)
     (tmp_path / "broken.jpg").write_bytes(b"not a jpeg")
+    # The folder's only photo cannot be read: refused, not replaced by procedural backgrounds in silence.
+    with pytest.raises(SpecError, match=r"mine\.yaml: backgrounds\.dir: none of the 1 photo file\(s\).*broken\.jpg"):
+        Backgrounds(tmp_path, spec_file)
+    # Beside a good photo it is left out, said once.
+    cv2.imwrite(str(tmp_path / "good.png"), np.full((40, 50, 3), 90, np.uint8))
+    bg = Backgrounds(tmp_path, spec_file)
+    assert [p.name for p in bg.files] == ["good.png"] and [p.name for p in bg.unreadable] == ["broken.jpg"]
+    bg.warn_unreadable()
+    assert caplog.text.count("not JPEG or PNG data and are left out: broken.jpg") == 1
+    assert {bg.sample(np.random.default_rng(s), 64, 48)[1] for s in range(5)} == {"good.png"}
+    # A file that starts as a JPEG but is cut short decodes to nothing: a procedural background, with a warning.
+    (tmp_path / "good.png").unlink()
+    (tmp_path / "cut.jpg").write_bytes(b"\xff\xd8\xff\xe0" + b"\0" * 20)
     img, name = Backgrounds(tmp_path).sample(np.random.default_rng(0), 64, 48)
     assert img.shape == (48, 64, 3) and name == "procedural"
-    assert "cannot decode this background photo" in caplog.text
+    assert "cut.jpg: cannot read this image: not png or jpg data, or damaged" in caplog.text
+    assert "a procedural background is used instead" in caplog.text
 
 
 def test_procedural_backgrounds_vary():

@@ -15,7 +15,8 @@ import pytest
 import trimesh
 
 from pvnet_data_app import cli
-from pvnet_data import DatasetError, PvnetDataError, export_bop, export_clean_pvnet, export_linemod, open_dataset
+from pvnet_data import (DatasetError, OutputError, PvnetDataError, export_bop, export_clean_pvnet, export_linemod,
+                        open_dataset)
 from pvnet_data.assets.models import load_model
 from pvnet_data.renderers import RendererFactory
 
@@ -210,11 +211,17 @@ def test_refused_export_leaves_nothing_and_out_is_never_mixed(make_dataset, rend
     assert not out.exists() and not list(tmp_path.iterdir())
     out = tmp_path / "old"
     out.mkdir()
-    (out / "stale.txt").write_text("an older export")
-    with pytest.raises(DatasetError, match="not empty"):
+    (out / "stale.txt").write_text("the user's")
+    for overwrite in (False, True):  # a folder pvnet-data did not write is never replaced
+        with pytest.raises(OutputError, match=r"holds files pvnet-data did not write \(stale\.txt\)"):
+            export_bop(renders, out, FACTORY, overwrite=overwrite, progress=False)
+    assert [p.name for p in out.iterdir()] == ["stale.txt"]
+    (out / "stale.txt").unlink()
+    export_bop(renders, out, FACTORY, progress=False)
+    with pytest.raises(OutputError, match="holds an earlier export; pass --overwrite"):
         export_bop(renders, out, FACTORY, progress=False)
-    export_bop(renders, out, FACTORY, overwrite=True, progress=False)
-    assert not (out / "stale.txt").exists() and (out / "train" / "000001" / "scene_gt.json").is_file()
+    export_bop(renders, out, FACTORY, overwrite=True, progress=False)  # an export of ours: replaced whole
+    assert (out / "train" / "000001" / "scene_gt.json").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old"]
 
 

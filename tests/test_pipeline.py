@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from pvnet_data import open_dataset
-from pvnet_data.errors import DatasetError
+from pvnet_data.errors import DatasetError, OutputError
 from pvnet_data import render_dataset
 from pvnet_data.store.files import file_sha256
 from pvnet_data.spec import load_spec
@@ -169,5 +169,5 @@ def test_another_spec_in_the_same_folder_is_refused(reference, tmp_path):
     (tmp_path / "foreign").mkdir()
     (tmp_path / "foreign" / "notes.txt").write_text("mine")
     foreign = load_spec(spec_path, [f"output.dir={tmp_path / 'foreign'}"])
-    with pytest.raises(DatasetError, match="not a pvnet-data output folder"):
+    with pytest.raises(OutputError, match=r"holds files pvnet-data did not write \(notes\.txt\)"):
         render_dataset(foreign, FACTORY, workers=1, progress=False)

@@ -8,6 +8,7 @@ import sys
 
 import pydantic
 import pytest
+import yaml
 
 from pvnet_data.errors import SpecError
 from pvnet_data.spec import load_spec, spec_hash
@@ -42,14 +43,21 @@ def test_linemod_recipe_parses_but_needs_the_users_files():
     ("schema=2", "schema", "schema version 1"),
     ("backgrounds.dir=/nonexistent/folder", "backgrounds.dir", "not a folder"),
     ("objects.0.id=0", "objects[0].id", "greater than or equal to 1"),
+    ("camera.K=[[500, 1, 80], [0, 500, 60], [0, 0, 1]]", "camera.K", "expected no skew (K[0][1] = 0), got 1.0"),
+    ("renders.count=-1", "renders.count", "greater than or equal to 0, got -1"),
 ])
 def test_bad_fields_are_named(write_spec, override, field, words):
     path = write_spec()
     with pytest.raises(SpecError) as e:
-        load_spec(path, [override])
-    msg = str(e.value)
-    assert msg.startswith(f"{path}: {field}: "), msg
-    assert words in msg, msg
+        load_spec(path, ["renders.count=3", override])
+    msg = str(e.value)  # an override's error names the --set item, then the field and file it sets
+    assert msg.startswith(f"--set {override}: "), msg
+    assert msg.endswith(f" (it sets {field} of {path})") and words in msg, msg
+    key, _, raw = override.partition("=")
+    written = write_spec("bad.yaml", **{key: yaml.safe_load(raw)})  # the same mistake in the file itself
+    with pytest.raises(SpecError) as e:
+        load_spec(written)
+    assert str(e.value).startswith(f"{written}: {field}: ") and words in str(e.value), str(e.value)
 
 
 def test_duplicate_object_ids(write_spec, tmp_path):
@@ -116,4 +124,6 @@ def test_cli_reports_spec_errors_without_traceback(write_spec):
     r = subprocess.run([command, "render", str(path), "--set", "renders.count=-1"], capture_output=True, text=True)
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
-    assert f"{path}: renders.count: " in r.stderr and "greater than or equal to 0" in r.stderr
+    assert r.stderr.startswith("pvnet-data render: error: --set renders.count=-1: ")  # the option, not the file
+    assert "greater than or equal to 0" in r.stderr and f"(it sets renders.count of {path})" in r.stderr
+    assert not (path.parent / "out").exists()

@@ -298,8 +298,9 @@ def test_a_tampered_model_file_is_refused(tmp_path):
     classes = {"obj_ids": [1], "keypoints_3d": [[[0.0, 0.0, 0.0]] * 3], "diameters": [0.1], "names": ["a"]}
     torch.save({"model": model.state_dict(), "classes": classes, "epoch": 0, "extra": _Payload()},
                tmp_path / "model.pt")
-    with pytest.raises(PvnetDataError, match="model.pt: refusing to load"):
+    with pytest.raises(PvnetDataError, match="model.pt: not a pvnet-data model file") as err:
         load_model(tmp_path)
+    assert "weights_only" not in str(err.value)  # never the advice to unpickle it
     torch.save({"model": model.state_dict(), "classes": classes, "epoch": 0, "input_size": [64, 64]},
                tmp_path / "model.pt")
     _, table = load_model(tmp_path)  # the same file without the object loads

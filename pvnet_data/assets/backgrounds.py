@@ -11,25 +11,57 @@ import cv2
 import numpy as np
 
 from pvnet_data.assets.synthetic import procedural_background
-from pvnet_data.errors import SpecError
+from pvnet_data.errors import DatasetError, SpecError
 from pvnet_data.store.files import listing_digest
+from pvnet_data.store.images import read_image_file
 
 log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 
 
-class Backgrounds:
-    """Draws backgrounds of a given size; ``files`` empty means procedural ones."""
+_SIGNATURES = (b"\xff\xd8\xff", b"\x89PNG\r\n\x1a\n")  # JPEG, PNG
 
-    def __init__(self, folder: Path | None):
+
+def _looks_like_image(path: Path) -> bool:
+    """Whether the file starts as a JPEG or PNG does (its first bytes only)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(8)
+    except OSError:
+        return False
+    return any(head.startswith(sig) for sig in _SIGNATURES)
+
+
+class Backgrounds:
+    """Draws backgrounds of a given size; ``files`` empty means procedural ones.
+
+    Files under ``folder`` that are not JPEG or PNG by their first bytes are
+    left out (``unreadable``; the caller warns once); a folder with no readable
+    photo is a :class:`~pvnet_data.errors.SpecError` naming ``spec_file``."""
+
+    def __init__(self, folder: Path | None, spec_file: Path | None = None):
         self.folder = folder
         self.files: list[Path] = []
+        self.unreadable: list[Path] = []
         if folder is not None:
-            self.files = sorted(p for p in Path(folder).rglob("*")
-                                if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+            found = sorted(p for p in Path(folder).rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+            self.files = [p for p in found if _looks_like_image(p)]
+            self.unreadable = [p for p in found if p not in set(self.files)]
+            if not found:
+                raise SpecError(spec_file, "backgrounds.dir", f"expected jpg or png photos under {folder}, found none "
+                                "(set backgrounds.dir: null for built-in procedural backgrounds)")
             if not self.files:
-                raise SpecError(None, "backgrounds.dir", f"expected jpg or png photos under {folder}, found none")
+                raise SpecError(spec_file, "backgrounds.dir", f"none of the {len(found)} photo file(s) under {folder} "
+                                f"is a readable jpg or png (e.g. {found[0].name}: not JPEG or PNG data)")
         self._warned: set[Path] = set()
+
+    def warn_unreadable(self) -> None:
+        """Log, once, the files left out for not being JPEG or PNG data."""
+        if self.unreadable:
+            names = ", ".join(str(p.relative_to(self.folder)) for p in self.unreadable[:3])
+            more = f" and {len(self.unreadable) - 3} more" if len(self.unreadable) > 3 else ""
+            log.warning("%s: %d of %d photo file(s) are not JPEG or PNG data and are left out: %s%s", self.folder,
+                        len(self.unreadable), len(self.unreadable) + len(self.files), names, more)
 
     def digest(self) -> str:
         """Identifies the photo collection (relative names and sizes) for the spec hash."""
@@ -46,10 +78,15 @@ class Backgrounds:
         if not self.files:
             return procedural_background(rng, width, height), "procedural"
         path = self.files[int(rng.integers(len(self.files)))]
-        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        try:
+            image = read_image_file(path, cv2.IMREAD_COLOR)
+        except DatasetError as exc:
+            image, why = None, exc.message
+        else:
+            why = "smaller than 2x2 pixels"
         if image is None or image.shape[0] < 2 or image.shape[1] < 2:
             if path not in self._warned:
-                log.warning("%s: cannot decode this background photo; a procedural background is used instead", path)
+                log.warning("%s: %s; a procedural background is used instead", path, why)
                 self._warned.add(path)
             return procedural_background(rng, width, height), "procedural"
         h, w = image.shape[:2]
@@ -66,4 +103,4 @@ class Backgrounds:
 def spec_backgrounds(spec) -> Backgrounds:
     """The backgrounds a spec asks for (``backgrounds.dir``, or procedural ones)."""
     folder = spec.resolve(spec.backgrounds.dir) if spec.backgrounds.dir is not None else None
-    return Backgrounds(folder)
+    return Backgrounds(folder, spec.source)

@@ -6,11 +6,15 @@ chosen split.
 
 Imported visible masks come from ``mask_visib/``; the whole silhouette
 (``px_count_all``, ``bbox_obj``) from ``scene_gt_info.json`` when there is one,
-else rendered from the mesh and pose. BOP's symmetries come along (in metres).
+else rendered from the mesh and pose. BOP's symmetries come along (in metres),
+and an object with any is symmetric (ADD-S). Names and ``symmetric`` flags,
+which BOP's files do not hold, travel in an export's :data:`OBJECTS_FILE`.
+``--split auto`` (the import's default) takes the one split folder there is.
 """
 
 from __future__ import annotations
 
+import logging
 import shutil
 from pathlib import Path
 
@@ -19,44 +23,107 @@ from tqdm import tqdm
 
 from pvnet_data.assets.models import model_from_dataset, model_ply_bytes, scale_symmetries, symmetries_in_metres
 from pvnet_data.errors import DatasetError, PvnetDataError
-from pvnet_data.formats.common import (ImageWriter, ImportSettings, RealContext, json_field, k_from_file, k_to_file,
-                                       load_checked, read_color_image, read_image, read_json, staged_output)
+from pvnet_data.formats.common import (SPLIT_AUTO, ImageWriter, ImportSettings, RealContext, auto_split, json_field,
+                                       k_from_file, k_to_file, load_checked, read_color_image, read_image, read_json,
+                                       split_hint, staged_output)
 from pvnet_data.generation.annotations import instance_annotation
 from pvnet_data.generation.tiles import render_object
 from pvnet_data.geometry import bop_bbox
 from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import write_json_atomic
 
-__all__ = ["BOP_DEPTH_SCALE", "BOP_VISIB_DELTA_MM", "bop_models", "bop_items", "bop_rgb_suffixes", "BopContext",
-           "distance_image", "bop_visible", "check_bop_exportable", "export_bop"]
+__all__ = ["BOP_DEPTH_SCALE", "BOP_VISIB_DELTA_MM", "OBJECTS_FILE", "bop_splits", "bop_split", "bop_models",
+           "bop_objects_side_file", "bop_items", "bop_rgb_suffixes", "BopContext", "distance_image", "bop_visible",
+           "check_bop_exportable", "export_bop"]
+
+log = logging.getLogger(__name__)
 
 #: Depth PNG units of the exported BOP depth images: value x 0.1 = millimetres
 #: (uint16 covers 6.5 m); larger depths are clipped, never wrapped.
 BOP_DEPTH_SCALE = 0.1
-
+#: What BOP's files have no place for, kept by an export beside them: each
+#: object's name and ``symmetric`` flag (``{"objects": {"1": {"name": "duck",
+#: "symmetric": false}}}``); ``import bop`` reads it when it is there.
+OBJECTS_FILE = "pvnet_data_objects.json"
 
 
 # --- in ---------------------------------------------------------------------------
 
+def bop_splits(root: Path) -> list[str]:
+    """The split folders of a BOP data set: those holding a scene
+    (``NNNNNN/scene_gt.json``), such as ``train``, ``test`` or ``train_pbr``."""
+    return sorted(p.name for p in Path(root).iterdir() if p.is_dir() and any(
+        s.is_dir() and s.name.isdigit() and (s / "scene_gt.json").is_file() for s in p.iterdir()))
+
+
+def bop_split(settings: ImportSettings) -> str:
+    """The split folder to import: ``--split`` as given (see :func:`_bop_split_dir`),
+    or for ``auto`` the data set's only split folder."""
+    return _split(Path(settings.source), settings.split)
+
+
+def _split(root: Path, split: str) -> str:
+    if split != SPLIT_AUTO:
+        return split
+    return auto_split(root, "BOP data set", bop_splits(root),
+                      "split folder of scenes (such as train/000001/scene_gt.json)")
+
+
 def _bop_split_dir(root: Path, split: str) -> Path:
-    candidates = sorted(p for p in root.iterdir() if p.is_dir() and (p.name == split or p.name.startswith(split + "_")))
-    if not candidates:
-        raise DatasetError(root, f"no {split}/ (or {split}_*/) folder of scenes here: expected a BOP data set folder")
-    return candidates[0]
+    """``split``'s folder: ``split/``, else the one ``split_*/`` (``test`` is
+    ``test_primesense/`` in T-LESS); refused, naming the split folders there,
+    when there is none or several."""
+    split = _split(root, split)
+    if (root / split).is_dir():
+        return root / split
+    found = bop_splits(root)
+    candidates = [s for s in found if s.startswith(split + "_")]
+    if len(candidates) == 1:
+        return root / candidates[0]
+    if candidates:
+        raise DatasetError(root, f"no {split}/ folder, and {len(candidates)} {split}_*/ folders: "
+                                 f"{split_hint(candidates)}")
+    what = f"this BOP data set has: {split_hint(found)}" if found else \
+        "nor any other split folder of scenes (NNNNNN/scene_gt.json): expected a BOP data set folder"
+    raise DatasetError(root, f"no {split}/ (or {split}_*/) folder of scenes; {what}")
+
+
+def bop_objects_side_file(root: Path) -> dict[int, dict]:
+    """What a pvnet-data export keeps of its objects beside BOP's files
+    (:data:`OBJECTS_FILE`): obj_id -> ``{"name", "symmetric"}``; empty for
+    other BOP data sets."""
+    path = Path(root) / OBJECTS_FILE
+    if not path.is_file():
+        return {}
+    table = json_field(path, read_json(path), "(top level)", "objects")
+    out = {}
+    for key, entry in (table.items() if isinstance(table, dict) else ()):
+        name, symmetric = json_field(path, entry, key, "name"), json_field(path, entry, key, "symmetric")
+        if not key.isdigit() or not isinstance(name, str) or not name or not isinstance(symmetric, bool):
+            raise DatasetError(path, f"entry {key}: expected an object id with a name (text) and symmetric "
+                                     "(true or false)")
+        out[int(key)] = {"name": name, "symmetric": symmetric}
+    return out
 
 
 def bop_models(settings: ImportSettings) -> dict:
+    """obj_id -> (the model, its symmetries in metres) of the objects to import.
+    An object is symmetric (ADD-S) when models_info.json gives it a symmetry,
+    or a pvnet-data export's :data:`OBJECTS_FILE` says so; names come from that
+    file too, else they are ``obj_XXXXXX``."""
     root = Path(settings.source)
     mdir = root / "models"
     info = read_json(mdir / "models_info.json")
+    side = bop_objects_side_file(root)
     models = {}
     for key, entry in sorted(info.items(), key=lambda kv: int(kv[0])):
         obj_id = int(key)
         if settings.objects and obj_id not in settings.objects:
             continue
-        disc, cont = entry.get("symmetries_discrete", []), entry.get("symmetries_continuous", [])
-        model = load_checked(mdir / f"obj_{obj_id:06d}.ply", "mm", obj_id, f"obj_{obj_id:06d}", settings.keypoints,
-                             bool(disc or cont))
+        disc, cont = entry.get("symmetries_discrete") or [], entry.get("symmetries_continuous") or []
+        ours = side.get(obj_id, {"name": f"obj_{obj_id:06d}", "symmetric": False})
+        model = load_checked(mdir / f"obj_{obj_id:06d}.ply", "mm", obj_id, ours["name"], settings.keypoints,
+                             ours["symmetric"] or bool(disc or cont))
         models[obj_id] = (model, symmetries_in_metres(disc, cont, "mm") if disc or cont else {})
     if not models:
         raise DatasetError(mdir / "models_info.json", f"no object of {list(settings.objects)} here")
@@ -210,6 +277,28 @@ def _models(ds, models: dict, folder: Path) -> dict:
     return info
 
 
+def _objects_file(ds) -> dict:
+    """:data:`OBJECTS_FILE`: each object's name and ``symmetric`` flag, which
+    BOP's files have no place for. Warned about: an object marked symmetric
+    without symmetries (models_info.json lists none, so BOP's own tools take it
+    for an asymmetric one), and one with symmetries not marked symmetric (BOP's
+    readers take it for a symmetric one)."""
+    objects = {}
+    for obj_id, o in sorted(ds.objects.items()):
+        symmetric, listed = bool(o.get("symmetric")), bool(o.get("symmetries_discrete") or
+                                                            o.get("symmetries_continuous"))
+        if listed and not symmetric:
+            log.warning("object %d (%s) has symmetries but is not marked symmetric: BOP's readers, and pvnet-data "
+                        "import bop, take an object with symmetries for a symmetric one (ADD-S)", obj_id, o["name"])
+        if symmetric and not listed:
+            log.warning("object %d (%s) is symmetric (ADD-S) but has no symmetries: BOP's models_info.json holds "
+                        "symmetries, not the flag, so it lists none and bop_toolkit will evaluate the object as "
+                        "asymmetric; %s keeps the flag for pvnet-data import bop (give the spec's "
+                        "objects[].symmetries to export them)", obj_id, o["name"], OBJECTS_FILE)
+        objects[str(obj_id)] = {"name": str(o["name"]), "symmetric": symmetric}
+    return {"format": "pvnet-data/bop-objects", "format_version": 1, "objects": objects}
+
+
 def check_bop_exportable(ds) -> None:
     """Refuse, before anything is written, a data set BOP cannot hold exactly:
     an instance whose K differs from its image's (cut-and-paste instances)."""
@@ -305,7 +394,8 @@ def _targets(scenes: dict[int, dict]) -> tuple[list, list]:
 def export_bop(path, out, renderer_factory, split: str = "train", convention: str = "corner",
                overwrite: bool = False, progress: bool = True) -> Path:
     """Write the data set at ``path`` in the BOP format under ``out``, so that
-    bop_toolkit's own scripts reproduce its annotations.
+    bop_toolkit's own scripts reproduce its annotations, with the objects'
+    names and ``symmetric`` flags in :data:`OBJECTS_FILE` beside them.
 
     Args:
         path: a data set folder or part; each part becomes one scene (1, 2, ...).
@@ -328,9 +418,10 @@ def export_bop(path, out, renderer_factory, split: str = "train", convention: st
         for obj_id, o in ds.objects.items():
             models[obj_id] = model_from_dataset(o, o["model_path"])
             renderer.add_object(obj_id, models[obj_id].mesh)
-        with staged_output(out, overwrite) as tmp, ImageWriter() as writer:
+        with staged_output(out, overwrite, (ds.root,), format="bop") as tmp, ImageWriter() as writer:
             _models(ds, models, tmp / "models")
             shutil.copytree(tmp / "models", tmp / "models_eval")  # BOP's evaluation reads the same models there
+            write_json_atomic(tmp / OBJECTS_FILE, _objects_file(ds))
             gts, first = {}, None
             for scene_id, part in enumerate(ds.parts, 1):
                 sub = open_dataset(ds.root / part)

@@ -8,13 +8,11 @@ from __future__ import annotations
 import json
 import logging
 import os
-import shutil
+import re
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import cv2
 import numpy as np
@@ -22,10 +20,13 @@ import numpy as np
 from pvnet_data.assets.models import load_model
 from pvnet_data.errors import DatasetError
 from pvnet_data.generation.tiles import whole_silhouette
+from pvnet_data.store.images import decode_image_file, read_image_file
+from pvnet_data.store.outputs import staged_output
 
-__all__ = ["ImportSettings", "read_json", "json_field", "read_image", "read_color_image", "plain_rgb_format",
-           "resolve_image_format", "check_units", "load_checked", "RealContext", "PIXEL_CONVENTIONS", "k_from_file",
-           "k_to_file", "staged_output", "write_image", "ImageWriter"]
+__all__ = ["ImportSettings", "SPLIT_AUTO", "SPLIT_NAME", "split_hint", "auto_split", "read_json", "json_field",
+           "read_image", "read_color_image", "plain_rgb_format", "resolve_image_format", "check_units", "load_checked",
+           "RealContext", "PIXEL_CONVENTIONS", "k_from_file", "k_to_file", "staged_output", "write_image",
+           "ImageWriter"]
 
 #: Where a file format puts the centre of pixel (u, v), for its K:
 #: ``opencv`` at (u, v), as pvnet-data and OpenCV do; ``corner`` at
@@ -43,7 +44,7 @@ class ImportSettings:
     layout: str  # bop, linemod, custom
     source: Path
     out: Path
-    split: str = "test"
+    split: str = "auto"  # a split name, or SPLIT_AUTO: the one the source has (resolved_settings)
     scenes: tuple = ()
     objects: tuple = ()
     classes: tuple = ()  # linemod: class folders to import (default: all)
@@ -57,6 +58,37 @@ class ImportSettings:
                 "objects": list(self.objects), "classes": list(self.classes), "shard_size": self.shard_size,
                 "image_format": self.image_format, "keypoints": self.keypoints,
                 "pixel_convention": self.pixel_convention}
+
+
+#: ``--split auto`` (the import's default): the one split the source has; an
+#: error names them when it has several (:func:`auto_split`).
+SPLIT_AUTO = "auto"
+#: What the imports take for a split's name: ``train``, ``val``, ``test`` and
+#: their variants (``train_pbr``, ``test_primesense``, ``test-all``).
+SPLIT_NAME = re.compile(r"(train|val|test)([_-]\w+)?")
+
+
+def split_hint(found) -> str:
+    """The splits a source has, as a missing or ambiguous split's error names
+    them: ``train (use --split train)``."""
+    found = list(found)
+    if not found:
+        return "none"
+    return f"{', '.join(found)} (use {' or '.join(f'--split {s}' for s in found)})"
+
+
+def auto_split(where: Path, what: str, found, split_is: str) -> str:
+    """``--split auto``: the one split in ``found`` (the splits ``what``, such
+    as "BOP data set", has at ``where``; ``split_is`` says what one looks like
+    there); refuses none or several, naming them."""
+    found = sorted(found)
+    if len(found) == 1:
+        log.info("%s: --split auto: importing %s, the only split of this %s", where, found[0], what)
+        return found[0]
+    if not found:
+        raise DatasetError(where, f"no split to import: no {split_is} here (expected a {what})")
+    raise DatasetError(where, f"this {what} has {len(found)} splits: {split_hint(found)}; --split auto (the "
+                              "default) takes a split only when it is the only one")
 
 
 def read_json(path: Path):
@@ -82,9 +114,7 @@ def json_field(path: Path, table: dict, key: str, field_name: str, shape: tuple 
 
 
 def read_image(path: Path, color: bool):
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR if color else cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise DatasetError(path, "cannot read this image (missing, or not a png/jpg)")
+    img = read_image_file(path, cv2.IMREAD_COLOR if color else cv2.IMREAD_UNCHANGED)
     if color:
         return np.ascontiguousarray(img[..., ::-1])
     return img
@@ -103,10 +133,8 @@ def read_color_image(path: Path, store_as: str | None = None) -> tuple[np.ndarra
     try:
         data = np.fromfile(path, np.uint8)
     except OSError:
-        data = np.zeros(0, np.uint8)
-    image = cv2.imdecode(data, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION) if data.size else None
-    if image is None:
-        raise DatasetError(path, "cannot read this image (missing, or not a png/jpg)")
+        raise DatasetError(path, "cannot read this image (missing, or not a png/jpg)") from None
+    image = decode_image_file(data, cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION, path)
     fmt = plain_rgb_format(data.tobytes())
     keep = fmt is not None and store_as in (None, fmt)
     return np.ascontiguousarray(image[..., ::-1]), ((data, fmt) if keep else None)
@@ -226,32 +254,6 @@ def k_from_file(K, convention: str) -> np.ndarray:
     elif convention != "opencv":
         raise ValueError(f"unknown pixel convention {convention!r}; expected one of {PIXEL_CONVENTIONS}")
     return K
-
-
-@contextmanager
-def staged_output(out: str | Path, overwrite: bool) -> Iterator[Path]:
-    """A fresh folder beside ``out`` to write an export into, renamed to ``out``
-    when the block ends without an error and removed when it raises, so that a
-    refused or failed export leaves nothing behind. An existing non-empty
-    ``out`` is refused unless ``overwrite``, which replaces it whole."""
-    out = Path(out)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())) and not overwrite:
-        raise DatasetError(out, "exists and is not empty; choose another --out or pass --overwrite to replace it")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
-        yield tmp
-        if out.exists():
-            old = out.with_name(f".{out.name}.old-{os.getpid()}")
-            os.replace(out, old)
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def write_image(path: Path, image: np.ndarray, params: tuple = ()) -> None:

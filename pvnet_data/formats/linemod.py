@@ -16,8 +16,8 @@ from tqdm import tqdm
 
 from pvnet_data.assets.models import load_mesh, model_ply_bytes, scale_symmetries
 from pvnet_data.errors import DatasetError, PvnetDataError
-from pvnet_data.formats.common import (ImageWriter, ImportSettings, RealContext, load_checked, read_color_image,
-                                       read_image, staged_output)
+from pvnet_data.formats.common import (SPLIT_AUTO, SPLIT_NAME, ImageWriter, ImportSettings, RealContext, auto_split,
+                                       load_checked, read_color_image, read_image, split_hint, staged_output)
 from pvnet_data.generation.annotations import instance_annotation
 from pvnet_data.geometry import bop_bbox, project_points
 from pvnet_data.placed import Placed
@@ -27,8 +27,9 @@ from pvnet_data.store.files import write_json_atomic
 
 log = logging.getLogger(__name__)
 
-__all__ = ["LINEMOD_K", "LINEMOD_IDS", "LINEMOD_SYMMETRIC", "linemod_classes", "linemod_models", "linemod_items",
-           "LinemodContext", "ascii_model_ply", "export_clean_pvnet", "export_linemod"]
+__all__ = ["LINEMOD_K", "LINEMOD_IDS", "LINEMOD_SYMMETRIC", "CLEAN_PVNET_LINEMOD_CLASSES", "linemod_classes",
+           "linemod_splits", "linemod_split", "linemod_models", "linemod_items", "LinemodContext", "ascii_model_ply",
+           "export_clean_pvnet", "export_linemod"]
 
 #: LINEMOD's intrinsics (clean-pvnet's LINEMOD has no camera file).
 LINEMOD_K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
@@ -36,6 +37,11 @@ LINEMOD_K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0
 LINEMOD_IDS = {"ape": 1, "benchvise": 2, "bowl": 3, "cam": 4, "can": 5, "cat": 6, "cup": 7, "driller": 8, "duck": 9,
                "eggbox": 10, "glue": 11, "holepuncher": 12, "iron": 13, "lamp": 14, "phone": 15}
 LINEMOD_SYMMETRIC = {"eggbox", "glue"}
+#: The classes clean-pvnet's LINEMOD code knows (``linemod_config.linemod_cls_names``,
+#: which its Dataset looks each annotation's class up in): the 13 objects of
+#: the paper, LINEMOD's 15 but bowl and cup.
+CLEAN_PVNET_LINEMOD_CLASSES = ("ape", "benchvise", "cam", "can", "cat", "driller", "duck", "eggbox", "glue",
+                               "holepuncher", "iron", "lamp", "phone")
 
 
 
@@ -70,6 +76,30 @@ def linemod_classes(settings: ImportSettings) -> list[str]:
     return names
 
 
+def linemod_splits(folder: Path) -> list[str]:
+    """The splits a class folder (or a custom folder) has: its split files
+    (``train.txt``, ``test.txt``, ...; see :data:`SPLIT_NAME`)."""
+    return sorted(p.stem for p in Path(folder).glob("*.txt") if p.is_file() and SPLIT_NAME.fullmatch(p.stem))
+
+
+def linemod_split(settings: ImportSettings) -> str:
+    """The split to import: ``--split`` as given, or for ``auto`` the one split
+    every class folder has (a custom folder without split files: all its
+    images, as ``train``, the clean-pvnet export's own name for them)."""
+    if settings.split != SPLIT_AUTO:
+        return settings.split
+    root = Path(settings.source)
+    if settings.layout == "custom":
+        found = linemod_splits(root)
+        if found:
+            return auto_split(root, "custom folder", found, "split file")
+        log.info("%s: --split auto: no split file here, so all the images are imported, as train", root)
+        return "train"
+    classes = linemod_classes(settings)
+    return auto_split(root, "LINEMOD folder", set.intersection(*(set(linemod_splits(root / c)) for c in classes)),
+                      f"split file (train.txt, test.txt) that every class folder ({', '.join(classes)}) has")
+
+
 def linemod_models(settings: ImportSettings) -> dict:
     root = Path(settings.source)
     models = {}
@@ -88,20 +118,22 @@ def linemod_models(settings: ImportSettings) -> dict:
 
 def linemod_items(settings: ImportSettings) -> list[tuple[str, int]]:
     root = Path(settings.source)
+    name = linemod_split(settings)
     items = []
     for cls in linemod_classes(settings):
         d = root if settings.layout == "custom" else root / cls
-        split = d / f"{settings.split}.txt"
+        split = d / f"{name}.txt"
         if split.is_file():
             idx = _split_indices(split)
         elif settings.layout == "custom":
             idx = sorted(int(p.stem) for p in (d / "rgb").glob("*.jpg") if p.stem.isdigit()) + \
                 sorted(int(p.stem) for p in (d / "rgb").glob("*.png") if p.stem.isdigit())
         else:
-            raise DatasetError(split, "file not found: LINEMOD's splits are kept apart, so the split file is needed")
+            raise DatasetError(split, "file not found: LINEMOD's splits are kept apart, so the split file is needed; "
+                                      f"this class folder has: {split_hint(linemod_splits(d))}")
         items.extend((cls, i) for i in idx)
     if not items:
-        raise DatasetError(root, f"no images in the {settings.split} split")
+        raise DatasetError(root, f"no images in the {name} split")
     return items
 
 
@@ -215,8 +247,14 @@ def _check_one_K(ds, selection, Ks: np.ndarray, K_expected=None, why: str = "") 
     return Ks[0]
 
 
-def _skipped(ds, skipped) -> list[dict]:
+def _skipped(ds, skipped, obj_id: int, layout: str) -> list[dict]:
+    """The skipped images as ``index.json`` lists them, warned about with their
+    count and why."""
     ids = ds.sample_ids()
+    if skipped:
+        log.warning("%s: skipped %d image(s) that hold several instances of object %d: %s has one mask per image, "
+                    "which would call the other instances background (index.json lists them)", ds.root,
+                    len(skipped), obj_id, layout)
     return [{"sample": ids[i], "why": why} for i, why in skipped]
 
 
@@ -285,11 +323,12 @@ def export_clean_pvnet(path, out, obj_id: int | None = None, data_root: str = "d
     obj_id = _object(ds, obj_id)
     selection, skipped, Ks = _selection(ds, obj_id)
     if not selection:
-        raise DatasetError(ds.root, f"has no image with exactly one instance of object {obj_id} to export")
+        raise DatasetError(ds.root, f"has no image with exactly one instance of object {obj_id} to export "
+                                    f"({len(skipped)} with several)")
     K0 = _check_one_K(ds, selection, Ks)
     o = ds.objects[obj_id]
     ids = ds.sample_ids()
-    with staged_output(out, overwrite) as tmp, ImageWriter() as writer:
+    with staged_output(out, overwrite, (ds.root,), format="clean-pvnet") as tmp, ImageWriter() as writer:
         for d in ("rgb", "mask", "pose"):
             (tmp / d).mkdir()
         (tmp / "model.ply").write_bytes(ascii_model_ply(o["model_path"]))
@@ -313,10 +352,25 @@ def export_clean_pvnet(path, out, obj_id: int | None = None, data_root: str = "d
         write_json_atomic(tmp / "train.json", _coco(ds, obj_id, entries, "cat", "real"), indent=None)
         write_json_atomic(tmp / "symmetry.json", _symmetry(o))
         write_json_atomic(tmp / "index.json", {"object": obj_id, "exported": index,
-                                               "skipped": _skipped(ds, skipped)})
+                                               "skipped": _skipped(ds, skipped, obj_id, "clean-pvnet's custom layout")})
     log.info("exported %d images of object %d; skipped %d with several instances of it", len(selection), obj_id,
              len(skipped))
     return Path(out)
+
+
+def _check_class(cls: str | None, obj_id: int, name: str) -> None:
+    """Refuse a class clean-pvnet's LINEMOD code does not know (``cls``, or
+    the object's name when it is None)."""
+    if (cls or name) in CLEAN_PVNET_LINEMOD_CLASSES:
+        return
+    known = f"the 13 LINEMOD classes that clean-pvnet's LINEMOD code knows ({', '.join(CLEAN_PVNET_LINEMOD_CLASSES)})"
+    if cls is None:
+        raise PvnetDataError(f"--class: object {obj_id} is named {name!r}, which is not one of {known}; pass "
+                             "--class NAME to file it under one of them")
+    if cls in LINEMOD_IDS:
+        raise PvnetDataError(f"--class {cls}: one of LINEMOD's 15 objects, but not of {known}: its Dataset looks "
+                             "each annotation's class up in linemod_cls_names, which leaves out bowl and cup")
+    raise PvnetDataError(f"--class {cls}: not one of {known}")
 
 
 def export_linemod(path, out, obj_id: int | None = None, cls: str | None = None, split: str = "train",
@@ -328,7 +382,9 @@ def export_linemod(path, out, obj_id: int | None = None, cls: str | None = None,
     8 FPS keypoints), ``{split}.txt`` (the image paths under data/linemod) and
     ``index.json``. clean-pvnet's LINEMOD code hard-codes LINEMOD's K and class
     names, so a K that differs from :data:`LINEMOD_K` is refused, and ``cls``
-    must be one of LINEMOD's classes (default: the object's name, when it is one).
+    must be one of its 13 classes, :data:`CLEAN_PVNET_LINEMOD_CLASSES` (default:
+    the object's name, when it is one). Images with several instances of the
+    object are skipped, warned about and listed in ``index.json``.
 
     Args:
         path: a data set folder or part.
@@ -342,18 +398,15 @@ def export_linemod(path, out, obj_id: int | None = None, cls: str | None = None,
     ds = open_dataset(path)
     obj_id = _object(ds, obj_id)
     o = ds.objects[obj_id]
+    _check_class(cls, obj_id, o["name"])
     cls = cls or o["name"]
-    if cls not in LINEMOD_IDS:
-        raise PvnetDataError(f"--class: clean-pvnet's LINEMOD code knows only LINEMOD's classes "
-                             f"({', '.join(sorted(LINEMOD_IDS))}); object {obj_id} is {o['name']!r}: "
-                             "pass --class NAME to file it under one of them")
     selection, skipped, Ks = _selection(ds, obj_id)
     if len(selection) < 2:
-        raise DatasetError(ds.root, f"has {len(selection)} image(s) with one instance of object {obj_id}; "
-                                    "clean-pvnet's split-file reader needs at least 2")
+        raise DatasetError(ds.root, f"has {len(selection)} image(s) with one instance of object {obj_id} "
+                                    f"({len(skipped)} with several); clean-pvnet's split-file reader needs at least 2")
     _check_one_K(ds, selection, Ks, LINEMOD_K, "LINEMOD's, which clean-pvnet's LINEMOD code hard-codes")
     ids = ds.sample_ids()
-    with staged_output(out, overwrite) as tmp, ImageWriter() as writer:
+    with staged_output(out, overwrite, (ds.root,), format="linemod") as tmp, ImageWriter() as writer:
         d = tmp / cls
         for sub in ("JPEGImages", "mask", "pose"):
             (d / sub).mkdir(parents=True)
@@ -378,5 +431,7 @@ def export_linemod(path, out, obj_id: int | None = None, cls: str | None = None,
         (d / f"{split}.txt").write_text("\n".join(lines) + "\n")
         write_json_atomic(d / "symmetry.json", _symmetry(o))
         write_json_atomic(tmp / "index.json", {"object": obj_id, "class": cls, "split": split, "exported": index,
-                                               "skipped": _skipped(ds, skipped)})
+                                               "skipped": _skipped(ds, skipped, obj_id, "LINEMOD's layout")})
+    log.info("exported %d images of object %d as %s; skipped %d with several instances of it", len(selection),
+             obj_id, cls, len(skipped))
     return Path(out)

@@ -12,9 +12,10 @@ from dataclasses import replace
 from pathlib import Path
 
 from pvnet_data.errors import DatasetError
-from pvnet_data.formats.bop import BopContext, bop_items, bop_models, bop_rgb_suffixes
-from pvnet_data.formats.common import ImportSettings, resolve_image_format
-from pvnet_data.formats.linemod import LinemodContext, linemod_items, linemod_models, linemod_rgb_suffixes
+from pvnet_data.formats.bop import OBJECTS_FILE, BopContext, bop_items, bop_models, bop_rgb_suffixes, bop_split
+from pvnet_data.formats.common import SPLIT_AUTO, ImportSettings, read_json, resolve_image_format
+from pvnet_data.formats.linemod import (LinemodContext, linemod_items, linemod_models, linemod_rgb_suffixes,
+                                        linemod_split)
 from pvnet_data.generation.jobs import Job, PartPlan, run_job
 from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import listing_digest
@@ -39,12 +40,18 @@ def _source_digest(settings: ImportSettings, items) -> str:
 
 
 def resolved_settings(settings: ImportSettings) -> ImportSettings:
-    """``settings`` with ``image_format: auto`` resolved from the colour files'
-    suffixes (:func:`pvnet_data.formats.common.resolve_image_format`), so that
-    the workers, the resume key and the manifest see the format the shards
-    hold: an import of PNG files under ``auto`` resumes one begun as ``png``."""
+    """``settings`` with ``split: auto`` resolved to the source's one split
+    (:func:`pvnet_data.formats.bop.bop_split`,
+    :func:`pvnet_data.formats.linemod.linemod_split`) and ``image_format:
+    auto`` from the colour files' suffixes
+    (:func:`pvnet_data.formats.common.resolve_image_format`), so that the
+    workers, the resume key and the manifest see the split and the format the
+    shards hold: an import under ``auto`` resumes one begun with the split or
+    format it chose."""
     if not Path(settings.source).is_dir():
         raise DatasetError(settings.source, "no such folder")
+    if settings.split == SPLIT_AUTO:
+        settings = replace(settings, split=bop_split(settings) if settings.layout == "bop" else linemod_split(settings))
     if settings.image_format != "auto":
         return settings
     suffixes = bop_rgb_suffixes(settings) if settings.layout == "bop" else linemod_rgb_suffixes(settings)
@@ -66,7 +73,7 @@ def import_job(settings: ImportSettings) -> Job:
                                       "split": settings.split, "name": Path(settings.source).name, "spec_hash": ""},
                            "import": settings.to_dict(), "spec": None},
                objects=[(m, {"num_keypoints": settings.keypoints, **extra}) for m, extra in models.values()],
-               plans=[plan], image_format=settings.image_format)
+               plans=[plan], image_format=settings.image_format, inputs=(Path(settings.source),))
 
 
 def import_dataset(settings: ImportSettings, renderer_factory, workers: int = 1, progress: bool = True,
@@ -75,11 +82,24 @@ def import_dataset(settings: ImportSettings, renderer_factory, workers: int = 1,
     what the layout had that could not be kept as it is (masks two instances
     claim, annotations of objects without a model) is warned about and counted."""
     settings = resolved_settings(settings)
+    if settings.layout == "bop" and not (Path(settings.source) / OBJECTS_FILE).is_file():
+        log.info(_plain_bop_note(settings))
     root = run_job(settings, (), lambda: import_job(settings), renderer_factory, max(1, int(workers)), progress,
                    overwrite, gl)
     for line in import_warnings(open_dataset(root)):
         log.warning(line)
     return root
+
+
+def _plain_bop_note(settings: ImportSettings) -> str:
+    """What an import of a BOP data set that pvnet-data did not write (no
+    OBJECTS_FILE) takes for the names and ``symmetric`` flags BOP does not hold."""
+    info = read_json(Path(settings.source) / "models" / "models_info.json")
+    ids = [int(k) for k, e in info.items() if str(k).isdigit() and (not settings.objects or int(k) in settings.objects)
+           and isinstance(e, dict) and (e.get("symmetries_discrete") or e.get("symmetries_continuous"))]
+    return (f"{settings.source}: no {OBJECTS_FILE} (not a pvnet-data export): objects are named obj_XXXXXX, and "
+            "symmetric (ADD-S) where models/models_info.json gives symmetries: "
+            f"{', '.join(map(str, sorted(ids))) or 'none'}")
 
 
 def import_warnings(ds) -> list[str]:

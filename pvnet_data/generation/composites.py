@@ -55,7 +55,7 @@ from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import listing_digest, shards_digest
 
 __all__ = ["CompositeContext", "composite_context", "composites_plan", "composites_assets", "open_source",
-           "DISTRACTOR_ID_BASE"]
+           "too_hidden", "DISTRACTOR_ID_BASE"]
 
 #: Renderer ids of distractor meshes start here, clear of any object id.
 DISTRACTOR_ID_BASE = 1_000_000
@@ -269,8 +269,7 @@ class CompositeContext:
         return layers
 
     def _too_hidden(self, layer: Layer) -> bool:
-        return layer.obj_id is not None and \
-            np.count_nonzero(layer.visible) < self.comp.min_visib_fract * layer.px_count_all
+        return too_hidden(layer, self.comp.min_visib_fract)
 
     def make_sample(self, index: int) -> dict:
         spec, comp = self.spec, self.comp
@@ -313,6 +312,17 @@ class CompositeContext:
                 "K": np.asarray(spec.camera.K, np.float64), "instances": instances,
                 "params": {"background": background_name, "redraws": redraws, "occlusion": comp.occlusion_mode,
                            "layers": layer_params}}
+
+
+def too_hidden(layer: Layer, min_visib_fract: float) -> bool:
+    """Whether an annotated layer shows too little of its object to be kept:
+    less than ``min_visib_fract`` of its whole silhouette, or no pixel at all
+    (an object whose silhouette is empty, e.g. wholly outside the image, is
+    never kept, whatever ``min_visib_fract``)."""
+    if layer.obj_id is None:
+        return False
+    visible = int(np.count_nonzero(layer.visible))
+    return visible == 0 or visible < min_visib_fract * layer.px_count_all
 
 
 def _layer(obj: ObjectRender, model: ObjectModel, annotated: bool, R, t, K, params: dict) -> Layer:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import logging
 import platform
-import shutil
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,9 +29,10 @@ from pvnet_data.assets.models import write_ply
 from pvnet_data.errors import DatasetError
 from pvnet_data.generation.executors import ShardResult, ShardTask, create_executor
 from pvnet_data.store.files import file_sha256
-from pvnet_data.store.lock import LOCK_FILE, DatasetLock
+from pvnet_data.store.lock import DatasetLock
 from pvnet_data.store.manifest import MANIFEST, Manifest, PartEntry, ShardRecord, read_manifest, write_manifest
-from pvnet_data.store.shards import SHARD_FORMAT_VERSION, read_shard_attrs, shard_name
+from pvnet_data.store.outputs import DATASET, claim_output, remove_ours
+from pvnet_data.store.shards import SHARD_FORMAT_VERSION, ShardReader, read_shard_attrs, shard_name
 
 __all__ = ["PartPlan", "Job", "run_job"]
 
@@ -73,6 +73,8 @@ class Job:
     plans: list
     image_format: str = "jpg"
     jpeg_quality: int = 95
+    inputs: tuple = ()  #: the files and folders the job reads: never written, never inside the output
+    out_option: str = "--out"  #: how the user named ``root``, for messages
 
 
 def _environment(gl: str | None) -> dict:
@@ -80,26 +82,19 @@ def _environment(gl: str | None) -> dict:
             "h5py": h5py.__version__, "opencv": cv2.__version__, "gl": gl}
 
 
-def _check_existing(root: Path, digest: str, overwrite: bool) -> Manifest | None:
-    """The manifest of a resumable run in ``root``, or None to start afresh."""
-    if not root.exists():
+def _check_existing(root: Path, digest: str, overwrite: bool, option: str) -> Manifest | None:
+    """The manifest of a resumable run in ``root``, or None to start afresh.
+    :func:`~pvnet_data.store.outputs.claim_output` has already refused a folder
+    that is not a data set, or one with files of the user's in it."""
+    if not (root / MANIFEST).is_file():
         return None
-    if (root / MANIFEST).is_file():
-        manifest = read_manifest(root)
-        if manifest.spec_hash == digest:
-            return manifest
-        if not overwrite:
-            raise DatasetError(root, f"holds a data set made from another spec (hash {manifest.spec_hash}, "
-                                     f"this spec {digest}); choose another output.dir (--set output.dir=...) "
-                                     "or pass --overwrite to replace it")
-        for part in manifest.parts:
-            shutil.rmtree(root / part, ignore_errors=True)
-        shutil.rmtree(root / "models", ignore_errors=True)
-        (root / MANIFEST).unlink()
-        return None
-    if any(p.name != LOCK_FILE for p in root.iterdir()):
-        raise DatasetError(root, f"exists, is not empty and has no {MANIFEST}: not a pvnet-data output "
-                                 "folder; refusing to write into it")
+    manifest = read_manifest(root)
+    if manifest.spec_hash == digest:
+        return manifest
+    if not overwrite:
+        raise DatasetError(root, f"holds a data set made from another spec (hash {manifest.spec_hash}, "
+                                 f"this one {digest}); choose another {option} or pass --overwrite to replace it")
+    remove_ours(root, DATASET)
     return None
 
 
@@ -178,21 +173,21 @@ def run_job(payload, warm: tuple, build: Callable[[], Job], renderer_factory, wo
 def _start_manifest(job: Job, overwrite: bool, gl) -> Manifest:
     """The manifest to resume (same digest) or a fresh one; models written."""
     root = job.root
-    manifest = _check_existing(root, job.digest, overwrite)
+    manifest = _check_existing(root, job.digest, overwrite, job.out_option)
     root.mkdir(parents=True, exist_ok=True)
     if manifest is None:
         manifest = Manifest(job.name, job.digest, __version__, provenance=dict(job.provenance))
     manifest.environment = _environment(gl)
+    files = [f"models/obj_{model.info.obj_id:06d}.ply" for model, _ in job.objects]
+    manifest.objects = [{**model.info.to_json(), "model_file": model_file, "units": "m", **extra}
+                        for (model, extra), model_file in zip(job.objects, files)]
+    _write_manifest(root, manifest)  # first: from now on the folder is marked as a data set of ours
     (root / "models").mkdir(exist_ok=True)
-    manifest.objects = []
-    for model, extra in job.objects:
-        model_file = f"models/obj_{model.info.obj_id:06d}.ply"
+    for (model, _), model_file in zip(job.objects, files):
         try:
             write_ply(root / model_file, model.mesh)
         except OSError as exc:
             raise DatasetError(root / model_file, f"cannot write the model ({exc}); is the disk full?") from None
-        manifest.objects.append({**model.info.to_json(), "model_file": model_file, "units": "m", **extra})
-    _write_manifest(root, manifest)
     return manifest
 
 
@@ -242,6 +237,7 @@ def _write_manifest(root: Path, manifest: Manifest) -> None:
 
 
 def _run(job: Job, runner, progress: bool, overwrite: bool, gl) -> Path:
+    claim_output(job.root, DATASET, job.inputs, overwrite, job.out_option, resumable=True)
     with DatasetLock(job.root):
         return _run_locked(job, runner, progress, overwrite, gl)
 
@@ -257,5 +253,27 @@ def _run_locked(job: Job, runner, progress: bool, overwrite: bool, gl) -> Path:
                                          "are complete and kept; rerun the same command to make the rest") from None
         finally:
             part.bar.close()
+        _check_labels(job.root, plan, part.done)
         part.update(final=True)
     return job.root
+
+
+def _check_labels(root: Path, plan: PartPlan, done: dict[int, ShardRecord]) -> None:
+    """Refuse to call a part complete when most of its samples show no object
+    pixel (wrong units, a camera inside or far from the objects): its shards
+    are kept, and the error says what to check."""
+    empty = total = 0
+    for rec in done.values():
+        reader = ShardReader(root / rec.file)  # just verified: no second checksum
+        try:
+            table = reader.instance_table()
+            shown = np.zeros(rec.count, bool)
+            shown[table["sample"][table["px_count_visib"] > 0]] = True
+        finally:
+            reader.close()
+        empty, total = empty + int(np.count_nonzero(~shown)), total + rec.count
+    if total and empty > total / 2:
+        raise DatasetError(root / plan.name, f"{empty} of {total} samples show no pixel of any object (empty "
+                                             "masks), so the part is not marked complete; check the objects' units "
+                                             "and sizes and the camera distances in the spec (objects[].units, "
+                                             "*.viewpoints.distance_m): pvnet-data inspect shows the diameters")

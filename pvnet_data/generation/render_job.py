@@ -11,10 +11,11 @@ from pvnet_data.assets.backgrounds import spec_backgrounds
 from pvnet_data.assets.models import spec_models, spec_symmetries
 from pvnet_data.generation.composites import composites_assets, composites_plan
 from pvnet_data.generation.jobs import Job, PartPlan, run_job
+from pvnet_data.generation.plausibility import check_object_sizes
 from pvnet_data.generation.renders import renders_plan
 from pvnet_data.spec import DatasetSpec, spec_hash
 
-__all__ = ["spec_plans", "spec_job", "render_dataset"]
+__all__ = ["spec_plans", "spec_job", "spec_inputs", "render_dataset"]
 
 log = logging.getLogger(__name__)
 
@@ -27,8 +28,11 @@ def spec_plans(spec: DatasetSpec) -> list[PartPlan]:
 def spec_job(spec: DatasetSpec) -> Job:
     """The job of ``pvnet-data render``: models and assets loaded, digest computed."""
     models = spec_models(spec)
+    check_object_sizes(spec, models)
     assets = {f"obj_{m.info.obj_id}": m.digest for m in models}
-    assets["backgrounds"] = spec_backgrounds(spec).digest()
+    backgrounds = spec_backgrounds(spec)
+    backgrounds.warn_unreadable()
+    assets["backgrounds"] = backgrounds.digest()
     assets.update(composites_assets(spec))
     objects = [(m, {"mesh": str(o.mesh), "num_keypoints": spec.keypoints.count, **spec_symmetries(o)})
                for m, o in zip(models, spec.objects)]
@@ -36,7 +40,22 @@ def spec_job(spec: DatasetSpec) -> Job:
                provenance={"spec_file": str(spec.source) if spec.source else None, "spec": spec.to_dict(),
                            "assets": assets},
                objects=objects, plans=spec_plans(spec), image_format=spec.output.image_format,
-               jpeg_quality=spec.output.jpeg_quality)
+               jpeg_quality=spec.output.jpeg_quality, inputs=spec_inputs(spec), out_option="output.dir")
+
+
+def spec_inputs(spec: DatasetSpec) -> tuple[Path, ...]:
+    """The files and folders ``pvnet-data render`` reads for a spec: its file,
+    meshes, background and distractor folders, and a data set composites cut from."""
+    paths = [spec.source] + [spec.resolve(o.mesh) for o in spec.objects]
+    if spec.backgrounds.dir is not None:
+        paths.append(spec.resolve(spec.backgrounds.dir))
+    comp = spec.composites
+    if comp is not None:
+        if comp.distractors.dir is not None:
+            paths.append(spec.resolve(comp.distractors.dir))
+        if comp.source != "render":
+            paths.append(spec.resolve(Path(comp.source)))
+    return tuple(p for p in paths if p is not None)
 
 
 def render_dataset(spec: DatasetSpec, renderer_factory, workers: int = 1, progress: bool = True,

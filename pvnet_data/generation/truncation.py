@@ -214,7 +214,7 @@ def truncate_job(settings: TruncateSettings) -> Job:
     objects = [(m, {"num_keypoints": len(m.info.keypoints_3d) - 1}) for m in models.values()]
     return Job(root=Path(settings.out), digest=digest.hexdigest()[:16], name=f"{src.manifest.name}-truncated",
                provenance=provenance, objects=objects, plans=[plan], image_format=settings.image_format,
-               jpeg_quality=settings.jpeg_quality)
+               jpeg_quality=settings.jpeg_quality, inputs=(src.root,))
 
 
 def truncate_dataset(settings: TruncateSettings, renderer_factory, workers: int = 1, progress: bool = True,

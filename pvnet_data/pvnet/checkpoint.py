@@ -11,14 +11,15 @@ is refused with a :class:`PvnetDataError`.
 
 from __future__ import annotations
 
-import pickle
 from pathlib import Path
 
 import torch
 
 from pvnet_data.errors import PvnetDataError
 from pvnet_data.pvnet.data import ClassTable
+from pvnet_data.pvnet.device import resolve_device
 from pvnet_data.pvnet.model import PVNet
+from pvnet_data.pvnet.torchfile import load_weights_only
 from pvnet_data.store.files import atomic_path
 
 __all__ = ["CHECKPOINT", "MODEL", "save_atomic", "load_weights_only", "save_checkpoint", "load_checkpoint",
@@ -35,25 +36,6 @@ def save_atomic(obj, path: str | Path) -> Path:
     with atomic_path(path) as tmp:
         torch.save(obj, tmp)
     return path
-
-
-def load_weights_only(path: str | Path, device: str | torch.device = "cpu") -> dict:
-    """A torch file's contents, read with ``weights_only=True``: no pickled object
-    other than tensors and plain data is executed. A file with anything else, or
-    one that is not a torch file, raises :class:`PvnetDataError` naming it."""
-    path = Path(path)
-    try:
-        state = torch.load(path, map_location=device, weights_only=True)
-    except pickle.UnpicklingError as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise PvnetDataError(f"{path}: refusing to load: it holds objects other than tensors and plain data "
-                             f"(weights_only load failed: {first}); only load files from runs you trust "
-                             "made by pvnet-data train") from None
-    except (RuntimeError, EOFError, OSError) as exc:
-        raise PvnetDataError(f"{path}: cannot read this torch file ({exc})") from None
-    if not isinstance(state, dict):
-        raise PvnetDataError(f"{path}: expected a dict of weights and settings, found a {type(state).__name__}")
-    return state
 
 
 def save_checkpoint(run: str | Path, model, optimizer, scheduler, scaler, epoch: int, step: int,
@@ -83,10 +65,10 @@ def load_checkpoint(run: str | Path, device: str | torch.device = "cpu") -> dict
     path = Path(run) / CHECKPOINT
     if not path.is_file():
         raise PvnetDataError(f"{run}: --resume: no {CHECKPOINT} here to resume from")
-    ckpt = load_weights_only(path, device)
+    ckpt = load_weights_only(path, device, what="pvnet-data checkpoint")
     missing = [k for k in ("model", "optimizer", "scheduler", "scaler", "epoch", "step", "torch_rng") if k not in ckpt]
     if missing:
-        raise PvnetDataError(f"{path}: not a pvnet-data checkpoint (no {', '.join(missing)})")
+        raise PvnetDataError(f"{path}: not a pvnet-data checkpoint (no {', '.join(missing)} in it)")
     return ckpt
 
 
@@ -119,13 +101,24 @@ def load_model(run: str | Path, device: str | torch.device = "cpu") -> tuple[PVN
         :class:`ClassTable`.
     """
     path = Path(run)
+    if not path.exists():
+        raise PvnetDataError(f"{path}: no such run folder or model file (expected a run folder of pvnet-data "
+                             f"train, or its {MODEL})")
     path = path / MODEL if path.is_dir() else path
     if not path.is_file():
         raise PvnetDataError(f"{path}: no trained model here (expected RUN/{MODEL} from pvnet-data train)")
-    state = load_weights_only(path, device)
+    dev = resolve_device(device)
+    state = load_weights_only(path, dev)
     if "model" not in state or "classes" not in state:
-        raise PvnetDataError(f"{path}: not a pvnet-data model (expected its weights and class table)")
-    classes = ClassTable.from_json(state["classes"])
-    model = PVNet(classes.num_classes, classes.num_keypoints)
-    model.load_state_dict(state["model"])
-    return model.to(device).eval(), classes
+        keys = ", ".join(map(str, list(state)[:6])) or "none"
+        raise PvnetDataError(f"{path}: not a pvnet-data model file (expected its weights and class table; its "
+                             f"keys: {keys})")
+    try:
+        classes = ClassTable.from_json(state["classes"])
+        model = PVNet(classes.num_classes, classes.num_keypoints)
+        model.load_state_dict(state["model"])
+    except Exception as exc:  # a class table or weights of another shape
+        why = " ".join(str(exc).split()) or type(exc).__name__
+        raise PvnetDataError(f"{path}: not a pvnet-data model file (its weights and class table do not fit the "
+                             f"model: {why[:240]}{'...' if len(why) > 240 else ''})") from None
+    return model.to(dev).eval(), classes

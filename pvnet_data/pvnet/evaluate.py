@@ -15,8 +15,10 @@ from pvnet_data import metrics
 from pvnet_data.errors import PvnetDataError
 from pvnet_data.geometry import BBOX_EDGES, project_points
 from pvnet_data.pvnet.checkpoint import load_model
+from pvnet_data.pvnet.device import resolve_device
 from pvnet_data.pvnet.predict import instance_errors, predict_in_batches
 from pvnet_data.store.dataset import open_dataset
+from pvnet_data.store.outputs import staged_output
 
 __all__ = ["draw_poses", "evaluate", "object_table", "format_table"]
 
@@ -45,7 +47,7 @@ def draw_poses(rgb, K, poses, corners_by_obj, color) -> np.ndarray:
 
 
 def evaluate(run, data_paths, out, pnp: str = "uncertainty", device: str = "cpu", limit: int | None = None,
-             pictures: int = 12, progress: bool = True, batch_size: int = 8) -> dict:
+             pictures: int = 12, progress: bool = True, batch_size: int = 8, overwrite: bool = False) -> dict:
     """Evaluate a trained run on data sets: a per-object table (ADD(-S) at 10 % of
     the diameter, 2D projection at 5 px, 5 cm 5 degrees, ADD(-S) AUC up to 10 cm),
     accuracy-threshold curves and pictures (ground truth green, prediction blue),
@@ -54,9 +56,12 @@ def evaluate(run, data_paths, out, pnp: str = "uncertainty", device: str = "cpu"
     Args:
         run: the run folder (or its model.pt).
         data_paths: data sets (or parts) to evaluate on.
-        out: the results folder.
+        out: the results folder, written whole at the end (staged beside it);
+            an earlier evaluation there is replaced only with ``overwrite``,
+            any other folder never (:func:`pvnet_data.store.outputs.claim_output`).
         pnp: ``"uncertainty"`` or ``"epnp"``.
-        device: where to run the model.
+        device: where to run the model (``cpu``, ``cuda``, ``cuda:1``), checked
+            to exist before anything is read.
         limit: evaluate on the first ``limit`` samples of each data set.
         pictures: how many result pictures to draw.
         progress: show a progress bar.
@@ -69,13 +74,30 @@ def evaluate(run, data_paths, out, pnp: str = "uncertainty", device: str = "cpu"
         The results: ``run``, ``data``, ``pnp``, ``objects`` (one row per object)
         and ``mean``.
     """
+    device = resolve_device(device)
     model, classes = load_model(run, device)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    datasets = [open_dataset(p) for p in data_paths]  # all of them checked before anything is written
+    if not any(set(ds.objects) & set(classes.obj_ids) for ds in datasets):
+        found = sorted({oid for ds in datasets for oid in ds.objects})
+        raise PvnetDataError(f"{data_paths[0]}: none of the model's objects {list(classes.obj_ids)} is in "
+                             f"{'this data set' if len(datasets) == 1 else 'these data sets'} (objects {found})")
+    model_file = Path(run) if Path(run).is_file() else Path(run) / "model.pt"
+    inputs = [model_file, *(ds.root for ds in datasets)]
+    try:
+        with staged_output(out, overwrite, inputs, kind="evaluation") as tmp:
+            result = _evaluate_into(tmp, run, data_paths, datasets, model, classes, pnp, device, limit, pictures,
+                                    progress, batch_size)
+    except OSError as exc:
+        raise PvnetDataError(f"--out {out}: cannot write the results ({exc.strerror or exc})") from None
+    return result
+
+
+def _evaluate_into(out: Path, run, data_paths, datasets, model, classes, pnp, device, limit, pictures, progress,
+                   batch_size) -> dict:
+    """The body of :func:`evaluate`, writing into the staged folder ``out``."""
     rows: dict[int, dict] = {}
     pics = 0
-    for path in data_paths:
-        ds = open_dataset(path)
+    for path, ds in zip(data_paths, datasets):
         points: dict[int, np.ndarray] = {}
         corners = {oid: info["corners_3d"] for oid, info in ds.objects.items()}
         n = len(ds) if limit is None else min(limit, len(ds))

@@ -19,6 +19,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from pvnet_data.errors import PvnetDataError
+from pvnet_data.pvnet.torchfile import load_weights_only
 
 __all__ = ["BasicBlock", "ResNet18OS8", "PVNet", "normalize", "load_backbone_weights"]
 
@@ -137,12 +138,7 @@ def load_backbone_weights(model: PVNet, path: str | Path) -> list[str]:
     """Load torchvision-format ResNet-18 weights from a local file into the
     backbone (``fc.*`` is skipped); returns the keys loaded."""
     path = Path(path)
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise PvnetDataError(f"{path}: --backbone-weights: file not found") from None
-    except Exception as exc:
-        raise PvnetDataError(f"{path}: --backbone-weights: not a torch state dict ({exc})") from None
+    state = load_weights_only(path, "cpu", what="torch state dict of ResNet-18 weights", option="--backbone-weights")
     if isinstance(state, dict) and "state_dict" in state:
         state = state["state_dict"]
     own = model.backbone.state_dict()

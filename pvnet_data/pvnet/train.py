@@ -26,21 +26,37 @@ import torch
 import torch.distributed
 
 from pvnet_data import __version__
-from pvnet_data.errors import PvnetDataError
+from pvnet_data.errors import PvnetDataError, SpecError
 from pvnet_data.pvnet import checkpoint
 from pvnet_data.pvnet.data import ClassTable, PVNetData, class_table, split_items
+from pvnet_data.pvnet.device import resolve_device
 from pvnet_data.pvnet.hooks import CheckpointHook, Hook, MetricsLog, PlotHook, ValidationHook
 from pvnet_data.pvnet.model import PVNet, load_backbone_weights
+from pvnet_data.pvnet.settings import OPTIONS, option_error, run_settings, validate_train_spec
 from pvnet_data.pvnet.trainer import Trainer, pvnet_loss
-from pvnet_data.spec import TrainSpec, apply_overrides, load_spec
+from pvnet_data.spec import TrainSpec
 from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import write_json_atomic
+from pvnet_data.store.outputs import RUN, claim_output
 
-__all__ = ["RESUME_CHANGEABLE", "pvnet_loss", "Dist", "Trainer", "train", "run_settings", "train_from_spec",
-           "resume"]
+__all__ = ["RESUME_CHANGEABLE", "OPTIONS", "RunFinished", "pvnet_loss", "Dist", "Trainer", "train", "run_settings",
+           "train_from_spec", "resume"]
 
 #: Train settings that may change when a run is resumed.
 RESUME_CHANGEABLE = ("epochs", "workers")
+
+
+class RunFinished(PvnetDataError):
+    """``--resume`` of a run that has trained all its epochs: there is nothing to
+    do, and nothing in the run folder is touched."""
+
+    def __init__(self, run: str | Path, epochs: int):
+        self.run, self.epochs = run, epochs
+        super().__init__(f"{run}: the run is finished, at epoch {epochs} of {epochs}; nothing to resume. To train "
+                         f"on, add epochs: pvnet-data train --resume {run} --epochs M, with M > {epochs}")
+
+    def __reduce__(self):
+        return type(self), (self.run, self.epochs)
 
 
 @dataclass
@@ -59,17 +75,13 @@ def _setup_distributed(device_arg: str | None) -> tuple[Dist, torch.device]:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world > 1:
         local = int(os.environ.get("LOCAL_RANK", "0"))
-        use_cuda = torch.cuda.is_available() and device_arg != "cpu"
+        use_cuda = resolve_device(device_arg).type == "cuda" if device_arg else torch.cuda.is_available()
         torch.distributed.init_process_group(backend="nccl" if use_cuda else "gloo")
         device = torch.device(f"cuda:{local}") if use_cuda else torch.device("cpu")
         if use_cuda:
             torch.cuda.set_device(device)
         return Dist(torch.distributed.get_rank(), world, local), device
-    if device_arg:
-        device = torch.device(device_arg)
-    else:
-        device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return Dist(), device
+    return Dist(), resolve_device(device_arg)
 
 
 def _environment(device) -> dict:
@@ -84,6 +96,8 @@ def _environment(device) -> dict:
 def _check_run_folder(out: Path, settings: dict, resume: bool) -> None:
     """A new run needs a folder without a run; a resumed one, its checkpoint and
     the same settings except :data:`RESUME_CHANGEABLE`."""
+    # Never into a data set it reads, a file, or a folder of the user's (pvnet_data.store.outputs).
+    claim_output(out, RUN, [*settings["data"], *settings["val"]], resumable=True)
     if not resume:
         if (out / checkpoint.CHECKPOINT).exists():
             raise PvnetDataError(f"{out}: holds a run already; pass --resume to continue it, or choose another --out")
@@ -108,6 +122,9 @@ def _build_data(spec: TrainSpec, data_paths, val_paths, out: Path,
     """
     datasets = [open_dataset(p) for p in data_paths]
     val_sets = [open_dataset(p) for p in val_paths]
+    for ds in datasets + val_sets:  # every shard against its checksum now, not in a loader worker mid-epoch;
+        for _, _, reader in ds.shards():  # the workers inherit the result
+            reader.check()
     classes = class_table(datasets + val_sets)
     items, held = split_items(datasets, spec.val_fraction, spec.seed)
     if val_sets:
@@ -174,7 +191,8 @@ def train(train_spec: TrainSpec, data_paths: list[Path], val_paths: list[Path], 
         val_paths: data sets to validate on (may be empty).
         out: the run folder.
         resume: continue the run in ``out`` from its checkpoint (the same
-            settings except :data:`RESUME_CHANGEABLE`).
+            settings except :data:`RESUME_CHANGEABLE`); :class:`RunFinished`
+            when it has trained ``train_spec.epochs`` already.
         device: ``cpu``, ``cuda``, ``cuda:1``; default cuda when there is one
             (under torchrun, each process's local GPU).
         progress: progress bars and validation lines on stderr.
@@ -190,11 +208,13 @@ def train(train_spec: TrainSpec, data_paths: list[Path], val_paths: list[Path], 
         settings = {"train": train_spec.model_dump(mode="json"), "data": [str(p) for p in data_paths],
                     "val": [str(p) for p in val_paths]}
         _check_run_folder(out, settings, resume)
+        ckpt = checkpoint.load_checkpoint(out, dev) if resume else None
+        if ckpt is not None:
+            _check_epochs_left(out, int(ckpt["epoch"]) + 1, train_spec.epochs)
         train_data, val_data, classes = _build_data(train_spec, data_paths, val_paths, out, settings)
         model, optimizer, scheduler, scaler, amp_dtype = _build_model(train_spec, classes, dev)
         start_epoch, step = 0, 0
-        if resume:
-            ckpt = checkpoint.load_checkpoint(out, dev)
+        if ckpt is not None:
             start_epoch, step = checkpoint.restore_checkpoint(ckpt, model, optimizer, scheduler, scaler)
         net = model
         if dist_info.world > 1:
@@ -217,60 +237,14 @@ def train(train_spec: TrainSpec, data_paths: list[Path], val_paths: list[Path], 
     return out
 
 
-def _validate_train_spec(data: dict) -> TrainSpec:
-    try:
-        return TrainSpec.model_validate(data)
-    except Exception as exc:  # pydantic's message names the field
-        raise PvnetDataError(f"train settings: {exc}") from None
-
-
-def _spec_data(spec_file, overrides) -> tuple[dict, list[Path], list[Path]]:
-    """A dataset spec's train: section and its data sets: names without a slash
-    are parts of the spec's output.dir (``composites`` left out when the spec
-    makes none), other paths are relative to the spec file."""
-    ds_spec = load_spec(spec_file, list(overrides))
-    root = Path(ds_spec.output.dir)
-
-    def where(name):
-        return root / name if "/" not in name and not name.startswith(".") else ds_spec.resolve(Path(name))
-
-    names = [n for n in ds_spec.train.data if not (n == "composites" and ds_spec.composites is None)]
-    data = [where(n) for n in names]
-    val = [where(n) for n in ds_spec.train.val]
-    missing = [str(p) for p in data + val if not p.exists()]
-    if missing:
-        raise PvnetDataError(f"{spec_file}: train.data: {missing[0]} does not exist; make it first with "
-                             f"`pvnet-data render {spec_file}`")
-    return ds_spec.train.model_dump(mode="json"), data, val
-
-
-def run_settings(spec_file=None, overrides=(), data=None, val=None,
-                 options: dict | None = None) -> tuple[TrainSpec, list[Path], list[Path]]:
-    """The settings and data sets of a new run.
-
-    Args:
-        spec_file: a dataset spec file whose train: section and output to use;
-            ``data`` and ``val`` are not used with one.
-        overrides: ``key=value`` overrides: of the spec file's fields (e.g.
-            ``train.epochs=10``) with one, else of train settings (``lr=0.01``,
-            applied after ``options``).
-        data, val: data sets (or parts) to train and validate on, without a spec file.
-        options: train settings given one by one (None values are not given).
-
-    Returns:
-        ``(train_spec, data_paths, val_paths)``.
-    """
-    if spec_file:
-        base, data_paths, val_paths = _spec_data(spec_file, overrides)
-    else:
-        base = {}
-        data_paths, val_paths = [Path(p) for p in (data or [])], [Path(p) for p in (val or [])]
-        if not data_paths:
-            raise PvnetDataError("train: give a spec file or --data DATASET...")
-    base.update({k: v for k, v in (options or {}).items() if v is not None})
-    if not spec_file:
-        base = apply_overrides(base, list(overrides))
-    return _validate_train_spec(base), data_paths, val_paths
+def _check_epochs_left(run: Path, done: int, epochs: int) -> None:
+    """A resumed run must have epochs left: :class:`RunFinished` when it has
+    trained ``epochs``, an error naming ``--epochs`` when it has trained more."""
+    if done == epochs:
+        raise RunFinished(run, done)
+    if done > epochs:
+        raise PvnetDataError(f"--epochs {epochs}: the run in {run} has trained {done} epochs already; to train on, "
+                             f"give more: pvnet-data train --resume {run} --epochs M, with M > {done}")
 
 
 def train_from_spec(out, spec_file=None, overrides=(), data=None, val=None, options: dict | None = None,
@@ -295,7 +269,14 @@ def resume(run, options: dict | None = None, device: str | None = None, progress
     ``run``. ``options``: what the caller was given (None or empty for not
     given); :data:`RESUME_CHANGEABLE` settings are applied, any other (train
     settings, ``data``, ``val``, ``spec``, ``set``...) is refused with a
-    :class:`PvnetDataError` naming them, never dropped."""
+    :class:`PvnetDataError` naming them, never dropped.
+
+    Raises:
+        RunFinished: the run has trained all its epochs (nothing is written);
+            give more ``epochs`` to train on.
+        PvnetDataError: ``epochs`` below the epochs trained, or anything else
+            that is the user's to fix.
+    """
     run = Path(run)
     given = {k: v for k, v in (options or {}).items() if v is not None and v != [] and v != ()}
     refused = [k for k in given if k not in RESUME_CHANGEABLE]
@@ -306,7 +287,15 @@ def resume(run, options: dict | None = None, device: str | None = None, progress
     path = run / "settings.json"
     if not path.is_file():
         raise PvnetDataError(f"{run}: --resume: no settings.json here (not a pvnet-data run folder)")
-    saved = json.loads(path.read_text())
-    spec = _validate_train_spec({**saved["train"], **given})
+    try:
+        saved = json.loads(path.read_text())
+        saved_train, saved["data"], saved["val"] = dict(saved["train"]), list(saved["data"]), list(saved["val"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise PvnetDataError(f"{path}: not the settings of a pvnet-data run ({type(exc).__name__}: {exc})") from None
+
+    def blame(field, message):
+        return option_error(field, message, given) or SpecError(path, f"train.{field}", message)
+
+    spec = validate_train_spec({**saved_train, **given}, blame)
     return train(spec, [Path(p) for p in saved["data"]], [Path(p) for p in saved["val"]], run, resume=True,
                  device=device, progress=progress, **run_options)

@@ -8,9 +8,8 @@ import numpy as np
 
 from pvnet_data.errors import DatasetError
 from pvnet_data.store.dataset import open_dataset
-from pvnet_data.store.files import file_sha256
 
-__all__ = ["inspect_dataset"]
+__all__ = ["inspect_dataset", "summarize"]
 
 
 def _size(nbytes: float) -> str:
@@ -32,10 +31,11 @@ def _provenance(m) -> str:
     return f"spec file  {p.get('spec_file')}  seed {m.spec['seed']}"
 
 
-def inspect_dataset(path: str | Path, verify: bool = False) -> str:
-    """Counts, objects, shards, sizes and the spec hash; with ``verify``, every
-    shard's checksum is recomputed against the manifest."""
-    ds = open_dataset(path, allow_incomplete=True)
+def summarize(path: str | Path, verify: bool = True) -> tuple[str, list[str]]:
+    """The summary of :func:`inspect_dataset` and the problems it found (each a
+    line naming the shard): shards that cannot be read and, with ``verify``,
+    shards whose bytes differ from their checksum in the manifest."""
+    ds = open_dataset(path, allow_incomplete=True, verify=verify)
     m = ds.manifest
     lines = [f"data set   {ds.root}  ({m.name}, spec hash {m.spec_hash}, pvnet-data {m.pvnet_data_version})",
              _provenance(m),
@@ -44,7 +44,7 @@ def inspect_dataset(path: str | Path, verify: bool = False) -> str:
         sym = ", symmetric" if o.get("symmetric") else ""
         lines.append(f"  {obj_id:>4}  {o['name']:<20} diameter {o['diameter'] * 1000:8.2f} mm, "
                      f"{len(o['keypoints_3d']) - 1} keypoints + centre{sym}")
-    bad, unreadable = [], []
+    problems: list[str] = []
     readers = {}
     for part, _, reader in ds.shards():
         readers.setdefault(part, []).append(reader)
@@ -53,9 +53,7 @@ def inspect_dataset(path: str | Path, verify: bool = False) -> str:
         files = [ds.root / s.file for s in entry.shards]
         made = entry.count
         nbytes = sum(f.stat().st_size for f in files if f.exists())
-        state = "complete" if entry.complete else f"INCOMPLETE ({len(files)} of {entry.num_shards} shards made)"
-        if entry.skipped:
-            state += f", {entry.skipped} of {entry.planned} planned samples skipped"
+        damaged = []
         per_obj: dict[int, int] = {}
         sizes = set()
         visib = []
@@ -63,12 +61,18 @@ def inspect_dataset(path: str | Path, verify: bool = False) -> str:
             try:
                 table = reader.instance_table()
                 sizes.update(tuple(int(v) for v in s) for s in reader.sizes())
-            except DatasetError:  # damaged or truncated: counted below, and named by --verify
-                unreadable.append(str(reader.path))
+            except DatasetError as exc:  # damaged, truncated, missing: its samples are not counted
+                damaged.append(reader.path.name)
+                problems.append(str(exc))
                 continue
             for oid in table["obj_id"]:
                 per_obj[int(oid)] = per_obj.get(int(oid), 0) + 1
             visib.extend(table["visib_fract"].tolist())
+        state = "complete" if entry.complete else f"INCOMPLETE ({len(files)} of {entry.num_shards} shards made)"
+        if damaged:
+            state = f"DAMAGED: {len(damaged)} of {len(files)} shards cannot be read ({', '.join(damaged)})"
+        if entry.skipped:
+            state += f", {entry.skipped} of {entry.planned} planned samples skipped"
         size_txt = ", ".join(f"{w}x{h}" for h, w in sorted(sizes))
         lines.append(f"part {part}: kind {entry.kind}, {made} samples in {len(files)} shards "
                      f"of {entry.shard_size}, {_size(nbytes)} ({_size(nbytes / max(made, 1))} a sample), {state}")
@@ -82,16 +86,19 @@ def inspect_dataset(path: str | Path, verify: bool = False) -> str:
         if visib:
             v = np.asarray(visib)
             lines.append(f"  visib_fract min {v.min():.3f} median {np.median(v):.3f} max {v.max():.3f}")
-        if verify:
-            for s, f in zip(entry.shards, files):
-                if not f.exists() or file_sha256(f) != s.sha256:
-                    bad.append(str(f))
-    if unreadable and not verify:
-        lines.append(f"UNREADABLE {len(unreadable)} shard(s): {', '.join(unreadable)}; run with --verify, and rerun "
-                     "the command that made the data set to make them again")
-    if verify:
-        if bad:
-            raise DatasetError(ds.root, f"{len(bad)} shard(s) fail their checksum: {', '.join(bad)}; rerun the command "
-                                        "that made the data set: it makes them again")
+    if verify and not problems:
         lines.append("verify     every shard matches its checksum")
-    return "\n".join(lines)
+    elif not verify:
+        lines.append("verify     skipped (--quick): shards opened, checksums not compared")
+    return "\n".join(lines), problems
+
+
+def inspect_dataset(path: str | Path, verify: bool = True) -> str:
+    """Counts, objects, shards, sizes and the spec hash of a data set; with
+    ``verify`` (the default) every shard is also compared with its checksum.
+    Raises :class:`~pvnet_data.errors.DatasetError` naming every shard that is
+    damaged or cannot be read (:func:`summarize` gives the summary as well)."""
+    report, problems = summarize(path, verify)
+    if problems:
+        raise DatasetError(Path(path), f"{len(problems)} shard(s) damaged or unreadable: " + "; ".join(problems))
+    return report

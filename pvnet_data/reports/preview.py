@@ -11,6 +11,8 @@ import numpy as np
 from pvnet_data.errors import DatasetError, PvnetDataError
 from pvnet_data.geometry import BBOX_EDGES, bop_bbox_extent, project_points
 from pvnet_data.store.dataset import open_dataset
+from pvnet_data.store.files import atomic_path
+from pvnet_data.store.outputs import claim_output_file
 
 #: Per-instance colours (RGB), cycled.
 PALETTE = [(255, 64, 64), (64, 160, 255), (255, 200, 0), (200, 64, 255), (0, 220, 160), (255, 128, 0)]
@@ -92,11 +94,33 @@ def contact_sheet(tiles: list[np.ndarray], labels: list[str], columns: int, tile
     return sheet
 
 
+#: The PNG text chunk that marks a preview as ours: only such a file is replaced.
+PREVIEW_SOFTWARE = "pvnet-data preview"
+
+
+def is_preview(path: str | Path) -> bool:
+    """Whether the file at ``path`` is a preview pvnet-data wrote (its PNG text chunk)."""
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            return getattr(im, "text", {}).get("Software") == PREVIEW_SOFTWARE
+    except (OSError, ValueError):
+        return False
+
+
 def write_preview(dataset_path, out: str | Path, count: int = 16, columns: int = 4, seed: int = 0,
-                  zoom: bool = False) -> Path:
+                  zoom: bool = False, overwrite: bool = False) -> Path:
     """Draw ``count`` samples (chosen at random with ``seed``) into a PNG contact
-    sheet; with ``zoom`` each tile is cut to the window around its instances."""
+    sheet; with ``zoom`` each tile is cut to the window around its instances. An
+    earlier preview at ``out`` is replaced only with ``overwrite``, any other file
+    never, nor a path inside the data set."""
+    from PIL import Image, PngImagePlugin
+
+    if count < 1 or columns < 1:
+        raise PvnetDataError(f"expected count and columns of at least 1, got count={count}, columns={columns}")
     ds = open_dataset(dataset_path)
+    claim_output_file(out, (".png",), is_preview, (ds.root,), overwrite, what="preview")
     if len(ds) == 0:
         raise DatasetError(dataset_path, "has no samples to preview")
     rng = np.random.default_rng(seed)
@@ -113,7 +137,12 @@ def write_preview(dataset_path, out: str | Path, count: int = 16, columns: int =
         labels.append(f"{s['id']} {s['kind']} visib {vis}")
     sheet = contact_sheet(tiles, labels, max(1, min(columns, len(tiles))))
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(out), sheet[..., ::-1]):
-        raise PvnetDataError(f"{out}: cannot write the preview image (expected a .png path in a writable folder)")
+    info = PngImagePlugin.PngInfo()
+    info.add_text("Software", PREVIEW_SOFTWARE)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(out) as tmp:
+            Image.fromarray(sheet).save(tmp, format="PNG", pnginfo=info)
+    except OSError as exc:
+        raise PvnetDataError(f"{out}: cannot write the preview image ({exc})") from None
     return out

@@ -15,6 +15,7 @@ import numpy as np
 
 from pvnet_data.geometry import look_at_R_cam_from_obj
 from pvnet_data.store.dataset import open_dataset
+from pvnet_data.store.outputs import staged_output
 
 
 def instance_table(ds) -> dict:
@@ -175,8 +176,10 @@ The numbers are in <a href="stats.json">stats.json</a>.</p>
 <th>keypoints visible</th></tr>{rows}</table>{imgs}</body></html>"""
 
 
-def write_report(path, out) -> Path:
-    """Write ``out/index.html``, its PNG plots and ``out/stats.json``."""
+def write_report(path, out, overwrite: bool = False) -> Path:
+    """Write ``out/index.html``, its PNG plots and ``out/stats.json``; an earlier
+    report in ``out`` is replaced only with ``overwrite``, and a folder that is
+    not a report of ours never (:func:`pvnet_data.store.outputs.claim_output`)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -184,11 +187,11 @@ def write_report(path, out) -> Path:
 
     stats, tab, (el, az, dist, roll), ds = compute_stats(path)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    figs = _Figures(out, plt)
-    _plot_views(figs, ds, tab, el, az)
-    _plot_poses(figs, tab, dist, roll)
-    _plot_counts(figs, ds, tab)
-    (out / "stats.json").write_text(json.dumps(stats, indent=1) + "\n")
-    (out / "index.html").write_text(_page(ds, stats, figs.saved))
+    with staged_output(out, overwrite, (ds.root,), kind="report") as tmp:
+        figs = _Figures(tmp, plt)
+        _plot_views(figs, ds, tab, el, az)
+        _plot_poses(figs, tab, dist, roll)
+        _plot_counts(figs, ds, tab)
+        (tmp / "stats.json").write_text(json.dumps(stats, indent=1) + "\n")
+        (tmp / "index.html").write_text(_page(ds, stats, figs.saved))
     return out / "index.html"

@@ -44,7 +44,7 @@ class Dataset(Sequence):
     ``px_count_visib``, ``bbox_obj``, ``bbox_visib``).
     """
 
-    def __init__(self, root: Path, parts: list[str], allow_incomplete: bool = False):
+    def __init__(self, root: Path, parts: list[str], allow_incomplete: bool = False, verify: bool = True):
         self.root = Path(root)
         self.manifest = read_manifest(self.root)
         self.objects = objects_from_manifest(self.root, self.manifest)
@@ -61,7 +61,7 @@ class Dataset(Sequence):
                                    "command that made it to finish, or pass allow_incomplete=True")
             for shard in entry.shards:
                 self._starts.append(total)
-                self._readers.append((part, ShardReader(self.root / shard.file)))
+                self._readers.append((part, ShardReader(self.root / shard.file, shard.sha256 if verify else None)))
                 total += shard.count
         self._len = total
 
@@ -152,17 +152,23 @@ class Dataset(Sequence):
         return f"Dataset({str(self.root)!r}, parts={self.parts}, samples={len(self)})"
 
 
-def open_dataset(path: str | Path, allow_incomplete: bool = False) -> Dataset:
-    """Open a data set folder (every part) or one part folder of it."""
+def open_dataset(path: str | Path, allow_incomplete: bool = False, verify: bool = True) -> Dataset:
+    """Open a data set folder (every part) or one part folder of it.
+
+    With ``verify`` (the default) each shard is compared with its checksum in
+    the manifest before its first read (:class:`~pvnet_data.store.shards.ShardReader`),
+    so a damaged shard raises a :class:`~pvnet_data.errors.DatasetError` naming
+    it instead of giving wrong samples; ``verify=False`` skips that (only for
+    readers that look at a shard's table alone, such as ``inspect --quick``)."""
     path = Path(path)
     if not path.exists():
         raise DatasetError(path, "no such folder")
     if (path / MANIFEST).is_file():
         manifest = read_manifest(path)
-        return Dataset(path, list(manifest.parts), allow_incomplete)
+        return Dataset(path, list(manifest.parts), allow_incomplete, verify)
     if (path.parent / MANIFEST).is_file():
         manifest = read_manifest(path.parent)
         if path.name in manifest.parts:
-            return Dataset(path.parent, [path.name], allow_incomplete)
+            return Dataset(path.parent, [path.name], allow_incomplete, verify)
     raise DatasetError(path, f"expected a pvnet-data data set folder (with {MANIFEST}) or one of its part "
                              "folders (e.g. out/demo/renders)")

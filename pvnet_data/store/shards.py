@@ -19,7 +19,7 @@ import numpy as np
 
 from pvnet_data.errors import DatasetError
 from pvnet_data.placed import Placed
-from pvnet_data.store.files import atomic_path
+from pvnet_data.store.files import atomic_path, file_sha256
 
 __all__ = ["SHARD_FORMAT", "SHARD_FORMAT_VERSION", "INSTANCE_FIELDS", "FLAG_FIELDS", "shard_name", "encode_image",
            "decode_image", "write_shard", "read_shard_attrs", "ShardReader"]
@@ -171,17 +171,41 @@ def read_shard_attrs(path: str | Path) -> dict | None:
 
 class ShardReader:
     """Random access to the samples of one shard file; opens it lazily and
-    reopens it after a fork (DataLoader workers)."""
+    reopens it after a fork (DataLoader workers).
 
-    def __init__(self, path: Path):
+    Given the shard's ``sha256`` (the manifest's), the reader checks the whole
+    file against it before the first read, once per reader (a fork keeps the
+    result): a damaged shard is a :class:`~pvnet_data.errors.DatasetError`
+    naming it, never data read quietly. The cost is in ``docs/benchmarks.md``.
+    """
+
+    def __init__(self, path: Path, sha256: str | None = None):
         self.path = Path(path)
+        self.sha256 = sha256
+        self._checked = sha256 is None
         self._file = None
         self._pid = None
         self._instances = self._columns = None
         self._handles: dict = {}
 
+    def check(self) -> None:
+        """Compare the file with its checksum (once); raise if it differs or is missing."""
+        if self._checked:
+            return
+        try:
+            actual = file_sha256(self.path)
+        except OSError as exc:
+            raise DatasetError(self.path, f"cannot read this shard ({exc.strerror or exc}); rerun the command that "
+                                          "made the data set: it makes missing shards again") from None
+        if actual != self.sha256:
+            raise DatasetError(self.path, f"this shard is damaged: its sha256 is {actual[:16]}..., the manifest "
+                                          f"records {self.sha256[:16]}...; rerun the command that made the data "
+                                          "set: it makes damaged shards again")
+        self._checked = True
+
     def _open(self):
         if self._file is None or self._pid != os.getpid():
+            self.check()
             try:
                 self._file = h5py.File(self.path, "r")
             except (OSError, FileNotFoundError) as exc:

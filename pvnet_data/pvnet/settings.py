@@ -1,0 +1,176 @@
+"""The settings of a new training run (:func:`run_settings`): a spec file's
+train: section with its ``--set`` overrides, or train settings with their
+overrides, and the options given one by one; every problem a
+:class:`PvnetDataError` in the spec's words (:func:`pvnet_data.spec._format_message`)
+naming where the value came from: the option (``--epochs: ...``), the override
+(``--set train.epochs=0: ...``) or the spec file and field. Needs no torch."""
+
+from __future__ import annotations
+
+import shlex
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from pvnet_data.errors import PvnetDataError, SpecError
+from pvnet_data.overrides import apply_overrides, override_of
+from pvnet_data.spec import DatasetSpec, TrainSpec, _format_loc, _format_message, load_spec
+
+__all__ = ["OPTIONS", "run_settings", "validate_train_spec", "option_error"]
+
+#: The command-line options of the train settings given one by one (the
+#: ``options`` of :func:`run_settings` and :func:`pvnet_data.pvnet.train.resume`):
+#: errors in them name the option.
+OPTIONS = {"epochs": "--epochs", "batch_size": "--batch-size", "steps_per_epoch": "--steps-per-epoch",
+           "input_size": "--input-size", "workers": "--workers", "backbone_weights": "--backbone-weights"}
+
+
+def validate_train_spec(data: dict, blame) -> TrainSpec:
+    """``data`` as a :class:`TrainSpec`; the first problem becomes ``blame(field,
+    message)`` (the spec's wording: :func:`pvnet_data.spec._format_message`),
+    the error naming where the value came from."""
+    try:
+        return TrainSpec.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise blame(_format_loc(err["loc"]), _format_message(err)) from None
+
+
+def option_error(field: str, message: str, options: dict) -> PvnetDataError | None:
+    """The error naming the option (``--epochs: ...``) when ``field`` is one of ``options``."""
+    top = field.split(".")[0].split("[")[0]
+    return PvnetDataError(f"{OPTIONS.get(top, top)}: {message}") if top in options else None
+
+
+#: Spec fields outside train: (only a spec file has them).
+_SPEC_ONLY = sorted(({"schema"} | set(DatasetSpec.model_fields)) - set(TrainSpec.model_fields)
+                    - {"train", "source", "schema_version"})
+
+
+def _load_spec_file(spec_file, overrides) -> DatasetSpec:
+    """:func:`load_spec` with ``overrides``; a problem in an override names it
+    (``--set train.epochs=0: ...``), one in the file names the file and field."""
+    try:
+        return load_spec(spec_file, list(overrides))
+    except SpecError as exc:
+        if exc.field.startswith("--set "):  # load_spec named the override already
+            item = exc.field[len("--set "):]
+        else:
+            item = override_of(exc.field, overrides)
+            if item is None:
+                raise
+        key = item.partition("=")[0].strip()
+        message = exc.message
+        if message.startswith("unknown key") and key.split(".")[0] in TrainSpec.model_fields:
+            message += f"; with a spec file, train settings are in its train: section (--set train.{item})"
+        raise PvnetDataError(f"--set {item}: {message}") from None
+
+
+def _spec_data(spec_file, overrides) -> tuple[dict, list[Path], list[Path]]:
+    """A dataset spec's train: section and its data sets: names without a slash
+    are parts of the spec's output.dir (``composites`` left out when the spec
+    makes none), other paths, and ``backbone_weights``, are relative to the
+    spec file."""
+    ds_spec = _load_spec_file(spec_file, overrides)
+    root = Path(ds_spec.output.dir)
+
+    def part(name):
+        return "/" not in name and not name.startswith(".")
+
+    def where(name):
+        return root / name if part(name) else ds_spec.resolve(Path(name))
+
+    names = [n for n in ds_spec.train.data if not (n == "composites" and ds_spec.composites is None)]
+    for field, given in (("train.data", names), ("train.val", ds_spec.train.val)):
+        for name in given:
+            if not where(name).exists():
+                sets = "".join(f" --set {shlex.quote(o)}" for o in overrides
+                               if o.partition("=")[0].strip().split(".")[0] != "train")
+                how = (f"make it first with `pvnet-data render {shlex.quote(str(spec_file))}{sets}`" if part(name)
+                       else "expected a pvnet-data data set folder or part (relative to the spec file)")
+                raise PvnetDataError(f"{spec_file}: {field}: {where(name)} does not exist; {how}")
+    train = ds_spec.train.model_dump(mode="json")
+    if ds_spec.train.backbone_weights is not None:
+        train["backbone_weights"] = str(ds_spec.resolve(ds_spec.train.backbone_weights))
+    return train, [where(n) for n in names], [where(n) for n in ds_spec.train.val]
+
+
+def _train_overrides(base: dict, overrides) -> tuple[dict, dict[str, str]]:
+    """Without a spec file, ``--set`` sets train settings: ``train.lr=0.01`` or
+    ``lr=0.01``; a problem names the override.
+
+    Returns:
+        ``(settings, items)``: ``base`` with the overrides applied, and each
+        override as ``train.KEY=VALUE`` -> as it was given.
+    """
+    items, keys = [], {}
+    for item in overrides:
+        key, eq, value = item.partition("=")
+        name = key.strip()
+        if name == "train":
+            raise PvnetDataError(f"--set {item}: without a spec file, set the train settings one by one "
+                                 "(e.g. --set train.epochs=10)")
+        full = name if name.startswith("train.") else f"train.{name}"
+        top = full.split(".")[1]
+        if top in _SPEC_ONLY:
+            raise PvnetDataError(f"--set {item}: {top} is a field of a spec file; without one, only train "
+                                 "settings can be set (e.g. --set train.epochs=10)")
+        keys[f"{full}{eq}{value}"] = item
+        items.append(f"{full}{eq}{value}")
+    try:
+        wrapped = apply_overrides({"train": base}, items)
+    except SpecError as exc:
+        item = override_of(exc.field, items)
+        raise PvnetDataError(f"--set {keys.get(item, exc.field)}: {exc.message}") from None
+    return wrapped["train"], keys
+
+
+def run_settings(spec_file=None, overrides=(), data=None, val=None,
+                 options: dict | None = None) -> tuple[TrainSpec, list[Path], list[Path]]:
+    """The settings and data sets of a new run.
+
+    Args:
+        spec_file: a dataset spec file whose train: section and output to use;
+            ``data`` and ``val`` are not used with one.
+        overrides: ``key=value`` overrides: of the spec file's fields (e.g.
+            ``train.epochs=10``) with one, else of train settings (``lr=0.01``,
+            applied after ``options``).
+        data, val: data sets (or parts) to train and validate on, without a spec file.
+        options: train settings given one by one (None values are not given).
+
+    Returns:
+        ``(train_spec, data_paths, val_paths)``.
+
+    Raises:
+        PvnetDataError: naming the option (``--epochs: ...``), the override
+            (``--set train.epochs: ...``) or the spec file and field a problem
+            is in.
+    """
+    options = {k: v for k, v in (options or {}).items() if v is not None}
+    overrides = list(overrides or ())
+    for item in overrides:
+        if "=" not in item or not item.partition("=")[0].strip():
+            raise PvnetDataError(f"--set {item}: expected KEY=VALUE, such as --set train.epochs=10")
+    if spec_file:
+        for name, given in (("--data", data), ("--val", val)):
+            if given:
+                raise PvnetDataError(f"{name}: not used with a spec file: {spec_file}'s train.data and train.val "
+                                     "say what to train and validate on (change them with --set train.data=[...], "
+                                     "or give --data without a spec file)")
+        base, data_paths, val_paths = _spec_data(spec_file, overrides)
+        base.update(options)
+
+        def blame(field, message):  # the spec's own values were valid: an option's is not
+            return option_error(field, message, options) or SpecError(spec_file, f"train.{field}", message)
+    else:
+        data_paths, val_paths = [Path(p) for p in (data or [])], [Path(p) for p in (val or [])]
+        if not data_paths:
+            raise PvnetDataError("give a spec file or --data DATASET... (the data sets to train on)")
+        base, keys = _train_overrides(dict(options), overrides)
+
+        def blame(field, message):  # overrides apply after the options
+            item = override_of(f"train.{field}", list(keys))
+            if item is not None:
+                return PvnetDataError(f"--set {keys[item]}: {message}")
+            return option_error(field, message, options) or PvnetDataError(f"train.{field}: {message}")
+    return validate_train_spec(base, blame), data_paths, val_paths

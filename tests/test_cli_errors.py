@@ -1,0 +1,49 @@
+"""Every error in the project's words: command-line numbers are checked with the
+spec's own ranges, naming the option, and no command answers with a traceback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import trimesh
+
+PVNET_DATA = str(Path(sys.executable).parent / "pvnet-data")
+
+
+def _run(*args, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run([PVNET_DATA, *map(str, args)], capture_output=True, text=True, cwd=cwd)
+
+
+@pytest.mark.parametrize("args, says", [
+    (["preview", "DS", "--count", "0"], "argument --count: expected an integer from 1 to 1024, got 0"),
+    (["preview", "DS", "--count", "-3"], "argument --count: expected an integer from 1 to 1024, got -3"),
+    (["preview", "DS", "--columns", "0"], "argument --columns: expected an integer from 1 to 64, got 0"),
+    (["keypoints", "m.ply", "--count", "-1"], "argument --count: expected an integer from 1 to 64, got -1"),
+    (["keypoints", "m.ply", "--count", "0"], "argument --count: expected an integer from 1 to 64, got 0"),
+    (["keypoints", "m.ply", "--count", "100"], "argument --count: expected an integer from 1 to 64, got 100"),
+    (["keypoints", "m.ply", "--surface-samples", "5"], "argument --surface-samples: expected an integer from 100"),
+    (["truncate", "DS", "--out", "T", "--shard-size", "0"], "argument --shard-size: expected an integer from 1 to"),
+    (["truncate", "DS", "--out", "T", "--seed", "x"], "argument --seed: expected an integer, got 'x'"),
+    (["render", "s.yaml", "--workers", "0"], "argument --workers: expected an integer >= 1, got 0"),
+])
+def test_numbers_are_checked_naming_the_option(tmp_path, args, says):
+    run = _run(*args, cwd=tmp_path)
+    assert run.returncode == 2 and says in run.stderr, run.stderr
+    assert "Traceback" not in run.stderr and not any(tmp_path.iterdir())
+
+
+def test_keypoints_states_its_units_and_doubts_a_huge_diameter(tmp_path):
+    box = tmp_path / "box_mm.ply"
+    trimesh.creation.box((70.0, 50.0, 40.0)).export(box)
+    assert "(default: m;" in _run("keypoints", "--help").stdout
+    run = _run("keypoints", box, "--count", "2", "--surface-samples", "500")
+    assert run.returncode == 0, run.stderr
+    assert "diameter 94.868330 m (read with --units m)" in run.stdout
+    assert "warning: a diameter of 94.8683 m is implausible for an object to pose; if the file is in mm, pass " \
+           "--units mm" in run.stderr
+    run = _run("keypoints", box, "--count", "2", "--surface-samples", "500", "--units", "mm")
+    assert run.returncode == 0 and "diameter 0.094868 m (read with --units mm)" in run.stdout
+    assert "warning" not in run.stderr
