@@ -11,7 +11,9 @@ never kept. The window does not scale the image, so the intrinsics are only
 shifted; outside the source image it is zero-padded. The target instance is
 the crop's first instance; the other instances of the source that show in the
 crop are annotated after it (with their own whole silhouettes), so that no
-object in a crop goes unlabelled.
+object in a crop goes unlabelled. A window in which no pixel of the target is
+visible (where the part of it in the window is hidden or lies beyond the source
+image) is skipped too: every target shows.
 """
 
 from __future__ import annotations
@@ -149,6 +151,10 @@ class TruncateContext:
             dst, src = hit
             rgb[dst] = s["rgb"][src][..., ::-1]  # read in BGR order: swapped on the window only
         s["mask"].draw_into(src_mask, X, Y)
+        if not np.any(src_mask == ii + 1):
+            # The window holds its share of the whole silhouette, but none of the target shows there
+            # (hidden by another instance, or beyond the source image): no label to learn; skipped.
+            return None
         if depth is not None:
             s["depth"].draw_into(depth, X, Y)
         order = [ii] + [j for j in range(len(s["instances"])) if j != ii and np.any(src_mask == j + 1)]
