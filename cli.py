@@ -97,7 +97,7 @@ def _truncate(args) -> int:
                             progress=not args.quiet, overwrite=args.overwrite, gl=gl)
     part = read_manifest(root).parts["truncated"]
     print(f"wrote {root}: {part.count} truncated samples from {part.planned} instances of {src}; "
-          f"{part.skipped} skipped (could not keep {lo:g} to {hi:g} of the object in a window)")
+          f"{part.skipped} skipped (no window keeps {lo:g} to {hi:g} of the object with some of it visible)")
     return 0
 
 

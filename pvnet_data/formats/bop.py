@@ -19,7 +19,6 @@ import shutil
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from pvnet_data.assets.models import model_from_dataset, model_ply_bytes, scale_symmetries, symmetries_in_metres
 from pvnet_data.errors import DatasetError, PvnetDataError
@@ -29,6 +28,7 @@ from pvnet_data.formats.common import (SPLIT_AUTO, ImageWriter, ImportSettings, 
 from pvnet_data.generation.annotations import instance_annotation
 from pvnet_data.generation.tiles import render_object
 from pvnet_data.geometry import bop_bbox
+from pvnet_data.progress import progress_bar
 from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import write_json_atomic
 
@@ -426,7 +426,7 @@ def export_bop(path, out, renderer_factory, split: str = "train", convention: st
             for scene_id, part in enumerate(ds.parts, 1):
                 sub = open_dataset(ds.root / part)
                 scene = _Scene(tmp / split / f"{scene_id:06d}")
-                for i in tqdm(range(len(sub)), desc=f"export {part}", disable=not progress, unit="img"):
+                for i in progress_bar(range(len(sub)), desc=f"export {part}", disable=not progress, unit="img"):
                     s = sub[i]
                     _export_sample(scene, s, renderer, models, convention, writer)
                     if i == 0:

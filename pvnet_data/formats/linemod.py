@@ -12,7 +12,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from pvnet_data.assets.models import load_mesh, model_ply_bytes, scale_symmetries
 from pvnet_data.errors import DatasetError, PvnetDataError
@@ -21,9 +20,10 @@ from pvnet_data.formats.common import (SPLIT_AUTO, SPLIT_NAME, ImageWriter, Impo
 from pvnet_data.generation.annotations import instance_annotation
 from pvnet_data.geometry import bop_bbox, project_points
 from pvnet_data.placed import Placed
+from pvnet_data.progress import progress_bar
 from pvnet_data.store.dataset import open_dataset
-from pvnet_data.store.shards import decode_image
 from pvnet_data.store.files import write_json_atomic
+from pvnet_data.store.shards import decode_image
 
 log = logging.getLogger(__name__)
 
@@ -333,7 +333,7 @@ def export_clean_pvnet(path, out, obj_id: int | None = None, data_root: str = "d
             (tmp / d).mkdir()
         (tmp / "model.ply").write_bytes(ascii_model_ply(o["model_path"]))
         entries, index = [], []
-        for n, (sample, g) in enumerate(tqdm(selection, desc="export clean-pvnet", disable=not progress,
+        for n, (sample, g) in enumerate(progress_bar(selection, desc="export clean-pvnet", disable=not progress,
                                              unit="img")):
             mask, instances = ds.read_mask(sample)  # the colour image is copied as stored, never decoded
             inst = instances[g]
@@ -413,7 +413,7 @@ def export_linemod(path, out, obj_id: int | None = None, cls: str | None = None,
         (d / f"{cls}.ply").write_bytes(ascii_model_ply(o["model_path"]))
         np.savetxt(d / "farthest.txt", np.asarray(o["keypoints_3d"])[:-1])
         lines, index = [], []
-        for n, (sample, g) in enumerate(tqdm(selection, desc="export linemod", disable=not progress, unit="img")):
+        for n, (sample, g) in enumerate(progress_bar(selection, desc="export linemod", disable=not progress, unit="img")):
             mask, instances = ds.read_mask(sample)
             inst = instances[g]
             data, fmt = ds.encoded_rgb(sample)

@@ -22,12 +22,12 @@ from typing import Callable
 import cv2
 import h5py
 import numpy as np
-from tqdm import tqdm
 
 from pvnet_data import __version__
 from pvnet_data.assets.models import write_ply
 from pvnet_data.errors import DatasetError
 from pvnet_data.generation.executors import ShardResult, ShardTask, create_executor
+from pvnet_data.progress import progress_bar
 from pvnet_data.store.files import file_sha256
 from pvnet_data.store.lock import DatasetLock
 from pvnet_data.store.manifest import MANIFEST, Manifest, PartEntry, ShardRecord, read_manifest, write_manifest
@@ -200,7 +200,7 @@ class _PartRun:
         self.done = _verified_shards(job.root, plan, manifest.parts.get(plan.name), job.digest)
         self.entry = manifest.parts[plan.name] = PartEntry(plan.kind, plan.total, plan.shard_size, dict(plan.meta))
         already = sum(len(plan.shard_range(k)) for k in self.done)
-        self.bar = tqdm(total=plan.total, initial=already, unit="img", desc=f"{job.root.name}/{plan.name}",
+        self.bar = progress_bar(total=plan.total, initial=already, unit="img", desc=f"{job.root.name}/{plan.name}",
                         disable=not progress, smoothing=0.05, dynamic_ncols=True)
         self.update()
 

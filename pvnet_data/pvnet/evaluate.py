@@ -9,11 +9,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from pvnet_data import metrics
 from pvnet_data.errors import PvnetDataError
 from pvnet_data.geometry import BBOX_EDGES, project_points
+from pvnet_data.progress import progress_bar
 from pvnet_data.pvnet.checkpoint import load_model
 from pvnet_data.pvnet.device import resolve_device
 from pvnet_data.pvnet.predict import instance_errors, predict_in_batches
@@ -101,7 +101,7 @@ def _evaluate_into(out: Path, run, data_paths, datasets, model, classes, pnp, de
         points: dict[int, np.ndarray] = {}
         corners = {oid: info["corners_3d"] for oid, info in ds.objects.items()}
         n = len(ds) if limit is None else min(limit, len(ds))
-        samples = ((i, ds[i]) for i in tqdm(range(n), desc=f"evaluate {Path(path).name}", disable=not progress,
+        samples = ((i, ds[i]) for i in progress_bar(range(n), desc=f"evaluate {Path(path).name}", disable=not progress,
                                              unit="img"))
         for _, s, found in predict_in_batches(model, classes, samples, device, pnp, batch_size):
             known = [x for x in s["instances"] if x["obj_id"] in classes.obj_ids]

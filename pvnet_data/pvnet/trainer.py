@@ -9,8 +9,8 @@ import time
 import torch
 import torch.distributed
 import torch.nn.functional as F
-from tqdm import tqdm
 
+from pvnet_data.progress import progress_bar
 from pvnet_data.pvnet.data import PVNetData
 from pvnet_data.pvnet.hooks import Hook
 from pvnet_data.pvnet.loader import make_loader, shutdown_loader
@@ -111,7 +111,7 @@ class Trainer:
 
     def run_epoch(self) -> None:
         loader = self.loader(self.epoch)
-        bar = tqdm(total=len(loader), desc=f"epoch {self.epoch + 1}/{self.epochs}", unit="batch",
+        bar = progress_bar(total=len(loader), desc=f"epoch {self.epoch + 1}/{self.epochs}", unit="batch",
                    disable=not (self.progress and self.dist.main), dynamic_ncols=True)
         self._call("before_epoch")
         it = iter(loader)

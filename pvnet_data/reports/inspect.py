@@ -20,11 +20,24 @@ def _size(nbytes: float) -> str:
     return f"{nbytes:.1f} TiB"
 
 
+def _window(size) -> str:
+    """A truncation's window size as ``WxH``, or the source's own size (``None``)."""
+    return "source-sized" if size is None else "x".join(str(v) for v in size)
+
+
+def _made_with(key: str, value) -> str:
+    if isinstance(value, dict):
+        return f"{key} " + " ".join(f"{a}={b}" for a, b in value.items())
+    if key == "size":
+        return f"windows {_window(value)}"
+    return f"{key} {value}"
+
+
 def _provenance(m) -> str:
     p, src = m.provenance, m.source
     if "truncation" in p:
         return (f"source     {src['path']} ({src['name']}, spec hash {src['spec_hash']}), "
-                f"truncation {p['truncation']['visible']} in {p['truncation']['size']} windows, "
+                f"truncation {p['truncation']['visible']} in {_window(p['truncation']['size'])} windows, "
                 f"seed {p['truncation']['seed']}")
     if "import" in p:
         return f"imported   {src['path']} ({src['layout']} layout, split {src['split']})"
@@ -78,10 +91,8 @@ def summarize(path: str | Path, verify: bool = True) -> tuple[str, list[str]]:
                      f"of {entry.shard_size}, {_size(nbytes)} ({_size(nbytes / max(made, 1))} a sample), {state}")
         made_with = {k: v for k, v in entry.meta.items() if k != "per_object"}
         if made_with:  # how the part was made: a composite's source, occlusion and pool, a truncation's range...
-            lines.append("  made with " + ", ".join(
-                f"{k} " + (" ".join(f"{a}={b}" for a, b in v.items()) if isinstance(v, dict) else str(v))
-                for k, v in made_with.items()))
-        lines.append(f"  image size {size_txt}; instances per object "
+            lines.append("  made with " + ", ".join(_made_with(k, v) for k, v in made_with.items()))
+        lines.append(f"  image size {size_txt}; annotated instances of each object (obj_id: count) "
                      + ", ".join(f"{k}: {v}" for k, v in sorted(per_obj.items())))
         if visib:
             v = np.asarray(visib)
