@@ -324,3 +324,20 @@ def test_the_help_states_the_defaults_the_code_applies():
     assert "default: ./predictions" in helps["predict"]["out"]
     assert _subcommand("predict").get_default("out") == "predictions"
     assert re.search(r"train\.epochs=10", train["set"])
+
+
+@pytest.mark.torch
+def test_evaluate_warns_when_the_data_is_what_the_model_was_trained_on(tiny_run, make_dataset, tmp_path, caplog):
+    import logging
+
+    from pvnet_data.pvnet.evaluate import evaluate
+
+    run, root = tiny_run
+    with caplog.at_level(logging.WARNING):
+        evaluate(run, [root / "renders"], tmp_path / "seen", limit=1, progress=False)
+    assert f"{root / 'renders'}: the model was trained on this data set" in caplog.text
+    caplog.clear()
+    held_out = make_dataset("train_errors_held_out", **{"renders.count": 4, "seed": 8})
+    with caplog.at_level(logging.WARNING):
+        evaluate(run, [held_out / "renders"], tmp_path / "new", limit=1, progress=False)
+    assert "trained on this data set" not in caplog.text

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 from pathlib import Path
 
 import cv2
@@ -19,6 +20,8 @@ from pvnet_data.pvnet.device import resolve_device
 from pvnet_data.pvnet.predict import instance_errors, predict_in_batches
 from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.outputs import staged_output
+
+log = logging.getLogger(__name__)
 
 __all__ = ["draw_poses", "evaluate", "object_table", "format_table"]
 
@@ -82,6 +85,8 @@ def evaluate(run, data_paths, out, pnp: str = "uncertainty", device: str = "cpu"
         raise PvnetDataError(f"{data_paths[0]}: none of the model's objects {list(classes.obj_ids)} is in "
                              f"{'this data set' if len(datasets) == 1 else 'these data sets'} (objects {found})")
     model_file = Path(run) if Path(run).is_file() else Path(run) / "model.pt"
+    for line in trained_on_warnings(model_file.parent / "settings.json", data_paths, datasets):
+        log.warning(line)
     inputs = [model_file, *(ds.root for ds in datasets)]
     try:
         with staged_output(out, overwrite, inputs, kind="evaluation") as tmp:
@@ -90,6 +95,21 @@ def evaluate(run, data_paths, out, pnp: str = "uncertainty", device: str = "cpu"
     except OSError as exc:
         raise PvnetDataError(f"--out {out}: cannot write the results ({exc.strerror or exc})") from None
     return result
+
+
+def trained_on_warnings(settings_file: Path, data_paths, datasets) -> list[str]:
+    """A warning for each data set the run in ``settings_file`` was trained on
+    (the same samples: its spec hash is among the run's training data's): its
+    figures would say how well the model fits what it saw, not how well it
+    generalizes."""
+    try:
+        trained = set(json.loads(Path(settings_file).read_text()).get("data_hashes", []))
+    except (OSError, ValueError, AttributeError):
+        return []
+    return [f"{path}: the model was trained on this data set (spec hash {ds.manifest.spec_hash}, in "
+            f"{settings_file}); its figures say how well the model fits what it saw, not how well it does on new "
+            "images: evaluate on held-out data (a data set made with another seed, or real images)"
+            for path, ds in zip(data_paths, datasets) if ds.manifest.spec_hash in trained]
 
 
 def _evaluate_into(out: Path, run, data_paths, datasets, model, classes, pnp, device, limit, pictures, progress,
