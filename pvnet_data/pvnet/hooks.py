@@ -1,5 +1,5 @@
 """The training loop's hooks, after detectron2's engine: each one does one thing
-around :class:`pvnet_data.pvnet.train.Trainer`'s loop, which calls
+around :class:`pvnet_data.pvnet.trainer.Trainer`'s loop, which calls
 
 * ``before_train()`` once, before the first epoch;
 * ``before_epoch()`` at the start of each epoch, once its loader is made;
