@@ -305,3 +305,49 @@ def test_a_tampered_model_file_is_refused(tmp_path):
                tmp_path / "model.pt")
     _, table = load_model(tmp_path)  # the same file without the object loads
     assert table.obj_ids == (1,)
+
+
+@pytest.mark.slow
+def test_the_gpu_paths_run_on_a_cpu(tiny_data):
+    """What a GPU run turns on (channels-last images, bfloat16 autocast in the
+    step and in validation, torch.compile) runs here first, so that the first
+    GPU user does not meet its first execution: the compiled graph is traced
+    by dynamo and AOTAutograd (backend aot_eager; the GPU's inductor code is
+    not made here), and the steps learn as the eager float32 ones do."""
+    from pvnet_data import open_dataset
+    from pvnet_data.pvnet.data import PVNetData, class_table
+    from pvnet_data.pvnet.hooks import validate
+    from pvnet_data.pvnet.train import Dist
+    from pvnet_data.pvnet.trainer import Trainer
+
+    ds = open_dataset(tiny_data)
+    classes = class_table([ds])
+    data = PVNetData([ds], [(0, j) for j in range(8)], classes, (64, 64), None)
+    spec = TrainSpec(epochs=1, batch_size=4, workers=0, input_size=(64, 64))
+    cpu = torch.device("cpu")
+    runs = {}
+    for name, amp, layout, compiled in (("eager", None, False, False), ("gpu-like", torch.bfloat16, True, True)):
+        torch.manual_seed(0)
+        model = PVNet(classes.num_classes, classes.num_keypoints)
+        if layout:
+            model.to(memory_format=torch.channels_last)
+        opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+        sched = torch.optim.lr_scheduler.StepLR(opt, step_size=1)
+        scaler = torch.amp.GradScaler("cpu", enabled=False)
+        net = torch.compile(model, backend="aot_eager") if compiled else model
+        trainer = Trainer(model, opt, sched, scaler, data, spec, cpu, Dist(), [], net=net, amp_dtype=amp,
+                          progress=False, channels_last=layout)
+        batch = next(iter(trainer.loader(0)))
+        losses = []
+        for _ in range(6):
+            trainer.run_step(batch)
+            losses.append(trainer.last["loss"])
+        trainer.after_train_cleanup()
+        loader = torch.utils.data.DataLoader(data, batch_size=4)
+        metrics = validate(model, loader, classes, cpu, max_samples=4, amp_dtype=amp)
+        runs[name] = losses, metrics
+    for name, (losses, metrics) in runs.items():
+        assert np.isfinite(losses).all() and losses[-1] < losses[0], (name, losses)
+        assert all(np.isfinite(v) for v in metrics.values() if isinstance(v, float)), (name, metrics)
+    # bfloat16 has 8 bits of mantissa: the first loss agrees with float32's to a few per cent.
+    assert abs(runs["gpu-like"][0][0] - runs["eager"][0][0]) < 0.05 * runs["eager"][0][0]

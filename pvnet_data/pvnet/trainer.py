@@ -58,6 +58,9 @@ class Trainer:
             DistributedDataParallel), ``model`` when None.
         start_epoch, step: where to start (after a resume).
         amp_dtype: autocast to this dtype (torch.bfloat16 or torch.float16; None: off).
+        channels_last: feed the images in channels-last memory format (None:
+            on CUDA, where cuDNN's convolutions are faster so; a CPU can run it
+            too, as the tests do).
         progress: show a progress bar (rank 0).
         prefetch_factor: batches each loader worker makes ahead.
 
@@ -69,13 +72,14 @@ class Trainer:
 
     def __init__(self, model, optimizer, scheduler, scaler, data: PVNetData, spec: TrainSpec, device: torch.device,
                  dist, hooks: list[Hook], net=None, start_epoch: int = 0, step: int = 0,
-                 amp_dtype=None, progress: bool = True, prefetch_factor: int = 4):
+                 amp_dtype=None, progress: bool = True, prefetch_factor: int = 4, channels_last: bool | None = None):
         self.model, self.optimizer, self.scheduler, self.scaler = model, optimizer, scheduler, scaler
         self.net = model if net is None else net
         self.data, self.spec, self.device, self.dist, self.hooks = data, spec, device, dist, hooks
         self.epochs, self.world = spec.epochs, dist.world
         self.start_epoch, self.epoch, self.step = start_epoch, start_epoch, step
         self.amp_dtype, self.progress, self.prefetch_factor = amp_dtype, progress, prefetch_factor
+        self.channels_last = device.type == "cuda" if channels_last is None else channels_last
         self.last: dict[str, float] = {}
         self.batch_images = 0
         self.data_wait = self.step_time = 0.0
@@ -140,7 +144,7 @@ class Trainer:
         """One optimizer step on ``batch``."""
         dev = self.device
         image = normalize(batch["image"].to(dev, non_blocking=True))
-        if dev.type == "cuda":
+        if self.channels_last:
             image = image.contiguous(memory_format=torch.channels_last)
         targets = batch_targets(batch, dev)  # vector targets made on the device, not carried from the workers
         label, target = targets["label"], targets["vertex"]
