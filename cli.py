@@ -488,8 +488,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="evaluate on the first N samples of each data set (default: all)")
     e.add_argument("--device", help="cpu, cuda or cuda:N (default: cpu)")
     e.add_argument("--overwrite", action="store_true",
-                   help="replace an earlier evaluation in --out (default: refuse it); a folder holding anything "
-                        "else is never replaced")
+                   help="replace an earlier evaluation in --out (default: refuse it, so evaluating a run again "
+                        "into its RUN/eval needs --overwrite); a folder holding anything else is never replaced")
     e.add_argument("--quiet", action="store_true", help="no progress bar (default: shown)")
     e.set_defaults(func=_evaluate)
 
@@ -529,9 +529,10 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--objects", nargs="+", type=int,
                     help="bop: object ids to import (default: all); custom: the object's id (default: 1)")
     im.add_argument("--classes", nargs="+", help="linemod: class folders to import (default: all)")
-    im.add_argument("--keypoints", type=int, default=8,
-                    help="FPS keypoints per model, the centre added after them (default: 8)")
-    im.add_argument("--shard-size", type=int, default=256, help="samples per HDF5 shard (default: 256 samples)")
+    im.add_argument("--keypoints", type=_int_in(bounds=(KeypointSpec, "count")), default=8,
+                    help="FPS keypoints per model, 1 to 64, the centre added after them (default: 8)")
+    im.add_argument("--shard-size", type=_int_in(bounds=(OutputSpec, "shard_size")), default=256,
+                    help="samples per HDF5 shard (default: 256 samples)")
     im.add_argument("--image-format", choices=["auto", "png", "jpg"], default="auto",
                     help="how the shards store the colour images: auto (default) keeps JPEG files as they are "
                          "when every one is a JPEG, else png; a plain 8-bit RGB file already in the chosen format "
@@ -539,7 +540,7 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--pixel-convention", choices=["corner", "opencv"], default="corner",
                     help="bop: where the data set's K puts pixel centres: corner (BOP's convention: principal point "
                          "from the top-left pixel's corner; default) or opencv (at integers, as ours)")
-    im.add_argument("--workers", type=int, default=None,
+    im.add_argument("--workers", type=_int_in(1), default=None,
                     help=f"worker processes (default: the CPU count, {os.cpu_count() or 1} here)")
     im.add_argument("--gl", choices=["osmesa", "egl"], default=None,
                     help="OpenGL platform for the whole silhouettes a layout lacks (LINEMOD's, clean-pvnet's, BOP "
@@ -595,11 +596,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     i = sub.add_parser("inspect", help="summarize a data set: counts, objects, shards, sizes, spec hash")
     i.add_argument("dataset", help="data set folder or one part of it")
-    i.add_argument("--quick", action="store_true",
-                   help="skip comparing every shard with its checksum (default: compare them all; exit 2 when one "
-                        "is damaged or unreadable)")
-    i.add_argument("--verify", action="store_true", help="compare every shard with its checksum (the default now; "
-                   "kept for scripts)")
+    check = i.add_mutually_exclusive_group()
+    check.add_argument("--quick", action="store_true",
+                       help="skip comparing every shard with its checksum (default: compare them all; exit 2 when "
+                            "one is damaged or unreadable)")
+    check.add_argument("--verify", action="store_true",
+                       help="compare every shard with its checksum (the default now; kept for scripts)")
     i.set_defaults(func=_inspect)
 
     st = sub.add_parser("stats", help="an HTML report with plots and a JSON of a data set's statistics")

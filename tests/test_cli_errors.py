@@ -28,6 +28,11 @@ def _run(*args, cwd=None) -> subprocess.CompletedProcess:
     (["truncate", "DS", "--out", "T", "--shard-size", "0"], "argument --shard-size: expected an integer from 1 to"),
     (["truncate", "DS", "--out", "T", "--seed", "x"], "argument --seed: expected an integer, got 'x'"),
     (["render", "s.yaml", "--workers", "0"], "argument --workers: expected an integer >= 1, got 0"),
+    (["import", "bop", "B", "--out", "D", "--shard-size", "0"], "argument --shard-size: expected an integer from 1"),
+    (["import", "bop", "B", "--out", "D", "--keypoints", "0"], "argument --keypoints: expected an integer from 1"),
+    (["import", "bop", "B", "--out", "D", "--keypoints", "100"], "argument --keypoints: expected an integer from 1 to"),
+    (["import", "bop", "B", "--out", "D", "--workers", "-2"], "argument --workers: expected an integer >= 1, got -2"),
+    (["inspect", "DS", "--quick", "--verify"], "argument --verify: not allowed with argument --quick"),
 ])
 def test_numbers_are_checked_naming_the_option(tmp_path, args, says):
     run = _run(*args, cwd=tmp_path)

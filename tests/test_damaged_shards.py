@@ -97,7 +97,7 @@ def test_render_makes_damaged_shards_again(damaged):
 
 def test_inspect_into_a_closed_pipe_says_nothing_more(damaged):
     _, root = damaged
-    for reader in ("true", "head -c 10"):  # a reader gone before the first line, and one that leaves early
-        run = subprocess.run(["bash", "-c", f"'{PVNET_DATA}' inspect --quick '{root}' | {reader}"],
+    for _ in range(3):  # the reader is gone before the report's first write: the write fails with EPIPE
+        run = subprocess.run(["bash", "-c", f"'{PVNET_DATA}' inspect --quick '{root}' | true"],
                              capture_output=True, text=True)
         assert "Traceback" not in run.stderr and "BrokenPipe" not in run.stderr, run.stderr

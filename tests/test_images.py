@@ -62,6 +62,8 @@ def test_predict_names_a_damaged_image(tmp_path):
                           "--out", str(tmp_path / "out")], capture_output=True, text=True)
     if "needs torch" in run.stderr:
         pytest.skip("predict needs torch (the train extra)")
-    assert run.returncode == 2 and f"{path}: this image is damaged" in run.stderr, run.stderr
-    assert "Corrupt JPEG data: premature" not in run.stderr.replace("'Corrupt JPEG data: premature", "")
+    assert run.returncode == 2, run.stderr
+    assert run.stderr.splitlines() == [f"pvnet-data predict: error: {path}: this image is damaged: the decoder says "
+                                       "'Corrupt JPEG data: premature end of data segment'; its pixels would be "
+                                       "wrong (fetch or export the file again)"]
     assert not (tmp_path / "out").exists()

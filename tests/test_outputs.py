@@ -16,7 +16,7 @@ import yaml
 from pvnet_data import open_dataset, render_dataset
 from pvnet_data.errors import OutputError
 from pvnet_data.spec import load_spec
-from pvnet_data.store.outputs import (DATASET, MARKER, claim_output, claim_output_file, remove_ours,
+from pvnet_data.store.outputs import (DATASET, MARKER, RUN, claim_output, claim_output_file, remove_ours,
                                       staged_output)
 
 from conftest import tiny_spec_dict
@@ -74,13 +74,14 @@ def test_overwrite_replaces_only_what_we_wrote(tmp_path):
     out = tmp_path / "export"
     with staged_output(out, False, kind="export", format="bop") as tmp:
         (tmp / "camera.json").write_text("{}")
-        (tmp / "train").mkdir()
+        (tmp / "train" / "000001").mkdir(parents=True)
+        (tmp / "train" / "000001" / "scene_gt.json").write_text("{}")
     marker = json.loads((out / MARKER).read_text())
-    assert marker == {"kind": "export", "format": "bop", "entries": ["camera.json", "train"]}
+    assert marker == {"kind": "export", "format": "bop", "files": ["camera.json", "train/000001/scene_gt.json"]}
     with pytest.raises(OutputError, match="holds an earlier export; pass --overwrite"):
         claim_output(out, "export")
     assert claim_output(out, "export", overwrite=True) is True
-    with pytest.raises(OutputError, match="holds a pvnet-data export, not a report"):
+    with pytest.raises(OutputError, match="holds an export of pvnet-data, not a report"):
         claim_output(out, "report", overwrite=True)
     (out / "notes.txt").write_text("mine")
     with pytest.raises(OutputError, match=r"--overwrite replaces only what pvnet-data wrote, and --out also holds "
@@ -88,18 +89,44 @@ def test_overwrite_replaces_only_what_we_wrote(tmp_path):
         with staged_output(out, True, kind="export"):
             pytest.fail("must not be reached")
     assert (out / "notes.txt").read_text() == "mine" and (out / "camera.json").is_file()
+    (out / "notes.txt").unlink()
+    (out / "train" / "000001" / "mine.txt").write_text("mine")  # deep inside: still the user's
+    with pytest.raises(OutputError, match=r"also holds train/000001/mine\.txt"):
+        claim_output(out, "export", overwrite=True)
     assert [p.name for p in tmp_path.iterdir()] == ["export"]  # no staging folder left
 
 
-def test_remove_ours_leaves_the_users_files(tmp_path):
+def test_a_folder_with_a_strangers_dataset_json_or_settings_json_is_not_ours(tmp_path):
+    for name in ("dataset.json", "settings.json"):
+        folder = tmp_path / name.split(".")[0]
+        folder.mkdir()
+        (folder / name).write_text('{"mine": true}')
+        (folder / "model.pt").write_bytes(b"my weights")
+        for overwrite in (False, True):
+            with pytest.raises(OutputError, match="holds files pvnet-data did not write"):
+                claim_output(folder, DATASET if name == "dataset.json" else RUN, overwrite=overwrite,
+                             resumable=True)
+
+
+def test_a_data_set_holds_only_its_own_files(tmp_path):
     root = tmp_path / "ds"
     (root / "renders").mkdir(parents=True)
     (root / "models").mkdir()
     (root / "renders" / "shard-00000.h5").write_bytes(b"x")
-    (root / "dataset.json").write_text(json.dumps({"parts": {"renders": {}}}))
-    (root / "README.txt").write_text("mine")
-    remove_ours(root, DATASET)
-    assert [p.name for p in root.iterdir()] == ["README.txt"]
+    (root / "models" / "obj_000001.ply").write_bytes(b"ply")
+    (root / "dataset.json").write_text(json.dumps({"format": "pvnet-data/dataset", "parts": {"renders": {},
+                                                                                             "../victim": {}}}))
+    (tmp_path / "victim").mkdir()
+    (tmp_path / "victim" / "thesis.tex").write_text("mine")
+    assert claim_output(root, DATASET, overwrite=True, resumable=True) is True
+    user = {"README.txt": "top", "renders/notes.txt": "in a part", "models/mine.txt": "beside the models"}
+    for rel, text in user.items():
+        (root / rel).write_text(text)
+    with pytest.raises(OutputError, match=r"also holds README\.txt, models/mine\.txt, renders/notes\.txt"):
+        claim_output(root, DATASET, overwrite=True, resumable=True)
+    remove_ours(root, DATASET)  # what the user put anywhere stays; so does a sibling a manifest names
+    assert sorted(p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file()) == sorted(user)
+    assert (tmp_path / "victim" / "thesis.tex").read_text() == "mine"
 
 
 def test_a_file_output_is_replaced_only_when_ours(tmp_path):
@@ -160,7 +187,7 @@ def test_render_overwrite_keeps_the_users_files_and_refuses_theirs(raycast_datas
 
     spec_file, root = raycast_dataset
     other = load_spec(spec_file, ["renders.count=4", "composites=null"])
-    with pytest.raises(Exception, match="made from another spec.*choose another output.dir or pass --overwrite"):
+    with pytest.raises(Exception, match="made from other inputs or settings.*another output.dir or pass --overwrite"):
         render_dataset(other, RaycastFactory(), progress=False)
     (root / "notes.txt").write_text("mine")
     before = _tree(root)
@@ -207,6 +234,7 @@ def test_exports_into_an_input_or_a_users_folder_are_refused(raycast_dataset, tm
     (thesis / "thesis.tex").write_text("mine")
     with pytest.raises(OutputError, match=r"holds files pvnet-data did not write \(thesis\.tex\)"):
         export_clean_pvnet(root, thesis, overwrite=True, progress=False)
+    assert [p.name for p in thesis.iterdir()] == ["thesis.tex"] and (thesis / "thesis.tex").read_text() == "mine"
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []  # no staging folder left
 
 

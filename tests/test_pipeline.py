@@ -162,7 +162,7 @@ def test_another_spec_in_the_same_folder_is_refused(reference, tmp_path):
     spec = load_spec(spec_path, [f"output.dir={tmp_path / 'o'}", "renders.count=2"])
     render_dataset(spec, FACTORY, workers=1, progress=False)
     other = load_spec(spec_path, [f"output.dir={tmp_path / 'o'}", "renders.count=2", "seed=99"])
-    with pytest.raises(DatasetError, match="made from another spec"):
+    with pytest.raises(DatasetError, match="made from other inputs or settings"):
         render_dataset(other, FACTORY, workers=1, progress=False)
     render_dataset(other, FACTORY, workers=1, progress=False, overwrite=True)
     assert json.loads((tmp_path / "o" / "dataset.json").read_text())["spec"]["seed"] == 99

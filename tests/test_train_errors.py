@@ -264,8 +264,14 @@ def test_train_evaluate_and_predict_never_write_into_an_input_or_a_users_folder(
     before = tree(root.parent)
     small = ["--epochs", "1", "--steps-per-epoch", "1", "--input-size", "32x32", "--workers", "0", "--device", "cpu"]
     K = ["--K", "100,100,32,24"]
+    fake = tmp_path / "myproj"  # a run's file names, not a run's contents
+    fake.mkdir()
+    (fake / "settings.json").write_text('{"mine": true}')
+    (fake / "model.pt").write_bytes(b"my weights")
     cases = [
-        (["train", "--data", root / "renders", "--out", root / "renders" / "run", *small], "lies inside the input"),
+        (["train", "--data", root / "renders", "--out", root / "run", *small], f"lies inside the input {root}"),
+        (["train", "--data", root / "renders", "--out", fake, *small], "did not write (model.pt, settings.json)"),
+        (["train", "--data", root / "renders", "--out", run, *small], "holds a run already; pass --resume"),
         (["train", "--data", root / "renders", "--out", theirs, *small], "did not write (thesis.tex)"),
         (["evaluate", "--model", run, "--data", root / "renders", "--out", theirs], "did not write (thesis.tex)"),
         (["evaluate", "--model", run, "--data", root / "renders", "--out", root / "eval"], "lies inside the input"),
@@ -275,6 +281,7 @@ def test_train_evaluate_and_predict_never_write_into_an_input_or_a_users_folder(
     for args, says in cases:
         assert says in refused(capfd, *args), args
     assert tree(root.parent) == before and [p.name for p in theirs.iterdir()] == ["thesis.tex"]
+    assert (fake / "settings.json").read_text() == '{"mine": true}' and (fake / "model.pt").read_bytes() == b"my weights"
     # An evaluation and predictions of ours are replaced with --overwrite only.
     for args in (["evaluate", "--model", run, "--data", root / "renders", "--limit", "1", "--quiet"],
                  ["predict", "--model", run, image, *K]):

@@ -45,8 +45,9 @@ class Backgrounds:
         self.unreadable: list[Path] = []
         if folder is not None:
             found = sorted(p for p in Path(folder).rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
-            self.files = [p for p in found if _looks_like_image(p)]
-            self.unreadable = [p for p in found if p not in set(self.files)]
+            readable = [_looks_like_image(p) for p in found]
+            self.files = [p for p, ok in zip(found, readable) if ok]
+            self.unreadable = [p for p, ok in zip(found, readable) if not ok]
             if not found:
                 raise SpecError(spec_file, "backgrounds.dir", f"expected jpg or png photos under {folder}, found none "
                                 "(set backgrounds.dir: null for built-in procedural backgrounds)")

@@ -413,7 +413,8 @@ def export_linemod(path, out, obj_id: int | None = None, cls: str | None = None,
         (d / f"{cls}.ply").write_bytes(ascii_model_ply(o["model_path"]))
         np.savetxt(d / "farthest.txt", np.asarray(o["keypoints_3d"])[:-1])
         lines, index = [], []
-        for n, (sample, g) in enumerate(progress_bar(selection, desc="export linemod", disable=not progress, unit="img")):
+        for n, (sample, g) in enumerate(progress_bar(selection, desc="export linemod", disable=not progress,
+                                                     unit="img")):
             mask, instances = ds.read_mask(sample)
             inst = instances[g]
             data, fmt = ds.encoded_rgb(sample)

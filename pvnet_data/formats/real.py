@@ -86,7 +86,7 @@ def import_dataset(settings: ImportSettings, renderer_factory, workers: int = 1,
         log.info(_plain_bop_note(settings))
     root = run_job(settings, (), lambda: import_job(settings), renderer_factory, max(1, int(workers)), progress,
                    overwrite, gl)
-    for line in import_warnings(open_dataset(root)):
+    for line in import_warnings(open_dataset(root, verify=False)):
         log.warning(line)
     return root
 

@@ -92,7 +92,7 @@ def _check_existing(root: Path, digest: str, overwrite: bool, option: str) -> Ma
     if manifest.spec_hash == digest:
         return manifest
     if not overwrite:
-        raise DatasetError(root, f"holds a data set made from another spec (hash {manifest.spec_hash}, "
+        raise DatasetError(root, f"holds a data set made from other inputs or settings (hash {manifest.spec_hash}, "
                                  f"this one {digest}); choose another {option} or pass --overwrite to replace it")
     remove_ours(root, DATASET)
     return None

@@ -14,6 +14,7 @@ from pvnet_data.generation.jobs import Job, PartPlan, run_job
 from pvnet_data.generation.plausibility import check_object_sizes
 from pvnet_data.generation.renders import renders_plan
 from pvnet_data.spec import DatasetSpec, spec_hash
+from pvnet_data.store.dataset import dataset_root
 
 __all__ = ["spec_plans", "spec_job", "spec_inputs", "render_dataset"]
 
@@ -54,7 +55,7 @@ def spec_inputs(spec: DatasetSpec) -> tuple[Path, ...]:
         if comp.distractors.dir is not None:
             paths.append(spec.resolve(comp.distractors.dir))
         if comp.source != "render":
-            paths.append(spec.resolve(Path(comp.source)))
+            paths.append(dataset_root(spec.resolve(Path(comp.source))))
     return tuple(p for p in paths if p is not None)
 
 

@@ -104,7 +104,9 @@ class TruncateContext:
 
     def __init__(self, settings: TruncateSettings, renderer_factory):
         self.settings = settings
-        self.source = open_dataset(settings.source)
+        # The main process has checked every shard (source_pairs reads them all) and the job's digest holds their
+        # checksums: a worker need not hash them again.
+        self.source = open_dataset(settings.source, verify=False)
         self.models = source_models(self.source)
         self.pairs = source_pairs(self.source)
         self.exact_masks = exact_mask_parts(self.source)

@@ -35,7 +35,7 @@ from pvnet_data.pvnet.model import PVNet, load_backbone_weights
 from pvnet_data.pvnet.settings import OPTIONS, option_error, run_settings, validate_train_spec
 from pvnet_data.pvnet.trainer import Trainer, pvnet_loss
 from pvnet_data.spec import TrainSpec
-from pvnet_data.store.dataset import open_dataset
+from pvnet_data.store.dataset import dataset_root, open_dataset
 from pvnet_data.store.files import write_json_atomic
 from pvnet_data.store.outputs import RUN, claim_output
 
@@ -97,9 +97,10 @@ def _check_run_folder(out: Path, settings: dict, resume: bool) -> None:
     """A new run needs a folder without a run; a resumed one, its checkpoint and
     the same settings except :data:`RESUME_CHANGEABLE`."""
     # Never into a data set it reads, a file, or a folder of the user's (pvnet_data.store.outputs).
-    claim_output(out, RUN, [*settings["data"], *settings["val"]], resumable=True)
+    has_run = claim_output(out, RUN, [dataset_root(p) for p in (*settings["data"], *settings["val"])],
+                           resumable=True)
     if not resume:
-        if (out / checkpoint.CHECKPOINT).exists():
+        if has_run:
             raise PvnetDataError(f"{out}: holds a run already; pass --resume to continue it, or choose another --out")
         return
     if not (out / checkpoint.CHECKPOINT).is_file():

@@ -185,9 +185,8 @@ def write_report(path, out, overwrite: bool = False) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    stats, tab, (el, az, dist, roll), ds = compute_stats(path)
-    out = Path(out)
-    with staged_output(out, overwrite, (ds.root,), kind="report") as tmp:
+    with staged_output(out, overwrite, (open_dataset(path).root,), kind="report") as tmp:  # refused before reading
+        stats, tab, (el, az, dist, roll), ds = compute_stats(path)
         figs = _Figures(tmp, plt)
         _plot_views(figs, ds, tab, el, az)
         _plot_poses(figs, tab, dist, roll)

@@ -19,7 +19,7 @@ from pvnet_data.store.shards import ShardReader
 
 ARRAY_FIELDS = ("bbox_min", "bbox_size", "corners_3d", "center_3d", "keypoints_3d")
 
-__all__ = ["Dataset", "open_dataset", "objects_from_manifest"]
+__all__ = ["Dataset", "open_dataset", "dataset_root", "objects_from_manifest"]
 
 
 def objects_from_manifest(root: Path, manifest: Manifest) -> dict[int, dict]:
@@ -150,6 +150,16 @@ class Dataset(Sequence):
 
     def __repr__(self) -> str:
         return f"Dataset({str(self.root)!r}, parts={self.parts}, samples={len(self)})"
+
+
+def dataset_root(path: str | Path) -> Path:
+    """The data set folder of ``path`` (a data set folder, or one of its part
+    folders); ``path`` itself when it is neither: what a command reads when it
+    is given a part, for :func:`pvnet_data.store.outputs.claim_output`."""
+    path = Path(path)
+    if not (path / MANIFEST).is_file() and (path.parent / MANIFEST).is_file():
+        return path.parent
+    return path
 
 
 def open_dataset(path: str | Path, allow_incomplete: bool = False, verify: bool = True) -> Dataset:

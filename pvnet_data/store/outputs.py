@@ -25,20 +25,31 @@ import json
 import os
 import shutil
 from contextlib import contextmanager
+from fnmatch import fnmatch
 from pathlib import Path
 from typing import Iterable, Iterator
 
 from pvnet_data.errors import OutputError
 
-__all__ = ["MARKER", "DATASET", "RUN", "claim_output", "claim_output_file", "output_kind", "written_by_us",
+__all__ = ["MARKER", "DATASET", "RUN", "claim_output", "claim_output_file", "output_kind", "foreign_files",
            "remove_ours", "write_marker", "staged_output"]
 
 #: The file that marks a folder pvnet-data wrote (exports, reports, evaluations,
-#: predictions): its kind and the top-level names it wrote.
+#: predictions): its kind and every file it wrote there.
 MARKER = ".pvnet-data-output.json"
 #: Kinds whose marker is a file of their own instead of :data:`MARKER`.
 DATASET, RUN = "data set", "training run"
 _MANIFEST, _LOCK = "dataset.json", ".pvnet-data.lock"
+#: The files of a training run (pvnet_data.pvnet.train), at the top of its folder.
+_RUN_FILES = ("settings.json", "environment.json", "checkpoint.pt", "model.pt", "metrics.jsonl", "loss.png")
+_EARLIER = {"export": "an earlier export", "report": "an earlier report", "evaluation": "an earlier evaluation",
+            "predictions": "earlier predictions", DATASET: "an earlier data set", RUN: "an earlier training run"}
+_NOUNS = {"export": "an export", "report": "a report", "evaluation": "an evaluation", "predictions": "predictions",
+          DATASET: "a data set", RUN: "a training run"}
+
+
+def _noun(kind: str) -> str:
+    return _NOUNS.get(kind, f"a {kind}")
 
 
 def _few(names: Iterable[str], count: int = 4) -> str:
@@ -47,46 +58,74 @@ def _few(names: Iterable[str], count: int = 4) -> str:
     return shown + (f" and {len(names) - count} more" if len(names) > count else "")
 
 
-def output_kind(folder: Path) -> str | None:
-    """The kind of pvnet-data output ``folder`` holds, by its marker; None for
-    any other folder."""
-    folder = Path(folder)
-    if (folder / _MANIFEST).is_file():
-        return DATASET
-    if (folder / "settings.json").is_file() and any((folder / n).is_file() for n in
-                                                    ("checkpoint.pt", "model.pt", "environment.json")):
-        return RUN
+def _json(path: Path):
     try:
-        return str(json.loads((folder / MARKER).read_text())["kind"])
-    except (OSError, ValueError, KeyError, TypeError):
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
         return None
 
 
-def written_by_us(folder: Path, kind: str) -> set[str]:
-    """The top-level names in ``folder`` that pvnet-data wrote as an output of ``kind``."""
+def output_kind(folder: Path) -> str | None:
+    """The kind of pvnet-data output ``folder`` holds, by its marker (a file of
+    ours by its content, not only its name); None for any other folder."""
     folder = Path(folder)
+    manifest = _json(folder / _MANIFEST)
+    if isinstance(manifest, dict) and manifest.get("format") == "pvnet-data/dataset":
+        return DATASET
+    settings = _json(folder / "settings.json")
+    if isinstance(settings, dict) and {"train", "data", "val"} <= set(settings):
+        return RUN
+    marker = _json(folder / MARKER)
+    if isinstance(marker, dict) and isinstance(marker.get("kind"), str) and isinstance(marker.get("files"), list):
+        return marker["kind"]
+    return None
+
+
+def _files(folder: Path) -> set[str]:
+    """Every file (and link) under ``folder``, relative to it, as POSIX paths."""
+    return {p.relative_to(folder).as_posix() for p in folder.rglob("*") if not p.is_dir() or p.is_symlink()}
+
+
+def _child(name) -> bool:
+    """Whether ``name`` names a folder's own entry (no path, no '..')."""
+    return isinstance(name, str) and name not in ("", ".", "..") and "/" not in name and "\\" not in name
+
+
+def _ours_in_dataset(folder: Path, rel: str) -> bool:
+    parts = (_json(folder / _MANIFEST) or {}).get("parts", {})
+    top, _, rest = rel.partition("/")
+    if not rest:
+        return rel in (_MANIFEST, _LOCK) or fnmatch(rel, f"{_MANIFEST}.tmp-*")
+    if "/" in rest:
+        return False
+    if top == "models":
+        return fnmatch(rest, "obj_*.ply") or fnmatch(rest, "obj_*.ply.tmp-*")
+    return _child(top) and top in parts and (fnmatch(rest, "shard-*.h5") or fnmatch(rest, "shard-*.h5.tmp-*"))
+
+
+def foreign_files(folder: Path, kind: str) -> list[str]:
+    """The files under ``folder`` (relative paths) that pvnet-data did not write
+    as an output of ``kind``: what ``--overwrite`` must never delete."""
+    folder = Path(folder)
+    files = _files(folder)
     if kind == DATASET:
-        names = {_MANIFEST, _LOCK, "models"}
-        try:
-            names.update(json.loads((folder / _MANIFEST).read_text()).get("parts", {}))
-        except (OSError, ValueError, AttributeError):
-            pass
-        return names | {p.name for p in folder.glob(f"{_MANIFEST}.tmp-*")}
+        return sorted(f for f in files if not _ours_in_dataset(folder, f))
     if kind == RUN:
-        return {"settings.json", "environment.json", "checkpoint.pt", "model.pt", "metrics.jsonl", "loss.png",
-                "eval"} | \
-            {p.name for p in folder.glob("*.tmp-*")}
-    try:
-        return {MARKER, *json.loads((folder / MARKER).read_text())["entries"]}
-    except (OSError, ValueError, KeyError, TypeError):
-        return {MARKER}
+        ours = {f for f in files if f in _RUN_FILES or fnmatch(f, "*.tmp-*")}
+        evaluation = folder / "eval"
+        if output_kind(evaluation) == "evaluation":
+            ours |= {f"eval/{f}" for f in _files(evaluation)} - {f"eval/{f}" for f in foreign_files(evaluation,
+                                                                                                      "evaluation")}
+        return sorted(files - ours)
+    recorded = (_json(folder / MARKER) or {}).get("files", [])
+    return sorted(files - set(recorded) - {MARKER})
 
 
 def write_marker(folder: Path, kind: str, **info) -> None:
-    """Mark ``folder`` as an output of ``kind`` holding what is in it now."""
+    """Mark ``folder`` as an output of ``kind`` holding every file in it now."""
     folder = Path(folder)
-    entries = sorted(p.name for p in folder.iterdir() if p.name != MARKER)
-    (folder / MARKER).write_text(json.dumps({"kind": kind, **info, "entries": entries}, indent=1) + "\n")
+    files = sorted(_files(folder) - {MARKER})
+    (folder / MARKER).write_text(json.dumps({"kind": kind, **info, "files": files}, indent=1) + "\n")
 
 
 def _overlap(out: Path, inputs: Iterable[str | Path | None]) -> tuple[Path, str] | None:
@@ -160,28 +199,37 @@ def claim_output(out: str | Path, kind: str, inputs: Iterable = (), overwrite: b
                                f"refusing to write there{' even with --overwrite' if overwrite else ''}: choose "
                                f"a new or empty {option}")
     if found != kind:
-        raise OutputError(out, f"{option} holds a pvnet-data {found}, not a {kind}; refusing to replace it"
+        raise OutputError(out, f"{option} holds {_noun(found)} of pvnet-data, not {_noun(kind)}; refusing to "
+                               "replace it"
                                f"{' even with --overwrite' if overwrite else ''}: choose another {option}")
-    foreign = names - written_by_us(out, kind)
-    if overwrite and foreign:
-        raise OutputError(out, f"--overwrite replaces only what pvnet-data wrote, and {option} also holds "
-                               f"{_few(foreign)}: move them away, or choose another {option} (nothing was written)")
+    if overwrite:
+        foreign = foreign_files(out, kind)
+        if foreign:
+            raise OutputError(out, f"--overwrite replaces only what pvnet-data wrote, and {option} also holds "
+                                   f"{_few(foreign)}: move them away, or choose another {option} (nothing was "
+                                   "written)")
     if not resumable and not overwrite:
-        raise OutputError(out, f"{option} holds an earlier {kind}; pass --overwrite to replace it, or choose "
-                               f"another {option}")
+        raise OutputError(out, f"{option} holds {_EARLIER.get(kind, 'an earlier ' + kind)}; pass --overwrite to "
+                               f"replace it, or choose another {option}")
     return True
 
 
 def remove_ours(out: str | Path, kind: str) -> None:
-    """Delete what pvnet-data wrote in ``out`` as an output of ``kind``, nothing else."""
+    """Delete what pvnet-data wrote in the data set folder ``out`` (``kind`` is
+    :data:`DATASET`), file by file, nothing else; the folders it made go when
+    they are left empty, the manifest last (until then the folder is ours)."""
+    if kind != DATASET:
+        raise ValueError(f"remove_ours deletes data sets' files only, not {kind}'s")
     out = Path(out)
-    for name in sorted(written_by_us(out, kind) - {_LOCK, _MANIFEST}):
-        path = out / name
-        if path.is_dir() and not path.is_symlink():
-            shutil.rmtree(path)
-        elif path.exists() or path.is_symlink():
-            path.unlink()
-    (out / _MANIFEST).unlink(missing_ok=True)  # last: until it goes, the folder is still ours
+    ours = sorted(set(_files(out)) - set(foreign_files(out, kind)) - {_MANIFEST, _LOCK})
+    for rel in ours:
+        (out / rel).unlink()
+    for folder in sorted({rel.partition("/")[0] for rel in ours if "/" in rel}):
+        try:
+            (out / folder).rmdir()
+        except OSError:  # not empty: something not ours stays, and so does its folder
+            pass
+    (out / _MANIFEST).unlink(missing_ok=True)
 
 
 def claim_output_file(out: str | Path, suffixes: tuple[str, ...], is_ours, inputs: Iterable = (),
@@ -217,7 +265,7 @@ def staged_output(out: str | Path, overwrite: bool, inputs=(), kind: str = "expo
     behind. ``out`` is checked first (:func:`claim_output`):
     never an input nor inside one, never a file; an earlier output of ours is
     replaced only with ``overwrite``, anything else is refused."""
-    out = Path(out)
+    out = Path(out).resolve()  # a link named as --out: the folder it points to is replaced, not the link
     claim_output(out, kind, inputs, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
