@@ -1,0 +1,122 @@
+"""The byte check, run by hand: does a change leave every output byte as it was?
+
+It makes one set of outputs with the code of an installed pvnet-data (renders,
+composites from fresh renders, from an instance pool and cut from a data set,
+truncated crops, BOP, clean-pvnet and LINEMOD exports, a BOP import) and lists
+the sha256 of every file; two listings made on the same machine with the same
+releases (before and after a change) must be equal. It is not in the test
+suite: pixels differ across CPUs and releases (docs/reliability.md), so a
+listing compares only with one made beside it.
+
+    # the change, with this checkout's venv
+    .venv/bin/python benchmarks/bytecheck.py make /tmp/after
+    # the code before it, in a worktree with a venv of its own
+    git worktree add /tmp/base main && python3 -m venv /tmp/base/.venv
+    /tmp/base/.venv/bin/pip install -c .ci/constraints.txt -e '/tmp/base[render]'
+    /tmp/base/.venv/bin/pip install --no-deps pyrender==0.1.45
+    .venv/bin/python benchmarks/bytecheck.py make /tmp/before --python /tmp/base/.venv/bin/python
+    .venv/bin/python benchmarks/bytecheck.py compare /tmp/before /tmp/after
+
+Manifests are compared by what decides the samples (spec hash, parts, shards'
+checksums, objects), not by their paths or the recorded environment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+DEMO = REPO / "recipes" / "demo.yaml"
+SMALL = ["--set", "renders.count=24", "--set", "composites.count=12", "--set", "output.shard_size=8"]
+
+
+def _steps(work: Path) -> list[list[str]]:
+    """The commands of the set, in order (paths under ``work``)."""
+    main, pool, cut = work / "ds", work / "ds_pool", work / "ds_cut"
+    return [
+        ["render", str(DEMO), *SMALL, "--set", f"output.dir={main}", "--workers", "2"],
+        ["render", str(DEMO), *SMALL, "--set", "composites.pool={uses: 4, block: 8}", "--set",
+         f"output.dir={pool}", "--workers", "2"],
+        ["render", str(DEMO), *SMALL, "--set", "renders.count=0", "--set", f"composites.source={main / 'renders'}",
+         "--set", f"output.dir={cut}", "--workers", "1"],
+        ["truncate", str(main), "--out", str(work / "truncated"), "--size", "128x128", "--shard-size", "16"],
+        ["export", str(main), "--format", "bop", "--out", str(work / "bop")],
+        ["export", str(main), "--format", "clean-pvnet", "--out", str(work / "custom")],
+        ["export", str(main / "renders"), "--format", "linemod", "--class", "duck", "--out", str(work / "linemod")],
+        ["import", "bop", str(work / "bop"), "--split", "train", "--out", str(work / "imported"), "--workers", "1"],
+    ]
+
+
+def _digest(path: Path) -> str:
+    if path.name == "dataset.json":  # what decides the samples, not where they were written or by what
+        m = json.loads(path.read_text())
+        decisive = {k: m.get(k) for k in ("spec_hash", "parts", "objects")}
+        return hashlib.sha256(json.dumps(decisive, sort_keys=True).encode()).hexdigest()
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+#: Where the set is made, whatever OUT is: the cut composites' spec names their
+#: source's path, which goes into their spec hash and so into their shards' bytes.
+WORK = Path(tempfile.gettempdir()) / "pvnet-data-bytecheck"
+
+
+def make(out: Path, python: str) -> None:
+    if (out / "listing.json").exists() or WORK.exists():
+        raise SystemExit(f"{out / 'listing.json'} or {WORK} exists: give a new OUT (and remove {WORK})")
+    work = WORK
+    work.mkdir(parents=True)
+    for step in _steps(work):
+        print("pvnet-data", " ".join(step[:2]), "...", flush=True)
+        # From the work folder: `python -m` puts the working folder first on sys.path, and a checkout's own
+        # pvnet_data/ there would be imported instead of the one installed in `python`'s venv.
+        run = subprocess.run([python, "-m", "pvnet_data_app.cli", *step, "--quiet"], capture_output=True, text=True,
+                             cwd=work)
+        if run.returncode != 0:
+            raise SystemExit(f"{' '.join(step)} failed:\n{run.stderr}")
+    listing = {p.relative_to(work).as_posix(): _digest(p) for p in sorted(work.rglob("*")) if p.is_file()}
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.move(str(work), str(out / "work"))
+    (out / "listing.json").write_text(json.dumps(listing, indent=1) + "\n")
+    version = subprocess.run([python, "-c", "import pvnet_data; print(pvnet_data.__file__)"], capture_output=True,
+                             text=True, cwd=out).stdout.strip()
+    print(f"wrote {out / 'listing.json'}: {len(listing)} files, made by {version}")
+
+
+def compare(a: Path, b: Path) -> int:
+    la, lb = (json.loads((p / "listing.json").read_text()) for p in (a, b))
+    changed = sorted(k for k in la.keys() & lb.keys() if la[k] != lb[k])
+    only_a, only_b = sorted(la.keys() - lb.keys()), sorted(lb.keys() - la.keys())
+    same = len(la.keys() & lb.keys()) - len(changed)
+    print(f"{same} files the same, {len(changed)} changed, {len(only_a)} only in {a}, {len(only_b)} only in {b}")
+    for title, names in (("changed", changed), (f"only in {a}", only_a), (f"only in {b}", only_b)):
+        for name in names[:20]:
+            print(f"  {title}: {name}")
+    return 1 if changed or only_a or only_b else 0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+    mk = sub.add_parser("make", help="make the set with an installed pvnet-data and list its files' sha256")
+    mk.add_argument("out", type=Path)
+    mk.add_argument("--python", default=sys.executable,
+                    help="the Python of the venv whose pvnet-data makes the set (default: this one)")
+    cmp = sub.add_parser("compare", help="compare two listings; exit 1 when they differ")
+    cmp.add_argument("a", type=Path)
+    cmp.add_argument("b", type=Path)
+    args = ap.parse_args()
+    if args.command == "make":
+        make(args.out, args.python)
+        return 0
+    return compare(args.a, args.b)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
