@@ -89,3 +89,23 @@ def test_renders_use_the_folder(write_spec, tmp_path):
     for s in red:
         off = s["rgb"][s["mask"] == 0].astype(int)
         assert np.abs(off - [255, 0, 0]).max() <= 3
+
+
+def test_photos_are_decoded_once_and_give_the_same_backgrounds(tmp_path, monkeypatch):
+    from pvnet_data.assets import backgrounds
+
+    rng = np.random.default_rng(1)
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / f"p{i}.jpg"), rng.integers(0, 256, (90, 120, 3), dtype=np.uint8))
+    decoded = []
+    real = backgrounds.read_image_file
+    monkeypatch.setattr(backgrounds, "read_image_file", lambda p, f: decoded.append(p) or real(p, f))
+    cached = Backgrounds(tmp_path)
+    a = [cached.sample(np.random.default_rng(s), 64, 48) for s in range(12)]
+    assert len(decoded) == 3  # each photo once
+    monkeypatch.setattr(backgrounds, "CACHE_BYTES", 0)  # keeps only the last photo: decoded again and again
+    uncached = Backgrounds(tmp_path)
+    b = [uncached.sample(np.random.default_rng(s), 64, 48) for s in range(12)]
+    assert len(decoded) > 3 + 3
+    for (ia, na), (ib, nb) in zip(a, b):
+        assert na == nb and np.array_equal(ia, ib)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+from collections import OrderedDict
 from pathlib import Path
 
 import cv2
@@ -17,6 +18,8 @@ from pvnet_data.store.images import read_image_file
 
 log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
+#: How many bytes of decoded photos each :class:`Backgrounds` keeps (per process).
+CACHE_BYTES = 128 << 20
 
 
 _SIGNATURES = (b"\xff\xd8\xff", b"\x89PNG\r\n\x1a\n")  # JPEG, PNG
@@ -55,6 +58,25 @@ class Backgrounds:
                 raise SpecError(spec_file, "backgrounds.dir", f"none of the {len(found)} photo file(s) under {folder} "
                                 f"is a readable jpg or png (e.g. {found[0].name}: not JPEG or PNG data)")
         self._warned: set[Path] = set()
+        self._cache: OrderedDict[Path, np.ndarray] = OrderedDict()  # decoded photos, least recently used first
+        self._cached_bytes = 0
+
+    def _photo(self, path: Path) -> np.ndarray:
+        """The photo at ``path``, decoded (BGR): once per process while it stays
+        among the last :data:`CACHE_BYTES` of photos used (a folder of a few
+        hundred photos is decoded once per worker; SUN397's 100k are not kept).
+        The array is shared: callers resize it into a new one, never write it."""
+        image = self._cache.get(path)
+        if image is not None:
+            self._cache.move_to_end(path)
+            return image
+        image = read_image_file(path, cv2.IMREAD_COLOR)
+        self._cache[path] = image
+        self._cached_bytes += image.nbytes
+        while self._cached_bytes > CACHE_BYTES and len(self._cache) > 1:
+            _, old = self._cache.popitem(last=False)
+            self._cached_bytes -= old.nbytes
+        return image
 
     def warn_unreadable(self) -> None:
         """Log, once, the files left out for not being JPEG or PNG data."""
@@ -80,7 +102,7 @@ class Backgrounds:
             return procedural_background(rng, width, height), "procedural"
         path = self.files[int(rng.integers(len(self.files)))]
         try:
-            image = read_image_file(path, cv2.IMREAD_COLOR)
+            image = self._photo(path)
         except DatasetError as exc:
             image, why = None, exc.message
         else:
