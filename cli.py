@@ -24,7 +24,7 @@ def _workers(args) -> int:
     if workers > 1 and getattr(args, "executor", "local") == "local":
         from pvnet_data.generation.workers import start_worker_server
 
-        start_worker_server()
+        start_worker_server(("pvnet_data.renderers",))  # the backends the command gives the workers
     return workers
 
 
@@ -58,7 +58,7 @@ def _render(args) -> int:
 
     spec = load_spec(args.spec, args.set)
     gl = args.gl or default_gl()
-    factory = RendererFactory(gl, llvmpipe_threads=1)
+    factory = RendererFactory.for_spec(spec, gl, llvmpipe_threads=1)
     root = render_dataset(spec, factory, workers=workers, progress=not args.quiet, overwrite=args.overwrite, gl=gl,
                           executor=args.executor, ray_address=args.ray_address)
     made = f"{spec.renders.count * len(spec.objects)} renders"

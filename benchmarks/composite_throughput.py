@@ -92,7 +92,8 @@ def composite_rows(count: int, workers: int, gl: str, tmp: Path, quick: bool = F
         name = "c-" + "".join(c if c.isalnum() else "_" for c in label)
         spec = load_spec(recipe, [f"output.shard_size={shard}", "renders.count=0", f"composites.count={count}",
                                   *extra, f"output.dir={tmp / name}"])
-        timed(f"composites, {label}", lambda spec=spec: render_dataset(spec, factory, workers, progress=False), count)
+        timed(f"composites, {label}", lambda spec=spec: render_dataset(spec, RendererFactory.for_spec(spec, gl, 1),
+                                                                       workers, progress=False), count)
     settings = TruncateSettings(tmp / "renders", tmp / "trunc", (0.4, 0.6), (256, 256), shard_size=shard)
     timed("truncation of the renders, 256x256", lambda: truncate_dataset(settings, factory, workers, progress=False),
           count)

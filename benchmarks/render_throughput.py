@@ -88,7 +88,7 @@ import sys, time, json
 T_START = time.perf_counter()
 sys.path.insert(0, sys.argv[1])
 from pvnet_data.generation.workers import start_worker_server
-start_worker_server()  # as pvnet-data does first thing: the workers' imports overlap these
+start_worker_server(("pvnet_data.renderers",))  # as pvnet-data does first thing: the workers' imports overlap these
 from pvnet_data.spec import load_spec
 from pvnet_data import render_dataset
 from pvnet_data.generation import jobs as engine
@@ -102,9 +102,9 @@ class Bar(_tqdm.tqdm):
         if "t" not in first:
             first["t"] = time.perf_counter()
         return super().update(n)
-engine.tqdm = Bar  # the job engine's progress bar: its first update is the first image
+engine.progress_bar = Bar  # the job engine's progress bar: its first update is the first image
 t0 = time.perf_counter()
-render_dataset(spec, RendererFactory(gl, 1), workers=workers, progress=True, gl=gl)
+render_dataset(spec, RendererFactory.for_spec(spec, gl, 1), workers=workers, progress=True, gl=gl)
 t1 = time.perf_counter()
 n = spec.renders.count * len(spec.objects)
 print(json.dumps({"total_s": t1 - t0, "steady_s": t1 - first["t"], "steady_n": n - 1,

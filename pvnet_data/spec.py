@@ -150,11 +150,17 @@ class LightingSpec(_Frozen):
 SHADINGS = ("pbr", "phong")
 
 
+#: The renderer backends a spec may name (``renders.renderer``); each is made by
+#: the composition root's registry (``renderers.BACKENDS``), never by the library.
+RENDERERS = ("pyrender",)
+
+
 class RenderSpec(_Frozen):
     count: int = Field(ge=0, le=10_000_000, description="renders per object")
     viewpoints: ViewpointSpec = ViewpointSpec()
     lighting: LightingSpec = LightingSpec()
     shading: Literal[SHADINGS] = "pbr"
+    renderer: Literal[RENDERERS] = "pyrender"
 
 
 BLEND_MODES = ("none", "gaussian", "box", "motion", "poisson")
@@ -317,7 +323,7 @@ class DatasetSpec(_Frozen):
 
 #: (section, option, default) of options added after data sets were made; see
 #: :meth:`DatasetSpec.to_dict`.
-LATER_OPTIONS = (("renders", "shading", "pbr"), ("composites", "pool", None))
+LATER_OPTIONS = (("renders", "shading", "pbr"), ("renders", "renderer", "pyrender"), ("composites", "pool", None))
 
 
 def _format_loc(loc: tuple) -> str:

@@ -1,8 +1,12 @@
 """Offscreen renderers for pvnet-data, kept out of the library so that
 ``import pvnet_data`` never loads OpenGL.
 
-``create_renderer(gl)`` returns a :class:`pvnet_data.generation.renderer.Renderer`;
-``RendererFactory(gl)`` is the picklable form that worker processes call.
+:data:`BACKENDS` is the one registry of renderer backends by name (a spec's
+``renders.renderer``; today ``pyrender``): a second backend is one entry here
+and one name in ``pvnet_data.spec.RENDERERS``. ``create_renderer(gl, ...)``
+returns a :class:`pvnet_data.generation.renderer.Renderer`; ``RendererFactory``
+is the picklable form that worker processes call, made for a spec with
+:meth:`RendererFactory.for_spec` (its backend and shading).
 """
 
 from __future__ import annotations
@@ -50,21 +54,38 @@ def _prepare_environment(gl: str, llvmpipe_threads: int | None) -> None:
         os.environ["LP_NUM_THREADS"] = str(llvmpipe_threads)
 
 
-def create_renderer(gl: str | None = None, llvmpipe_threads: int | None = None):
-    """A pyrender offscreen renderer on ``gl`` ('osmesa' or 'egl'; default: :func:`default_gl`).
-
-    ``llvmpipe_threads`` caps Mesa's software rasterizer threads (one per worker
-    process avoids oversubscribing the cores); ignored on a GPU.
-    """
-    gl = gl or default_gl()
-    _prepare_environment(gl, llvmpipe_threads)
+def _pyrender(gl: str, shading: str):
     try:
         from .pyrender_renderer import PyrenderRenderer
     except ImportError as exc:
         raise MissingDependencyError(
             f"rendering needs pyrender and PyOpenGL>=3.1.5 ({exc}); install them with "
             "`pip install -e '.[render]' && pip install --no-deps pyrender==0.1.45` (see README)") from None
-    return PyrenderRenderer(gl)
+    renderer = PyrenderRenderer(gl)
+    if shading != "pbr":
+        renderer.set_shading(shading)
+    return renderer
+
+
+#: Renderer backends by name: ``(gl, shading) -> Renderer``, called in the
+#: process that renders, after the OpenGL platform is set.
+BACKENDS = {"pyrender": _pyrender}
+
+
+def create_renderer(gl: str | None = None, llvmpipe_threads: int | None = None, backend: str = "pyrender",
+                    shading: str = "pbr"):
+    """A renderer of ``backend`` (:data:`BACKENDS`) on ``gl`` ('osmesa' or 'egl';
+    default: :func:`default_gl`), colour shaded with ``shading`` (``renders.shading``).
+
+    ``llvmpipe_threads`` caps Mesa's software rasterizer threads (one per worker
+    process avoids oversubscribing the cores); ignored on a GPU.
+    """
+    make = BACKENDS.get(backend)
+    if make is None:
+        raise PvnetDataError(f"renders.renderer: expected one of {', '.join(BACKENDS)}, got {backend!r}")
+    gl = gl or default_gl()
+    _prepare_environment(gl, llvmpipe_threads)
+    return make(gl, shading)
 
 
 @dataclass(frozen=True)
@@ -73,6 +94,13 @@ class RendererFactory:
 
     gl: str | None = None
     llvmpipe_threads: int | None = None
+    backend: str = "pyrender"
+    shading: str = "pbr"
+
+    @classmethod
+    def for_spec(cls, spec, gl: str | None = None, llvmpipe_threads: int | None = None) -> "RendererFactory":
+        """The factory of a spec's renderer: its ``renders.renderer`` and ``renders.shading``."""
+        return cls(gl, llvmpipe_threads, spec.renders.renderer, spec.renders.shading)
 
     def __call__(self):
-        return create_renderer(self.gl, self.llvmpipe_threads)
+        return create_renderer(self.gl, self.llvmpipe_threads, self.backend, self.shading)

@@ -49,7 +49,7 @@ from pvnet_data.generation.blending import paste
 from pvnet_data.generation.instance_pool import InstancePool, turn_camera
 from pvnet_data.generation.jobs import PartPlan
 from pvnet_data.generation.sampling import pose_from_view, sample_directions, sample_lighting, sample_rng
-from pvnet_data.generation.tiles import ObjectRender, render_object, use_shading
+from pvnet_data.generation.tiles import ObjectRender, render_object, spec_renderer
 from pvnet_data.geometry import bop_bbox_extent, rotation_about_axis
 from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import listing_digest, shards_digest
@@ -133,7 +133,7 @@ class CompositeContext:
             for k, path in enumerate(distractor_files(spec.resolve(comp.distractors.dir))):
                 distractors.append(load_model(path, comp.distractors.units, DISTRACTOR_ID_BASE + k, path.stem,
                                               keypoint_count=1, surface_samples=100))
-        renderer = use_shading(renderer_factory(), spec.renders.shading)
+        renderer = spec_renderer(renderer_factory, spec)
         for m in models + distractors:
             renderer.add_object(m.info.obj_id, m.mesh)
         source = eligible = None

@@ -18,7 +18,7 @@ from pvnet_data.assets.models import ObjectModel, spec_models
 from pvnet_data.generation.annotations import instance_annotation
 from pvnet_data.generation.jobs import PartPlan
 from pvnet_data.generation.sampling import sample_lighting, sample_rng, sample_view
-from pvnet_data.generation.tiles import render_object, use_shading
+from pvnet_data.generation.tiles import render_object, spec_renderer
 from pvnet_data.placed import Placed
 
 __all__ = ["RenderContext", "render_context", "renders_plan"]
@@ -63,7 +63,7 @@ class RenderContext:
 def render_context(spec, renderer_factory) -> RenderContext:
     """Worker-side context for the ``renders`` part."""
     models = spec_models(spec)
-    renderer = use_shading(renderer_factory(), spec.renders.shading)
+    renderer = spec_renderer(renderer_factory, spec)
     for m in models:
         renderer.add_object(m.info.obj_id, m.mesh)
     return RenderContext(spec, models, renderer, spec_backgrounds(spec))

@@ -19,7 +19,7 @@ from pvnet_data.generation.annotations import projected_window
 from pvnet_data.geometry import bop_bbox, shift_K
 from pvnet_data.placed import Placed
 
-__all__ = ["TILE_SIZES", "ObjectRender", "use_shading", "render_tile", "whole_silhouette", "render_object"]
+__all__ = ["TILE_SIZES", "ObjectRender", "spec_renderer", "render_tile", "whole_silhouette", "render_object"]
 
 #: Square tile sizes for window rendering; a larger window renders the full image.
 TILE_SIZES = (64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048)
@@ -55,15 +55,19 @@ class ObjectRender:
         self.rgb.region(image)[m] = self.rgb.crop[m]
 
 
-def use_shading(renderer, shading: str):
-    """Set the renderer's colour shading (``renders.shading``); 'pbr' is every
-    renderer's default and needs nothing. Returns the renderer."""
-    if shading != "pbr":
-        setter = getattr(renderer, "set_shading", None)
-        if setter is None:
-            raise PvnetDataError(f"renders.shading: {shading}: this renderer has only pbr shading")
-        setter(shading)
-    return renderer
+def spec_renderer(renderer_factory, spec):
+    """A renderer for a spec's parts from ``renderer_factory``, which must be
+    made for the spec's ``renders.renderer`` and ``renders.shading`` (the
+    composition root's ``RendererFactory.for_spec``): a factory that names
+    neither (a test's) renders with every backend's default, pbr shading."""
+    backend = getattr(renderer_factory, "backend", None)
+    shading = getattr(renderer_factory, "shading", "pbr")
+    want = spec.renders
+    if (backend is not None and backend != want.renderer) or shading != want.shading:
+        raise PvnetDataError(f"the renderer factory renders with {backend or 'its own backend'} and {shading} "
+                             f"shading, and the spec asks renders.renderer: {want.renderer}, renders.shading: "
+                             f"{want.shading}; make the factory from the spec (RendererFactory.for_spec(spec))")
+    return renderer_factory()
 
 
 def render_tile(renderer, model: ObjectModel, R, t, K, lighting):

@@ -24,10 +24,13 @@ import multiprocessing as mp
 
 __all__ = ["WORKER_PRELOAD", "worker_context", "start_worker_server"]
 
-#: What the fork server imports once for all the workers forked from it.
+#: What the fork server imports once for all the workers forked from it (with
+#: the modules the composition root adds, such as its renderer backends: the
+#: library names none).
 WORKER_PRELOAD = ("pvnet_data.generation.executors", "pvnet_data.generation.renders",
                   "pvnet_data.generation.composites", "pvnet_data.generation.truncation",
-                  "pvnet_data.formats.real", "pvnet_data.renderers", "trimesh")
+                  "pvnet_data.formats.real", "trimesh")
+_preload_more: list[str] = []
 
 
 def worker_context():
@@ -36,13 +39,16 @@ def worker_context():
     if "forkserver" not in mp.get_all_start_methods():
         return mp.get_context("spawn")
     ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(list(WORKER_PRELOAD))
+    ctx.set_forkserver_preload([*WORKER_PRELOAD, *_preload_more])
     return ctx
 
 
-def start_worker_server() -> None:
+def start_worker_server(preload: tuple[str, ...] = ()) -> None:
     """Start the fork server now (it imports in the background; returns at
-    once), so that workers asked for later start without waiting for it."""
+    once), so that workers asked for later start without waiting for it;
+    ``preload``: more modules for it to import (``pvnet_data.renderers``, the
+    command's backends)."""
+    _preload_more.extend(m for m in preload if m not in _preload_more)
     if worker_context().get_start_method() == "forkserver":
         import multiprocessing.forkserver
 
