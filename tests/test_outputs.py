@@ -77,7 +77,8 @@ def test_overwrite_replaces_only_what_we_wrote(tmp_path):
         (tmp / "train" / "000001").mkdir(parents=True)
         (tmp / "train" / "000001" / "scene_gt.json").write_text("{}")
     marker = json.loads((out / MARKER).read_text())
-    assert marker == {"kind": "export", "format": "bop", "files": ["camera.json", "train/000001/scene_gt.json"]}
+    assert marker == {"kind": "export", "format": "bop", "files": ["camera.json", "train/000001/scene_gt.json"],
+                      "folders": ["train", "train/000001"]}
     with pytest.raises(OutputError, match="holds an earlier export; pass --overwrite"):
         claim_output(out, "export")
     assert claim_output(out, "export", overwrite=True) is True
@@ -268,3 +269,62 @@ def test_preview_is_marked_and_replaced_only_with_overwrite(raycast_dataset, tmp
     with pytest.raises(OutputError, match="is not a preview pvnet-data wrote"):
         write_preview(root, photo, count=2, overwrite=True)
     assert photo.read_bytes().endswith(b"not ours")
+
+
+def test_names_that_only_look_like_ours_are_the_users(tmp_path):
+    root = tmp_path / "ds"
+    (root / "renders").mkdir(parents=True)
+    (root / "models").mkdir()
+    (root / "dataset.json").write_text(json.dumps({"format": "pvnet-data/dataset", "parts": {"renders": {}}}))
+    ours = ["renders/shard-00000.h5", "renders/shard-00001.h5.tmp-4242", "models/obj_000001.ply",
+            "models/obj_000001.ply.tmp-17", "dataset.json.tmp-99"]
+    theirs = ["renders/shard-00000 (my copy).h5", "renders/notes.tmp-backup", "models/obj_mybackup.ply",
+              "models/obj_000001.ply.tmp-keep", "dataset.json.tmp-mynotes"]
+    for rel in ours + theirs:
+        (root / rel).write_text("x")
+    from pvnet_data.store.outputs import foreign_files
+
+    assert foreign_files(root, DATASET) == sorted(theirs)
+    remove_ours(root, DATASET)
+    assert sorted(p.relative_to(root).as_posix() for p in root.rglob("*") if p.is_file()) == sorted(theirs)
+
+
+def test_a_linked_part_folder_is_never_written_through(tmp_path):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "mesh.ply").write_text("the user's")
+    root = tmp_path / "ds"
+    root.mkdir()
+    (root / "dataset.json").write_text(json.dumps({"format": "pvnet-data/dataset", "parts": {"renders": {}}}))
+    (root / "models").symlink_to(elsewhere)
+    for overwrite in (False, True):
+        with pytest.raises(OutputError, match="whose models is a link to elsewhere"):
+            claim_output(root, DATASET, overwrite=overwrite, resumable=True)
+
+
+def test_the_users_folders_inside_an_export_are_kept_and_late_files_too(tmp_path):
+    out = tmp_path / "export"
+    with staged_output(out, False, kind="export") as tmp:
+        (tmp / "rgb").mkdir()
+        (tmp / "rgb" / "0.jpg").write_text("img")
+        (tmp / "depth").mkdir()  # a folder of ours left empty
+    assert claim_output(out, "export", overwrite=True) is True
+    (out / "myresults" / "empty").mkdir(parents=True)
+    with pytest.raises(OutputError, match=r"also holds myresults/, myresults/empty/"):
+        claim_output(out, "export", overwrite=True)
+    (out / "myresults" / "empty").rmdir()
+    (out / "myresults").rmdir()
+    with pytest.raises(OutputError, match=r"gained files pvnet-data did not write while it ran \(late\.txt\)"):
+        with staged_output(out, True, kind="export") as tmp:
+            (tmp / "new.txt").write_text("new")
+            (out / "late.txt").write_text("the user's, written meanwhile")
+    assert (out / "late.txt").is_file() and (out / "rgb" / "0.jpg").is_file() and not (out / "new.txt").exists()
+
+
+def test_stats_through_the_command(raycast_dataset, tmp_path, capsys):
+    pytest.importorskip("matplotlib", reason="stats draws with matplotlib (the train extra)")
+    from pvnet_data_app import cli
+
+    _, root = raycast_dataset
+    assert cli.main(["stats", str(root), "--out", str(tmp_path / "report")]) == 0
+    assert f"wrote {tmp_path / 'report' / 'index.html'}" in capsys.readouterr().out

@@ -348,3 +348,21 @@ def test_evaluate_warns_when_the_data_is_what_the_model_was_trained_on(tiny_run,
     with caplog.at_level(logging.WARNING):
         evaluate(run, [held_out / "renders"], tmp_path / "new", limit=1, progress=False)
     assert "trained on this data set" not in caplog.text
+
+
+@pytest.mark.torch
+def test_a_run_stopped_before_its_first_checkpoint_starts_again(capfd, tmp_path, tiny_run):
+    import shutil
+
+    run, root = tiny_run
+    stopped = tmp_path / "stopped"  # what a run killed in its first epoch leaves
+    stopped.mkdir()
+    for name in ("settings.json", "environment.json", "metrics.jsonl"):
+        shutil.copy(run / name, stopped / name)
+    small = ["--epochs", "1", "--steps-per-epoch", "1", "--input-size", "32x32", "--workers", "0", "--device", "cpu",
+             "--batch-size", "2", "--quiet"]
+    assert cli.main(["train", "--data", str(root / "renders"), "--out", str(stopped), *small]) == 0
+    assert (stopped / "checkpoint.pt").is_file() and (stopped / "model.pt").is_file()
+    capfd.readouterr()
+    assert "holds a run already; pass --resume" in refused(capfd, "train", "--data", root / "renders", "--out",
+                                                           stopped, *small)

@@ -31,7 +31,7 @@ from pvnet_data.progress import progress_bar
 from pvnet_data.store.files import file_sha256
 from pvnet_data.store.lock import DatasetLock
 from pvnet_data.store.manifest import MANIFEST, Manifest, PartEntry, ShardRecord, read_manifest, write_manifest
-from pvnet_data.store.outputs import DATASET, claim_output, remove_ours
+from pvnet_data.store.outputs import DATASET, SHARD_FILE, SHARD_TEMP, claim_output, remove_ours
 from pvnet_data.store.shards import SHARD_FORMAT_VERSION, ShardReader, read_shard_attrs, shard_name
 
 __all__ = ["PartPlan", "Job", "run_job"]
@@ -103,8 +103,9 @@ def _verified_shards(root: Path, plan: PartPlan, entry: PartEntry | None, digest
     or complete files the manifest did not get to record (checked by their attrs)."""
     folder = root / plan.name
     folder.mkdir(parents=True, exist_ok=True)
-    for tmp in folder.glob("*.tmp-*"):
-        tmp.unlink()
+    for tmp in folder.iterdir():  # a killed writer's temporary shards: only names of ours, never a user's file
+        if SHARD_TEMP.fullmatch(tmp.name) and not tmp.is_dir():
+            tmp.unlink()
     listed = {s.shard_index: s for s in entry.shards} if entry is not None else {}
     done = {}
     for k in range(plan.num_shards):
@@ -129,9 +130,9 @@ def _verified_shards(root: Path, plan: PartPlan, entry: PartEntry | None, digest
         else:
             log.warning("%s: damaged or foreign shard, making it again", path)
             path.unlink()
-    for path in folder.glob("shard-*.h5"):  # shards beyond this plan (e.g. count lowered)
-        k = int(path.stem.split("-")[1])
-        if k >= plan.num_shards:
+    for path in folder.iterdir():  # shards beyond this plan (e.g. count lowered)
+        name = SHARD_FILE.fullmatch(path.name)
+        if name and int(name.group(1)) >= plan.num_shards and not path.is_dir():
             path.unlink()
     return done
 

@@ -100,8 +100,14 @@ def _check_run_folder(out: Path, settings: dict, resume: bool) -> None:
     has_run = claim_output(out, RUN, [dataset_root(p) for p in (*settings["data"], *settings["val"])],
                            resumable=True)
     if not resume:
-        if has_run:
+        if (out / checkpoint.CHECKPOINT).exists():
             raise PvnetDataError(f"{out}: holds a run already; pass --resume to continue it, or choose another --out")
+        if (out / checkpoint.MODEL).exists():
+            raise PvnetDataError(f"{out}: holds a trained model ({checkpoint.MODEL}) without its checkpoint; "
+                                 "choose another --out")
+        if has_run:  # a run stopped before its first checkpoint: nothing to resume, started again afresh
+            for name in ("metrics.jsonl", "loss.png"):
+                (out / name).unlink(missing_ok=True)
         return
     if not (out / checkpoint.CHECKPOINT).is_file():
         raise PvnetDataError(f"{out}: --resume: no checkpoint.pt here to resume from")

@@ -193,4 +193,4 @@ def write_report(path, out, overwrite: bool = False) -> Path:
         _plot_counts(figs, ds, tab)
         (tmp / "stats.json").write_text(json.dumps(stats, indent=1) + "\n")
         (tmp / "index.html").write_text(_page(ds, stats, figs.saved))
-    return out / "index.html"
+    return Path(out) / "index.html"

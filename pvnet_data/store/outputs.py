@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 from contextlib import contextmanager
 from fnmatch import fnmatch
@@ -91,16 +92,33 @@ def _child(name) -> bool:
     return isinstance(name, str) and name not in ("", ".", "..") and "/" not in name and "\\" not in name
 
 
-def _ours_in_dataset(folder: Path, rel: str) -> bool:
-    parts = (_json(folder / _MANIFEST) or {}).get("parts", {})
+#: The names a data set's writer gives its files (store.shards.shard_name, assets' obj_%06d.ply, and
+#: store.files.atomic_path's NAME.tmp-PID while one is written): nothing else in a data set is ours.
+SHARD_FILE = re.compile(r"shard-(\d{5,})\.h5")
+SHARD_TEMP = re.compile(r"shard-\d{5,}\.h5\.tmp-\d+")
+_MODEL_FILE = re.compile(r"obj_\d{6,}\.ply(\.tmp-\d+)?")
+_MANIFEST_TEMP = re.compile(r"dataset\.json\.tmp-\d+")
+
+
+def _dataset_parts(folder: Path) -> set[str]:
+    parts = (_json(folder / _MANIFEST) or {}).get("parts")
+    return {p for p in parts if _child(p)} if isinstance(parts, dict) else set()
+
+
+def _ours_in_dataset(parts: set[str], rel: str) -> bool:
     top, _, rest = rel.partition("/")
     if not rest:
-        return rel in (_MANIFEST, _LOCK) or fnmatch(rel, f"{_MANIFEST}.tmp-*")
+        return rel in (_MANIFEST, _LOCK) or bool(_MANIFEST_TEMP.fullmatch(rel))
     if "/" in rest:
         return False
     if top == "models":
-        return fnmatch(rest, "obj_*.ply") or fnmatch(rest, "obj_*.ply.tmp-*")
-    return _child(top) and top in parts and (fnmatch(rest, "shard-*.h5") or fnmatch(rest, "shard-*.h5.tmp-*"))
+        return bool(_MODEL_FILE.fullmatch(rest))
+    return top in parts and bool(SHARD_FILE.fullmatch(rest) or SHARD_TEMP.fullmatch(rest))
+
+
+def _linked_folders(folder: Path) -> list[str]:
+    """A data set's own folders that are links: never written through."""
+    return sorted(n for n in ("models", *_dataset_parts(folder)) if (folder / n).is_symlink())
 
 
 def foreign_files(folder: Path, kind: str) -> list[str]:
@@ -109,23 +127,32 @@ def foreign_files(folder: Path, kind: str) -> list[str]:
     folder = Path(folder)
     files = _files(folder)
     if kind == DATASET:
-        return sorted(f for f in files if not _ours_in_dataset(folder, f))
+        parts = _dataset_parts(folder)
+        return sorted(f for f in files if not _ours_in_dataset(parts, f))
     if kind == RUN:
-        ours = {f for f in files if f in _RUN_FILES or fnmatch(f, "*.tmp-*")}
+        ours = {f for f in files if f in _RUN_FILES or ("/" not in f and fnmatch(f, "*.tmp-*"))}
         evaluation = folder / "eval"
         if output_kind(evaluation) == "evaluation":
             ours |= {f"eval/{f}" for f in _files(evaluation)} - {f"eval/{f}" for f in foreign_files(evaluation,
                                                                                                       "evaluation")}
         return sorted(files - ours)
-    recorded = (_json(folder / MARKER) or {}).get("files", [])
-    return sorted(files - set(recorded) - {MARKER})
+    marker = _json(folder / MARKER) or {}
+    recorded = {f for f in marker.get("files", []) if isinstance(f, str)}
+    made = {d for d in marker.get("folders", []) if isinstance(d, str)}
+    # A folder pvnet-data did not make there (the user's, even empty) is not ours either.
+    return sorted((files - recorded - {MARKER}) | {f"{d}/" for d in _folders(folder) - made})
+
+
+def _folders(folder: Path) -> set[str]:
+    return {p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_dir() and not p.is_symlink()}
 
 
 def write_marker(folder: Path, kind: str, **info) -> None:
-    """Mark ``folder`` as an output of ``kind`` holding every file in it now."""
+    """Mark ``folder`` as an output of ``kind`` holding every file and folder in it now."""
     folder = Path(folder)
     files = sorted(_files(folder) - {MARKER})
-    (folder / MARKER).write_text(json.dumps({"kind": kind, **info, "files": files}, indent=1) + "\n")
+    marker = {"kind": kind, **info, "files": files, "folders": sorted(_folders(folder))}
+    (folder / MARKER).write_text(json.dumps(marker, indent=1) + "\n")
 
 
 def _overlap(out: Path, inputs: Iterable[str | Path | None]) -> tuple[Path, str] | None:
@@ -191,9 +218,13 @@ def claim_output(out: str | Path, kind: str, inputs: Iterable = (), overwrite: b
                                f"replaces a file{' (even with --overwrite)' if overwrite else ''}: choose another "
                                f"{option}")
     names = {p.name for p in out.iterdir()}
-    if not names - {_LOCK}:
-        return False
+    if not {n for n in names if n != _LOCK and not (kind == DATASET and _MANIFEST_TEMP.fullmatch(n))}:
+        return False  # empty, or a data set killed before its first manifest was written
     found = output_kind(out)
+    if found == DATASET and _linked_folders(out):
+        raise OutputError(out, f"{option} holds a data set whose {_few(_linked_folders(out))} is a link to "
+                               "elsewhere; pvnet-data writes only into a data set's own folders: make it a "
+                               f"folder, or choose another {option}")
     if found is None:
         raise OutputError(out, f"{option} exists and holds files pvnet-data did not write ({_few(names)}); "
                                f"refusing to write there{' even with --overwrite' if overwrite else ''}: choose "
@@ -277,6 +308,11 @@ def staged_output(out: str | Path, overwrite: bool, inputs=(), kind: str = "expo
         if out.exists():
             old = out.with_name(f".{out.name}.old-{os.getpid()}")
             os.replace(out, old)
+            late = foreign_files(old, kind) if output_kind(old) == kind else []
+            if late:  # the user put files there while the new output was made: keep the old one whole
+                os.replace(old, out)
+                raise OutputError(out, f"--out gained files pvnet-data did not write while it ran ({_few(late)}); "
+                                       "the earlier output is left as it was and the new one is dropped")
             os.replace(tmp, out)
             shutil.rmtree(old, ignore_errors=True)
         else:
