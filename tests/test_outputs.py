@@ -328,3 +328,26 @@ def test_stats_through_the_command(raycast_dataset, tmp_path, capsys):
     _, root = raycast_dataset
     assert cli.main(["stats", str(root), "--out", str(tmp_path / "report")]) == 0
     assert f"wrote {tmp_path / 'report' / 'index.html'}" in capsys.readouterr().out
+
+
+def test_a_killed_commands_staging_folder_is_removed_next_time(tmp_path):
+    import subprocess
+
+    gone = subprocess.Popen(["true"])
+    gone.wait()  # a pid that no longer runs: the killed command's
+    out = tmp_path / "export"
+    stale = tmp_path / f".export.tmp-{gone.pid}"
+    (stale / "rgb").mkdir(parents=True)
+    running = subprocess.Popen(["sleep", "30"])  # a command still at work beside it: its stage is kept
+    try:
+        busy = tmp_path / f".export.tmp-{running.pid}"
+        busy.mkdir()
+        kept = [busy, tmp_path / ".export.tmp-12x", tmp_path / ".other.tmp-1"]  # and folders of other names
+        for folder in kept[1:]:
+            folder.mkdir()
+        with staged_output(out, False, kind="export") as tmp:
+            (tmp / "a.txt").write_text("a")
+        assert not stale.exists() and all(f.exists() for f in kept) and (out / "a.txt").is_file()
+    finally:
+        running.kill()
+        running.wait()

@@ -18,13 +18,14 @@ from pathlib import Path
 
 from pvnet_data.errors import DatasetError
 
-__all__ = ["LOCK_FILE", "DatasetLock"]
+__all__ = ["LOCK_FILE", "DatasetLock", "pid_alive"]
 
 LOCK_FILE = ".pvnet-data.lock"
 log = logging.getLogger(__name__)
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` exists on this host."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -65,7 +66,7 @@ class DatasetLock:
                 continue  # released meanwhile: try again
             except (ValueError, KeyError, TypeError):
                 holder, pid, host = {}, -1, ""
-            if host == socket.gethostname() and pid > 0 and _alive(pid):
+            if host == socket.gethostname() and pid > 0 and pid_alive(pid):
                 raise DatasetError(self.root, f"another pvnet-data (pid {pid} on {host}, since "
                                               f"{holder.get('started', '?')}) is writing this data set; wait for it to "
                                               "finish, or stop it, then run the command again")

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Iterable, Iterator
 
 from pvnet_data.errors import OutputError
+from pvnet_data.store.lock import pid_alive
 
 __all__ = ["MARKER", "DATASET", "RUN", "claim_output", "claim_output_file", "output_kind", "foreign_files",
            "remove_ours", "write_marker", "staged_output"]
@@ -287,6 +288,17 @@ def claim_output_file(out: str | Path, suffixes: tuple[str, ...], is_ours, input
                                    f"another {option}")
 
 
+def _remove_stale_stages(out: Path) -> None:
+    """Remove the staging folders (``.NAME.tmp-PID``, ``.NAME.old-PID``) that a
+    killed command left beside ``out``: those of a process that is gone, and
+    marked or still being written by us (never a folder of another name)."""
+    stage = re.compile(rf"\.{re.escape(out.name)}\.(tmp|old)-(\d+)")
+    for path in out.parent.iterdir() if out.parent.is_dir() else ():
+        m = stage.fullmatch(path.name)
+        if m and path.is_dir() and not path.is_symlink() and not pid_alive(int(m.group(2))):
+            shutil.rmtree(path, ignore_errors=True)
+
+
 @contextmanager
 def staged_output(out: str | Path, overwrite: bool, inputs=(), kind: str = "export", **info) -> Iterator[Path]:
     """A fresh folder beside ``out`` to write an export (or another output of
@@ -300,6 +312,7 @@ def staged_output(out: str | Path, overwrite: bool, inputs=(), kind: str = "expo
     claim_output(out, kind, inputs, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    _remove_stale_stages(out)
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     try:
