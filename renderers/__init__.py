@@ -61,10 +61,7 @@ def _pyrender(gl: str, shading: str):
         raise MissingDependencyError(
             f"rendering needs pyrender and PyOpenGL>=3.1.5 ({exc}); install them with "
             "`pip install -e '.[render]' && pip install --no-deps pyrender==0.1.45` (see README)") from None
-    renderer = PyrenderRenderer(gl)
-    if shading != "pbr":
-        renderer.set_shading(shading)
-    return renderer
+    return PyrenderRenderer(gl, shading)
 
 
 #: Renderer backends by name: ``(gl, shading) -> Renderer``, called in the

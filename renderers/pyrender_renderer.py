@@ -11,40 +11,37 @@ Imported only after ``renderers._prepare_environment`` has set
   resolves depth from one sample, which is not at the pixel centre. We render
   single-sampled instead (OSMesa renders single-sampled anyway), so that
   colour, depth and mask are all sampled at pixel centres, identically on
-  both platforms.
+  both platforms: :func:`renderers.pyrender_adapter.adapt`, applied to each
+  context as it is made.
 
-Speed notes: pyrender keys its shader cache by the current context object,
-but on OSMesa PyOpenGL hands out a new pointer object per call, so the key
-never matches: every frame recompiled its shaders and the cache grew without
-bound. Each context here gets its own cache keyed by shaders and defines only.
+Speed notes: each context gets its own shader cache keyed by shaders and
+defines (pyrender's never hits on OSMesa; see :mod:`renderers.pyrender_adapter`).
 Light nodes are kept from one render to the next (their pose, colour and
 intensity set in place) instead of being removed and added each time; pyrender
 sums at most two lights per pixel here in either order, which is exact.
 
 Shading: ``pbr`` (the default) is pyrender's own metallic-roughness fragment
-shader; ``phong`` (:meth:`PyrenderRenderer.set_shading`) swaps in
-:data:`PHONG_FRAGMENT_SHADER`, a Lambert diffuse plus Blinn-Phong highlight
-with the same textures, vertex colours, lights and ambient, about a third of
-the PBR shader's work per pixel. Both use pyrender's vertex shader, so the
-silhouette and the depth are the same bit for bit; only the colours differ.
+shader; ``phong`` (``PyrenderRenderer(gl, "phong")``) swaps in
+``shaders/phong.frag`` (:data:`renderers.pyrender_adapter.PHONG_SHADER`), a
+Lambert diffuse plus Blinn-Phong highlight with the same textures, vertex
+colours, lights and ambient, about a third of the PBR shader's work per pixel.
+Both use pyrender's vertex shader, so the silhouette and the depth are the
+same bit for bit; only the colours differ.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
 from collections import OrderedDict
 
 import numpy as np
 import pyrender
-import pyrender.renderer as _pyrender_renderer
-from OpenGL import GL
-from pyrender.shader_program import ShaderProgram, ShaderProgramCache
 
 from pvnet_data.errors import PvnetDataError
 from pvnet_data.generation.renderer import RenderResult
 from pvnet_data.geometry import camera_pose_gl_in_obj, make_T
 from pvnet_data.spec import SHADINGS
+
+from .pyrender_adapter import adapt
 
 _INSTALL_HINT = {
     "osmesa": "OSMesa needs Mesa's software renderer: apt-get install libosmesa6 libgl1-mesa-dri, "
@@ -53,147 +50,6 @@ _INSTALL_HINT = {
            "libegl-mesa0 libgl1-mesa-dri for Mesa; EGL_DEVICE_ID picks the GPU.",
 }
 
-
-def _single_sample_storage(target, samples, internalformat, width, height):
-    GL.glRenderbufferStorageMultisample(target, 0, internalformat, width, height)
-
-
-_pyrender_renderer.glRenderbufferStorageMultisample = _single_sample_storage
-
-
-#: The ``phong`` fragment shader: pyrender's inputs and uniforms (so that its
-#: vertex shader and uniform binding serve unchanged), Lambert diffuse plus a
-#: weak Blinn-Phong highlight per light, ambient times albedo, in a gamma-2 space
-#: (squares and a square root instead of the sRGB curve and pow(1/2.2)).
-PHONG_FRAGMENT_SHADER = """#version 330 core
-struct PointLight { vec3 color; float intensity; float range; vec3 position; };
-struct DirectionalLight { vec3 color; float intensity; vec3 direction; };
-struct SpotLight { vec3 color; float intensity; float range; vec3 position; vec3 direction;
-                   float light_angle_scale; float light_angle_offset; };
-struct Material {
-    vec3 emissive_factor;
-#ifdef USE_METALLIC_MATERIAL
-    vec4 base_color_factor;
-#endif
-#ifdef USE_GLOSSY_MATERIAL
-    vec4 diffuse_factor;
-#endif
-#ifdef HAS_BASE_COLOR_TEX
-    sampler2D base_color_texture;
-#endif
-#ifdef HAS_DIFFUSE_TEX
-    sampler2D diffuse_texture;
-#endif
-};
-uniform Material material;
-uniform PointLight point_lights[MAX_POINT_LIGHTS];
-uniform int n_point_lights;
-uniform DirectionalLight directional_lights[MAX_DIRECTIONAL_LIGHTS];
-uniform int n_directional_lights;
-uniform vec3 cam_pos;
-uniform vec3 ambient_light;
-in vec3 frag_position;
-#ifdef NORMAL_LOC
-in vec3 frag_normal;
-#endif
-#ifdef TEXCOORD_0_LOC
-in vec2 uv_0;
-#endif
-#ifdef COLOR_0_LOC
-in vec4 color_multiplier;
-#endif
-out vec4 frag_color;
-const float INV_PI = 0.3183098861837907;
-const float SPECULAR = 0.04;
-const float SHININESS = 32.0;
-
-vec3 shade(vec3 n, vec3 v, vec3 l, vec3 albedo, vec3 radiance)
-{
-    float nl = max(dot(n, l), 0.0);
-    float nh = max(dot(n, normalize(l + v)), 0.0);
-    float spec = SPECULAR * (SHININESS + 8.0) * 0.125 * INV_PI * pow(nh, SHININESS);
-    return nl * radiance * (albedo * ((1.0 - SPECULAR) * INV_PI) + spec);
-}
-
-void main()
-{
-#ifdef USE_METALLIC_MATERIAL
-    vec4 base_color = material.base_color_factor;
-#else
-    vec4 base_color = material.diffuse_factor;
-#endif
-#ifdef HAS_BASE_COLOR_TEX
-    vec4 tex = texture(material.base_color_texture, uv_0);
-    base_color *= vec4(tex.rgb * tex.rgb, tex.a);
-#endif
-#ifdef HAS_DIFFUSE_TEX
-    vec4 tex = texture(material.diffuse_texture, uv_0);
-    base_color *= vec4(tex.rgb * tex.rgb, tex.a);
-#endif
-    vec3 v = normalize(cam_pos - frag_position);
-#ifdef NORMAL_LOC
-    vec3 n = normalize(frag_normal);
-#else
-    vec3 n = v;
-#endif
-    vec3 albedo = base_color.rgb;
-    vec3 color = albedo * ambient_light;
-    for (int i = 0; i < n_point_lights; i++) {
-        vec3 d = point_lights[i].position - frag_position;
-        float dist2 = dot(d, d);
-        color += shade(n, v, d * inversesqrt(dist2), albedo,
-                       point_lights[i].color * (point_lights[i].intensity / dist2));
-    }
-    for (int i = 0; i < n_directional_lights; i++) {
-        color += shade(n, v, normalize(-directional_lights[i].direction), albedo,
-                       directional_lights[i].color * directional_lights[i].intensity);
-    }
-    color += material.emissive_factor;
-    float alpha = base_color.a;
-#ifdef COLOR_0_LOC
-    color *= color_multiplier.rgb;
-    alpha *= color_multiplier.a;
-#endif
-    frag_color = clamp(vec4(sqrt(max(color, vec3(0.0))), alpha), 0.0, 1.0);
-}
-"""
-
-_PHONG_NAME = "<pvnet-data phong.frag>"
-
-
-class _Program(ShaderProgram):
-    """A pyrender shader program whose fragment shader may be given as source."""
-
-    def _load(self, shader_filename):
-        if shader_filename != _PHONG_NAME:
-            return super()._load(shader_filename)
-        with tempfile.NamedTemporaryFile("w", suffix=".frag", delete=False) as f:
-            f.write(PHONG_FRAGMENT_SHADER)
-        try:
-            return super()._load(f.name)  # pyrender's #ifdef and define substitution
-        finally:
-            os.unlink(f.name)
-
-
-class _ProgramCache(ShaderProgramCache):
-    """A shader cache for one context, keyed by shader files and defines;
-    ``shading`` 'phong' replaces pyrender's PBR fragment shader."""
-
-    shading = "pbr"
-
-    def get_program(self, vertex_shader, fragment_shader, geometry_shader=None, defines=None):
-        defines = dict(defines or {})
-        if fragment_shader == "mesh.frag" and self.shading == "phong":
-            fragment_shader = _PHONG_NAME
-        key = (vertex_shader, fragment_shader, geometry_shader, tuple(sorted(defines.items())))
-        program = self._program_cache.get(key)
-        if program is None:
-            path = lambda name: (name if name == _PHONG_NAME else  # noqa: E731
-                                 os.path.join(self.shader_dir, name) if name else None)
-            program = _Program(vertex_shader=path(vertex_shader), fragment_shader=path(fragment_shader),
-                               geometry_shader=path(geometry_shader), defines=defines)
-            self._program_cache[key] = program
-        return program
 
 #: OpenGL contexts kept, one per viewport size, least recently used dropped
 #: (OSMesa cannot resize a context; callers use a few fixed sizes).
@@ -206,8 +62,7 @@ class _Context:
     def __init__(self, width: int, height: int, meshes: dict, shading: str = "pbr"):
         self.size = (width, height)
         self.offscreen = pyrender.OffscreenRenderer(width, height)
-        self.programs = self.offscreen._renderer._program_cache = _ProgramCache()
-        self.programs.shading = shading
+        adapt(self.offscreen, shading)  # single-sampled framebuffers, our shader cache and shading
         self.scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[0.0, 0.0, 0.0])
         self.camera = pyrender.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0, znear=0.01, zfar=10.0)
         self.camera_node = self.scene.add(self.camera, pose=np.eye(4))
@@ -247,21 +102,18 @@ class _Context:
 class PyrenderRenderer:
     """A :class:`pvnet_data.generation.renderer.Renderer` on pyrender."""
 
-    def __init__(self, gl: str):
+    def __init__(self, gl: str, shading: str = "pbr"):
+        """``shading`` is the fragment shader of colour renders, fixed for the
+        renderer's life (a spec's ``renders.shading``): 'pbr' (pyrender's, the
+        default) or 'phong' (see the module docstring); depth and silhouettes
+        are the same."""
+        if shading not in SHADINGS:
+            raise PvnetDataError(f"shading: expected one of {', '.join(SHADINGS)}, got {shading!r}")
         self.gl = gl
+        self.shading = shading
         self._meshes: dict = {}
         self._radius: dict[int, float] = {}
         self._contexts: "OrderedDict[tuple[int, int], _Context]" = OrderedDict()
-        self.shading = "pbr"
-
-    def set_shading(self, shading: str) -> None:
-        """The fragment shader of colour renders: 'pbr' (pyrender's, the default)
-        or 'phong' (see the module docstring); depth and silhouettes are the same."""
-        if shading not in SHADINGS:
-            raise PvnetDataError(f"shading: expected one of {', '.join(SHADINGS)}, got {shading!r}")
-        self.shading = shading
-        for ctx in self._contexts.values():
-            ctx.programs.shading = shading
 
     def add_object(self, obj_id: int, mesh) -> None:
         self._meshes[obj_id] = mesh
@@ -321,4 +173,4 @@ class PyrenderRenderer:
         self._contexts.clear()
 
 
-__all__ = ["PHONG_FRAGMENT_SHADER", "SHADINGS", "PyrenderRenderer"]
+__all__ = ["PyrenderRenderer"]

@@ -53,12 +53,13 @@ def test_wheel_holds_every_module_under_the_package_namespace(wheel):
     names = set(wheel.namelist())
     expected = ({f"pvnet_data/{f}" for f in _sources(REPO / "pvnet_data")}
                 | {f"pvnet_data/renderers/{f}" for f in _sources(REPO / "renderers")}
+                | {f"pvnet_data/renderers/shaders/{p.name}" for p in (REPO / "renderers" / "shaders").glob("*.frag")}
                 | {"pvnet_data_app/cli.py"})
     assert expected - names == set(), "modules missing from the wheel (pyproject.toml's [tool.setuptools] packages)"
     # Nothing else: pvnet_data_app's folder is the repository root, so any other
     # *.py there would be installed as pvnet_data_app.<name>.
     extra = {n for n in names if not n.startswith("pvnet_data-0") and not n.endswith(".dist-info/")} - expected
-    assert extra == set(), "files in the wheel that are not the package's modules"
+    assert extra == set(), "files in the wheel that are not the package's modules and shaders"
 
 
 def test_wheel_has_no_generic_top_level_names(wheel):

@@ -1,15 +1,22 @@
 """One registry of renderer backends, named by the spec (``renders.renderer``):
-the library names no backend, and a factory made for another spec is refused.
-Needs no OpenGL (backends load theirs when a renderer is made)."""
+the library names no backend, and a factory made for another spec is refused;
+the Renderer protocol is exactly what the library calls, and the pyrender
+backend implements it. Needs no OpenGL (backends load theirs when a renderer is
+made), but for the tests marked ``gl``: the pyrender internals that
+renderers/pyrender_adapter.py relies on, checked in the installed pyrender
+(OSMesa, like the rest of the suite)."""
 
 from __future__ import annotations
 
 import ast
-from pathlib import Path
+import inspect
+import os
 
+import numpy as np
 import pytest
 
 from pvnet_data.errors import PvnetDataError, SpecError
+from pvnet_data.generation.renderer import Renderer
 from pvnet_data.generation.tiles import spec_renderer
 from pvnet_data.renderers import BACKENDS, RendererFactory, create_renderer
 from pvnet_data.spec import RENDERERS, load_spec
@@ -20,7 +27,7 @@ from conftest import REPO
 def test_the_spec_names_exactly_the_registered_backends(write_spec):
     assert tuple(BACKENDS) == RENDERERS
     spec = load_spec(write_spec())
-    assert spec.renders.renderer == "pyrender" and "renderer" not in spec.to_dict()["renders"]  # the old hashes
+    assert spec.renders.renderer == "pyrender" and spec.to_dict()["renders"]["renderer"] == "pyrender"
     with pytest.raises(SpecError, match=r"renders\.renderer: input should be 'pyrender'"):
         load_spec(write_spec("cycles.yaml", **{"renders.renderer": "cycles"}))
     with pytest.raises(PvnetDataError, match=r"renders\.renderer: expected one of pyrender, got 'cycles'"):
@@ -50,10 +57,158 @@ def _strings(tree) -> list[str]:
 
 
 def test_the_library_names_no_backend():
+    """No string in pvnet_data/ names the renderers package or a backend, so that
+    the library cannot load one by name (importlib) or special-case it; its
+    imports are checked by tests/test_architecture.py's layer table."""
     offenders = []
     for path in sorted((REPO / "pvnet_data").rglob("*.py")):
         for text in _strings(ast.parse(path.read_text())):
-            if "pvnet_data.renderers" in text or ("pyrender" in text and path.name != "spec.py"):
+            if "pvnet_data.renderers" in text or (any(b in text for b in BACKENDS) and path.name != "spec.py"):
                 offenders.append(f"{path.relative_to(REPO)}: {text[:60]!r}")
     # spec.py holds the names a spec may give (RENDERERS), which the registry matches.
     assert not offenders, offenders
+
+
+# --- the Renderer protocol ----------------------------------------------------------
+
+def _protocol_methods() -> dict[str, list[str]]:
+    """Method name -> parameter names, of pvnet_data.generation.renderer.Renderer."""
+    return {name: list(inspect.signature(fn).parameters) for name, fn in vars(Renderer).items()
+            if inspect.isfunction(fn) and not name.startswith("_")}
+
+
+def _renderer_calls(tree) -> set[str]:
+    """Attributes used on a name or attribute called ``renderer`` (``renderer.x()``,
+    ``self.renderer.x``), and those looked up with getattr/hasattr (duck typing)."""
+    def is_renderer(node):
+        return (isinstance(node, ast.Name) and node.id == "renderer") or \
+               (isinstance(node, ast.Attribute) and node.attr == "renderer")
+
+    used = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and is_renderer(node.value):
+            used.add(node.attr)
+        elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in ("getattr", "hasattr")
+              and len(node.args) >= 2 and is_renderer(node.args[0])):
+            arg = node.args[1]
+            used.add(arg.value if isinstance(arg, ast.Constant) else f"<{ast.unparse(arg)}>")
+    return used
+
+
+def test_the_protocol_lists_every_method_the_library_calls_on_a_renderer():
+    called: dict[str, set[str]] = {}
+    for path in sorted((REPO / "pvnet_data").rglob("*.py")):
+        for name in _renderer_calls(ast.parse(path.read_text())):
+            called.setdefault(name, set()).add(str(path.relative_to(REPO)))
+    protocol = _protocol_methods()
+    assert {"add_object", "render", "close"} <= set(called), f"the scan found too little: {called}"
+    missing = {name: sorted(where) for name, where in called.items() if name not in protocol}
+    assert not missing, f"the library uses these on a renderer, but the Renderer protocol lacks them: {missing}"
+    unused = set(protocol) - set(called)
+    assert not unused, f"Renderer protocol methods that no part of the library calls: {sorted(unused)}"
+
+    tree = ast.parse("def f(ctx, self):\n    ctx.renderer.close(); self.renderer.add_object(1, m)\n"
+                     "    renderer.render(); getattr(renderer, 'set_shading')\n    spec.renders.renderer\n")
+    assert _renderer_calls(tree) == {"close", "add_object", "render", "set_shading"}
+
+
+def test_the_pyrender_renderer_implements_the_protocol():
+    """Read from the source, so that it needs no OpenGL: every protocol method, with
+    the protocol's parameter names in order."""
+    path = REPO / "renderers" / "pyrender_renderer.py"
+    (cls,) = [n for n in ast.walk(ast.parse(path.read_text()))
+              if isinstance(n, ast.ClassDef) and n.name == "PyrenderRenderer"]
+    methods = {f.name: [a.arg for a in f.args.posonlyargs + f.args.args + f.args.kwonlyargs]
+               for f in cls.body if isinstance(f, ast.FunctionDef)}
+    for name, params in _protocol_methods().items():
+        assert name in methods, f"PyrenderRenderer lacks the Renderer protocol's {name}()"
+        assert methods[name] == params, f"PyrenderRenderer.{name}{tuple(methods[name])}: the protocol has {params}"
+
+
+# --- renderers/pyrender_adapter.py: what it relies on in pyrender ---------------------
+
+def _params(fn) -> list[tuple[str, object]]:
+    return [(p.name, p.default) for p in inspect.signature(fn).parameters.values()]
+
+
+def _code_names(fn) -> set[str]:
+    return set(fn.__code__.co_names)
+
+
+@pytest.mark.gl
+def test_the_pyrender_internals_the_adapter_relies_on():
+    """Fails when a pyrender release renames or reshapes what the adapter uses
+    (see its module docstring); then rework renderers/pyrender_adapter.py."""
+    create_renderer("osmesa", 1)  # sets the OpenGL platform before pyrender loads OpenGL
+    import pyrender
+    import pyrender.renderer as pr
+    from OpenGL import GL
+    from pyrender.shader_program import ShaderProgram, ShaderProgramCache
+
+    version = f"pyrender {pyrender.__version__}"
+    # 1. single-sampled framebuffers: the method allocates through the module
+    # global (looked up at call time), and the renderer calls it through self.
+    assert pr.glRenderbufferStorageMultisample is GL.glRenderbufferStorageMultisample, version
+    assert "glRenderbufferStorageMultisample" in _code_names(pr.Renderer._configure_main_framebuffer), version
+    callers = [n for n, f in vars(pr.Renderer).items() if inspect.isfunction(f) and n != "_configure_main_framebuffer"
+               and "_configure_main_framebuffer" in _code_names(f)]
+    assert callers, f"{version}: nothing calls Renderer._configure_main_framebuffer"
+    assert _params(pr.Renderer._configure_main_framebuffer) == [("self", inspect.Parameter.empty)], version
+    # The OffscreenRenderer keeps its Renderer in _renderer, made in _create.
+    assert "_renderer" in _code_names(pyrender.OffscreenRenderer._create), version
+    assert "_renderer" in _code_names(pyrender.OffscreenRenderer.render), version
+    # 2. the shader cache: the Renderer's _program_cache, asked for programs by
+    # get_program (with mesh.frag for the PBR colour pass) and emptied by clear().
+    assert "_program_cache" in _code_names(pr.Renderer.__init__), version
+    users = [f for f in vars(pr.Renderer).values() if inspect.isfunction(f) and "get_program" in _code_names(f)]
+    assert users, f"{version}: the Renderer asks its cache for no program"
+    assert any("mesh.frag" in f.__code__.co_consts for f in vars(pr.Renderer).values() if inspect.isfunction(f)), \
+        f"{version}: the PBR fragment shader is no longer mesh.frag"
+    assert _params(ShaderProgramCache.get_program) == [
+        ("self", inspect.Parameter.empty), ("vertex_shader", inspect.Parameter.empty),
+        ("fragment_shader", inspect.Parameter.empty), ("geometry_shader", None), ("defines", None)], version
+    cache = ShaderProgramCache()
+    assert cache._program_cache == {} and "_program_cache" in _code_names(ShaderProgramCache.clear), version
+    for name in ("mesh.vert", "mesh.frag"):
+        assert os.path.isfile(os.path.join(cache.shader_dir, name)), f"{version}: no {name} in its shader_dir"
+    assert _params(ShaderProgram.__init__) == [
+        ("self", inspect.Parameter.empty), ("vertex_shader", inspect.Parameter.empty),
+        ("fragment_shader", inspect.Parameter.empty), ("geometry_shader", None), ("defines", None)], version
+
+
+@pytest.mark.gl
+def test_the_adapter_renders_single_sampled_and_patches_pyrender_only_while_it_runs():
+    """The framebuffer that EGL renders into, made here on OSMesa (where pyrender
+    itself draws into OSMesa's buffer), has single-sampled storage; pyrender's
+    module global is OpenGL's function before, between and after."""
+    import trimesh
+
+    renderer = create_renderer("osmesa", 1, shading="phong")
+    import pyrender.renderer as pr
+    from OpenGL import GL
+
+    from pvnet_data.generation.sampling import Lighting, PointLight
+    from pvnet_data.renderers.pyrender_adapter import PHONG_SHADER, ProgramCache
+
+    storage = GL.glRenderbufferStorageMultisample
+    assert pr.glRenderbufferStorageMultisample is storage  # importing the renderer patched nothing
+    try:
+        renderer.add_object(1, trimesh.creation.box((0.1, 0.1, 0.1)))
+        lighting = Lighting((PointLight(np.zeros(3), np.ones(3), 1.0),), np.full(3, 0.3))
+        K = np.array([[100.0, 0, 32], [0, 100, 24], [0, 0, 1]])
+        out = renderer.render(1, np.eye(3), np.array([0.0, 0.0, 0.5]), K, 64, 48, lighting)
+        assert out.mask.any() and out.rgb.any()
+        (ctx,) = renderer._contexts.values()
+        inner = ctx.offscreen._renderer
+        assert isinstance(inner._program_cache, ProgramCache)
+        assert str(PHONG_SHADER) in {p.fragment_shader for p in inner._program_cache._program_cache.values()}
+        assert pr.glRenderbufferStorageMultisample is storage
+
+        inner._configure_main_framebuffer()  # what pyrender runs before each frame on EGL
+        assert pr.glRenderbufferStorageMultisample is storage
+        for buffer in (inner._main_cb_ms, inner._main_db_ms):
+            GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, buffer)
+            assert GL.glGetRenderbufferParameteriv(GL.GL_RENDERBUFFER, GL.GL_RENDERBUFFER_SAMPLES) == 0
+        GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, 0)
+    finally:
+        renderer.close()

@@ -28,7 +28,12 @@ class RenderResult:
 
 class Renderer(Protocol):
     """Renders one object at a time; each pixel (u, v) is sampled at its centre,
-    exactly where ``K @ (R x + t)`` puts it (OpenCV convention)."""
+    exactly where ``K @ (R x + t)`` puts it (OpenCV convention).
+
+    These are all the methods the library calls on a renderer, and only those:
+    a backend needs nothing else, and a part that wants more adds it here first
+    (tests/test_renderer_registry.py scans the library's calls). Settings such
+    as the shading are fixed when the factory makes the renderer."""
 
     def add_object(self, obj_id: int, mesh) -> None:
         """Upload a mesh (a ``trimesh.Trimesh`` in metres) once, for all later renders."""

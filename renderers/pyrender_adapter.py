@@ -1,0 +1,116 @@
+"""The one place where pvnet-data reaches into pyrender's internals.
+
+pyrender 0.1.45 offers no public way to do two things the renderer needs, so
+:func:`adapt` does them to each ``pyrender.OffscreenRenderer`` right after it is
+made, explicitly and for that instance only. Importing this module changes
+nothing in pyrender; no other module of pvnet-data touches pyrender's private names.
+
+1. **Single-sampled framebuffers.** Where pyrender renders into framebuffers
+   (EGL), ``Renderer._configure_main_framebuffer`` allocates the buffers it
+   draws into with ``glRenderbufferStorageMultisample(..., 4, ...)`` and reads
+   depth back from one of the 4 samples, which is not at the pixel centre.
+   The wrapper :func:`adapt` puts on that method points the name
+   ``glRenderbufferStorageMultisample`` in ``pyrender.renderer``'s globals
+   (``from OpenGL.GL import *`` put it there, and the method looks it up there
+   at call time) at a 0-sample version while the method runs, and restores
+   OpenGL's function when it returns, so every other pyrender call still sees
+   OpenGL's own function. Colour, depth and mask are then sampled at pixel
+   centres, as on OSMesa, where pyrender uses no framebuffer (it draws into
+   OSMesa's own single-sampled buffer) and the wrapper never runs. Contexts
+   render on one thread each, so the swap is not seen by another render.
+2. **A shader cache per context** (:class:`ProgramCache`, installed as the
+   instance's ``Renderer._program_cache``). pyrender keys its cache by
+   ``OpenGL.contextdata.getContext()``, but on OSMesa PyOpenGL hands out a new
+   pointer object per call, so the key never matched: every frame recompiled
+   its shaders and the cache grew without bound. This cache is keyed by shader
+   files and defines, and is where the ``phong`` shading swaps pyrender's PBR
+   fragment shader for :data:`PHONG_SHADER`.
+
+What this relies on in the installed pyrender is checked by
+``tests/test_renderer_registry.py::test_the_pyrender_internals_the_adapter_relies_on``
+(which fails when a pyrender release renames or reshapes any of it):
+``OffscreenRenderer._renderer``; ``Renderer._program_cache``;
+``Renderer._configure_main_framebuffer`` calling the module global
+``glRenderbufferStorageMultisample``; ``ShaderProgramCache.get_program``'s
+signature, its ``_program_cache`` dict (which ``clear()`` deletes) and
+``shader_dir``; ``ShaderProgram(vertex_shader, fragment_shader,
+geometry_shader, defines)`` taking shader file paths.
+"""
+
+from __future__ import annotations
+
+import os
+from contextlib import contextmanager
+from pathlib import Path
+
+import pyrender.renderer as _pyrender_renderer
+from pyrender.shader_program import ShaderProgram, ShaderProgramCache
+
+#: The ``phong`` fragment shader, shipped as package data: pyrender's inputs and
+#: uniforms (so that its vertex shader and uniform binding serve unchanged),
+#: Lambert diffuse plus a weak Blinn-Phong highlight per light, ambient times
+#: albedo, in a gamma-2 space (squares and a square root instead of the sRGB
+#: curve and pow(1/2.2)). pyrender's ``ShaderProgram`` reads it from this path
+#: and applies its ``#ifdef`` and define substitution, as for its own shaders.
+PHONG_SHADER = Path(__file__).resolve().with_name("shaders") / "phong.frag"
+
+_MULTISAMPLE_STORAGE = "glRenderbufferStorageMultisample"  # the name pyrender.renderer calls
+
+
+class ProgramCache(ShaderProgramCache):
+    """The shader programs of one context, keyed by shader files and defines;
+    with ``shading`` 'phong', pyrender's PBR fragment shader (``mesh.frag``) is
+    replaced by :data:`PHONG_SHADER`."""
+
+    def __init__(self, shading: str = "pbr"):
+        super().__init__()  # sets shader_dir (pyrender's shaders) and the _program_cache dict clear() empties
+        self.shading = shading
+
+    def get_program(self, vertex_shader, fragment_shader, geometry_shader=None, defines=None):
+        defines = dict(defines or {})
+        if fragment_shader == "mesh.frag" and self.shading == "phong":
+            fragment_shader = str(PHONG_SHADER)
+        key = (vertex_shader, fragment_shader, geometry_shader, tuple(sorted(defines.items())))
+        program = self._program_cache.get(key)
+        if program is None:
+            path = lambda name: (None if name is None else name if os.path.isabs(name)  # noqa: E731
+                                 else os.path.join(self.shader_dir, name))
+            program = ShaderProgram(vertex_shader=path(vertex_shader), fragment_shader=path(fragment_shader),
+                                    geometry_shader=path(geometry_shader), defines=defines)
+            self._program_cache[key] = program
+        return program
+
+
+@contextmanager
+def _single_sampled_storage():
+    """While open, pyrender.renderer's ``glRenderbufferStorageMultisample``
+    allocates 0 samples (a plain renderbuffer); OpenGL's function afterwards."""
+    original = getattr(_pyrender_renderer, _MULTISAMPLE_STORAGE)
+
+    def single_sample(target, samples, internalformat, width, height):
+        original(target, 0, internalformat, width, height)
+
+    setattr(_pyrender_renderer, _MULTISAMPLE_STORAGE, single_sample)
+    try:
+        yield
+    finally:
+        setattr(_pyrender_renderer, _MULTISAMPLE_STORAGE, original)
+
+
+def adapt(offscreen, shading: str = "pbr") -> ProgramCache:
+    """Adapt a fresh ``pyrender.OffscreenRenderer`` (points 1 and 2 of the module
+    docstring); returns its :class:`ProgramCache`. Call it once per renderer,
+    before its first render. Its viewport must never change size: on OSMesa
+    pyrender would then make a new, unadapted ``Renderer``."""
+    renderer = offscreen._renderer
+    programs = renderer._program_cache = ProgramCache(shading)  # pyrender's own is still empty: nothing to free
+    configure = renderer._configure_main_framebuffer
+
+    def configure_single_sampled():
+        with _single_sampled_storage():
+            configure()
+
+    # An attribute of this instance shadows the class's method: other pyrender
+    # renderers in the process keep pyrender's multisampled framebuffers.
+    renderer._configure_main_framebuffer = configure_single_sampled
+    return programs
