@@ -1,0 +1,422 @@
+"""Physically placed scenes: objects dropped by rigid-body physics into a room,
+or stood upright on its floor, and the world-from-object poses they come to rest in.
+
+**Why pybullet.** It has a wheel for CPython 3.11 on PyPI (no compiler, no
+Blender), it runs headless (``DIRECT``: no GUI, no OpenGL), and in ``DIRECT``
+mode the same sequence of calls gives bit-identical results, which is what makes
+a scene a function of its seed. It builds convex hulls itself and ships V-HACD
+for convex decomposition. It is an optional dependency (the ``scenes`` extra),
+imported only inside :func:`settle`; ``mode="upright"`` needs no physics and so
+no pybullet (its ``"stable"`` faces need networkx, for trimesh's stable poses,
+which the extra also installs).
+
+**Collision shapes.** Each object collides as the *convex hull* of its mesh, as
+BlenderProc's rigid bodies do by default (``CONVEX_HULL``): cheap, robust and
+exact for convex objects. A concave object therefore rests on its hull: nothing
+falls into a mug or through a handle, and a concave face down floats over the
+floor by at most its concavity, never sinks below it. (V-HACD would fix that,
+but takes seconds per mesh, goes through files on disk and gives compounds of
+many hulls; it is not offered here.) The room is static: an infinite plane at z = 0
+and four walls (boxes) whose inner faces bound the square of side
+``room.size_m`` centred on the origin; the walls are taller than the pile of
+spawned objects so that nothing can leave, whatever height the rendered walls have.
+
+**Frames.** Each body's frame in pybullet is the hull's centre of mass with its
+principal axes of inertia (uniform density), so the simulation gets the right
+mass properties; :attr:`CollisionShape.T_obj_from_body` takes it back to the
+mesh's own frame. Poses out are ``T_world_from_obj`` (4x4, metres), world z up,
+the floor at z = 0.
+
+**Degenerate meshes.** A mesh that is flat (thinner than ``min_thickness_m``,
+1 mm by default, along its thinnest principal axis), has fewer than four
+vertices or a hull without volume raises :class:`~pvnet_data.errors.ModelError`
+naming the object. There is no silent fallback: a sheet with no volume has no
+mass properties, and guessing a thickness would change what is rendered.
+
+**Scenes that cannot be made** raise :class:`~pvnet_data.errors.SpecError` with
+no file (the caller knows the spec file and may re-raise with it) and the
+scene setting at fault as its field: objects whose footprints add up to far
+more than the floor, an object larger than the room, or upright placement that
+finds no free place for an object.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Sequence
+
+import numpy as np
+import trimesh
+from scipy.spatial import ConvexHull
+from scipy.spatial.transform import Rotation
+
+from pvnet_data.errors import MissingDependencyError, ModelError, SpecError
+
+__all__ = ["Room", "PhysicsSettings", "CollisionShape", "SettledScene", "collision_shape", "settle",
+           "INSTALL_HINT"]
+
+INSTALL_HINT = "pip install 'pvnet-data[scenes]'"
+
+#: Drop mode gives up before simulating when the objects' mean footprints add up
+#: to more than this many floors: a pile three objects deep everywhere is not a scene.
+MAX_COVER = 3.0
+#: Drop mode: vertical clearance between the bounding spheres of spawned objects.
+SPAWN_GAP_M = 0.005
+
+
+@dataclass(frozen=True)
+class Room:
+    """A square room: floor at z = 0, walls at x, y = +-size_m / 2.
+
+    Objects are spawned (drop mode) or placed (upright mode) with their centres,
+    or footprints, inside the central square of side ``spawn_size_m``, as
+    BlenderProc's BOP scripts spawn in the middle of a 2 m room."""
+
+    size_m: float = 2.0
+    spawn_size_m: float = 0.5
+
+    def __post_init__(self):
+        if not (np.isfinite(self.size_m) and self.size_m > 0):
+            raise SpecError(None, "room.size_m", f"expected a positive number of metres, got {self.size_m}")
+        if not (0 < self.spawn_size_m <= self.size_m):
+            raise SpecError(None, "room.spawn_size_m",
+                            f"expected a number in (0, room.size_m = {self.size_m}], got {self.spawn_size_m}")
+
+
+@dataclass(frozen=True)
+class PhysicsSettings:
+    """How the drop is simulated and when it counts as at rest.
+
+    The defaults settle a 2 m room of 24 objects in a few simulated seconds:
+    damping and rolling friction stand in for the air and the floor's
+    softness, without which a sphere on a plane rolls for ever."""
+
+    time_step_s: float = 1.0 / 240.0
+    max_steps: int = 4800  # 20 simulated seconds
+    rest_steps: int = 30  # at rest: every object below both thresholds this many steps in a row
+    linear_tol_mps: float = 0.005
+    angular_tol_rps: float = 0.05
+    friction: float = 0.8
+    rolling_friction: float = 0.002
+    spinning_friction: float = 0.002
+    linear_damping: float = 0.1
+    angular_damping: float = 0.1
+    density_kg_m3: float = 1000.0
+    # Bullet keeps convex shapes this far apart (1 mm by default, so objects
+    # would rest 1 mm above the floor); 0.1 mm is still robust at these sizes.
+    collision_margin_m: float = 1e-4
+
+    def __post_init__(self):
+        if not (self.time_step_s > 0 and self.max_steps >= 1 and self.rest_steps >= 1):
+            raise ValueError(f"physics: expected time_step_s > 0, max_steps >= 1 and rest_steps >= 1, got {self}")
+
+
+@dataclass(frozen=True, eq=False)
+class CollisionShape:
+    """One object's collision geometry: the convex hull of its mesh.
+
+    ``hull`` is in the object (mesh) frame; ``T_obj_from_body`` places the
+    body frame (centre of mass, principal axes) in it; ``vertices_body`` (V, 3)
+    are the hull's vertices in the body frame, as pybullet gets them;
+    ``inertia_body`` (3,) the principal moments per unit density."""
+
+    name: str
+    hull: trimesh.Trimesh
+    T_obj_from_body: np.ndarray
+    vertices_body: np.ndarray
+    inertia_body: np.ndarray
+    radius_m: float = field(init=False)  # bounding sphere about the centre of mass
+
+    def __post_init__(self):
+        object.__setattr__(self, "radius_m", float(np.linalg.norm(self.vertices_body, axis=1).max()))
+
+    @property
+    def volume_m3(self) -> float:
+        return float(self.hull.volume)
+
+    @property
+    def mean_footprint_m2(self) -> float:
+        """The hull's shadow on the floor averaged over all orientations
+        (Cauchy: a quarter of a convex body's surface area)."""
+        return float(self.hull.area) / 4.0
+
+    @cached_property
+    def R_rest_from_obj(self) -> np.ndarray:
+        """(3, 3) the hull's most probable resting orientation on a plane
+        (trimesh's quasi-static stable poses), z up. Cached: it takes about a
+        second for a hull of a few thousand vertices."""
+        try:
+            import networkx  # noqa: F401  trimesh's stable poses walk a graph with it
+        except ImportError:
+            raise MissingDependencyError(f"upright_from='stable' needs networkx: {INSTALL_HINT}") from None
+        transforms, _ = self.hull.compute_stable_poses(center_mass=self.T_obj_from_body[:3, 3], seed=0)
+        if len(transforms) == 0:
+            raise ModelError(self.name, "no stable resting pose found on its convex hull")
+        return np.array(transforms[0][:3, :3])
+
+
+@dataclass(frozen=True)
+class SettledScene:
+    """What :func:`settle` gives: ``T_world_from_obj`` (N, 4, 4) in the order of
+    the shapes; ``steps`` simulated (0 in upright mode); ``at_rest`` False when
+    the drop hit ``max_steps`` first (the poses are those of the last step)."""
+
+    T_world_from_obj: np.ndarray
+    steps: int
+    at_rest: bool
+
+
+def collision_shape(mesh: trimesh.Trimesh, name: str = "object", min_thickness_m: float = 1e-3) -> CollisionShape:
+    """The collision shape of ``mesh`` (metres): its convex hull, with the body
+    frame at the hull's centre of mass and along its principal axes.
+
+    Raises ModelError naming ``name`` for a mesh physics cannot use (see the
+    module docstring)."""
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    if len(vertices) < 4 or not np.isfinite(vertices).all():
+        raise ModelError(name, f"cannot be simulated: {len(vertices)} vertices, need at least 4 finite ones")
+    centred = vertices - vertices.mean(axis=0)
+    axes = np.linalg.svd(centred, full_matrices=False)[2]  # rows: principal directions, thinnest last
+    thickness = float(np.ptp(centred @ axes[-1]))
+    if thickness < min_thickness_m:
+        raise ModelError(name, f"is flat ({thickness * 1e3:.3g} mm thick, less than {min_thickness_m * 1e3:.3g} mm):"
+                               " physics needs a volume; give the mesh a thickness")
+    try:
+        hull = trimesh.Trimesh(vertices, process=False).convex_hull
+    except Exception as e:  # qhull's errors for degenerate input have no common base class
+        raise ModelError(name, f"has no convex hull to collide with: {e}") from None
+    if not (hull.is_volume and hull.volume > 0):
+        raise ModelError(name, "its convex hull has no volume: physics cannot use it")
+    com = np.array(hull.center_mass, dtype=np.float64)
+    moments, vectors = np.linalg.eigh(np.array(hull.moment_inertia, dtype=np.float64))
+    if np.linalg.det(vectors) < 0:  # a right-handed body frame
+        vectors[:, 2] = -vectors[:, 2]
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = vectors, com
+    # moment_inertia is for trimesh's density 1: per unit density, as wanted.
+    return CollisionShape(name=name, hull=hull, T_obj_from_body=T,
+                          vertices_body=(np.array(hull.vertices) - com) @ vectors,
+                          inertia_body=np.maximum(moments, 0.0))
+
+
+def settle(shapes: Sequence[trimesh.Trimesh | CollisionShape], room: Room = Room(),
+           rng: np.random.Generator | int = 0, mode: str = "drop", *, min_gap_m: float = 0.01,
+           upright_from: str = "stable", physics: PhysicsSettings = PhysicsSettings()) -> SettledScene:
+    """Place one instance per entry of ``shapes`` (meshes in metres, or their
+    :func:`collision_shape`) in ``room`` and return where each comes to rest.
+
+    ``mode="drop"``: random rotations, x, y uniform in the spawn square, heights
+    stacked so that no two bounding spheres overlap; then pybullet simulates
+    at a fixed time step until every object is at rest (``physics``).
+    ``mode="upright"``: each object stands on its floor face (``upright_from``:
+    ``"stable"``, its hull's most probable stable pose, or ``"model"``, the mesh's
+    own z up), with a random yaw and x, y, its footprint inside the spawn
+    square and at least ``min_gap_m`` from every other footprint; rejection
+    sampling, no physics.
+
+    The same inputs and ``rng`` (a seed or a Generator in the same state) give
+    bit-identical poses.
+    """
+    if mode not in ("drop", "upright"):
+        raise ValueError(f"mode: expected 'drop' or 'upright', got {mode!r}")
+    if upright_from not in ("stable", "model"):
+        raise ValueError(f"upright_from: expected 'stable' or 'model', got {upright_from!r}")
+    rng = np.random.default_rng(rng)
+    cache: dict[int, CollisionShape] = {}  # instances of one mesh share a shape
+    prepared = []
+    for i, s in enumerate(shapes):
+        if not isinstance(s, CollisionShape):
+            if id(s) not in cache:  # errors name it by its place; collision_shape(mesh, name) names it
+                cache[id(s)] = collision_shape(s, f"shapes[{i}]")
+            s = cache[id(s)]
+        prepared.append(s)
+    if not prepared:
+        return SettledScene(np.zeros((0, 4, 4)), 0, True)
+    for s in prepared:
+        if 2.0 * s.radius_m > room.size_m:
+            raise SpecError(None, "room.size_m", f"{s.name} ({2e3 * s.radius_m:.0f} mm across) does not fit in a "
+                                                 f"room of {room.size_m} m")
+    if mode == "drop":
+        return _drop(prepared, room, rng, physics)
+    return _upright(prepared, room, rng, min_gap_m, upright_from)
+
+
+# --- drop ---------------------------------------------------------------------------
+
+def _pybullet():
+    try:
+        import pybullet
+    except ImportError:
+        raise MissingDependencyError(f"physically placed scenes need pybullet: {INSTALL_HINT}") from None
+    return pybullet
+
+
+def _spawn(shapes: list[CollisionShape], room: Room, rng: np.random.Generator):
+    """Start poses (body frames): uniform rotations, x, y uniform in the spawn
+    square (the bounding sphere inside it where it fits), each object as low as
+    it goes without its bounding sphere meeting the floor or an earlier one."""
+    n = len(shapes)
+    quats = rng.standard_normal((n, 4))  # a normalised Gaussian 4-vector is a uniform rotation
+    quats /= np.linalg.norm(quats, axis=1, keepdims=True)
+    unit_xy = rng.uniform(-1.0, 1.0, (n, 2))
+    radii = np.array([s.radius_m for s in shapes])
+    centres = np.zeros((n, 3))
+    for i in range(n):
+        reach = max(room.spawn_size_m / 2.0 - radii[i], 0.0)
+        centres[i, :2] = unit_xy[i] * reach
+        z = radii[i] + SPAWN_GAP_M
+        for j in range(i):
+            d2 = float(np.sum((centres[i, :2] - centres[j, :2]) ** 2))
+            reach_ij = radii[i] + radii[j] + SPAWN_GAP_M
+            if d2 < reach_ij ** 2:
+                z = max(z, centres[j, 2] + np.sqrt(reach_ij ** 2 - d2))
+        centres[i, 2] = z
+    return quats, centres
+
+
+def _drop(shapes: list[CollisionShape], room: Room, rng: np.random.Generator,
+          physics: PhysicsSettings) -> SettledScene:
+    cover = sum(s.mean_footprint_m2 for s in shapes) / room.size_m ** 2
+    if cover > MAX_COVER:
+        raise SpecError(None, "room.size_m", f"{len(shapes)} objects cover {cover:.1f} floors of a {room.size_m} m "
+                                             f"room on average (at most {MAX_COVER:g}): fewer objects or a larger room")
+    quats, centres = _spawn(shapes, room, rng)  # every random draw before the simulation
+    p = _pybullet()
+    cid = p.connect(p.DIRECT)  # a server of its own: nothing left from an earlier scene
+    if cid < 0:
+        raise RuntimeError("pybullet could not start a DIRECT physics server")
+    try:
+        bodies = _build_world(p, cid, shapes, room, quats, centres, physics)
+        steps, at_rest = _simulate(p, cid, bodies, physics)
+        poses = np.zeros((len(shapes), 4, 4))
+        for k, (body, s) in enumerate(zip(bodies, shapes)):
+            position, quat = p.getBasePositionAndOrientation(body, physicsClientId=cid)
+            T_world_from_body = np.eye(4)
+            T_world_from_body[:3, :3] = Rotation.from_quat(quat).as_matrix()
+            T_world_from_body[:3, 3] = position
+            poses[k] = T_world_from_body @ np.linalg.inv(s.T_obj_from_body)
+    finally:
+        p.disconnect(physicsClientId=cid)  # a long loop of scenes must not leak servers
+    return SettledScene(poses, steps, at_rest)
+
+
+def _build_world(p, cid, shapes, room, quats, centres, physics) -> list[int]:
+    p.resetSimulation(physicsClientId=cid)
+    p.setGravity(0.0, 0.0, -9.81, physicsClientId=cid)
+    # deterministicOverlappingPairs: broadphase pairs in a fixed order, not by address.
+    p.setPhysicsEngineParameter(fixedTimeStep=physics.time_step_s, numSubSteps=0, deterministicOverlappingPairs=1,
+                                physicsClientId=cid)
+    floor = p.createMultiBody(0.0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid), physicsClientId=cid)
+    statics = [floor]
+    half, thick = room.size_m / 2.0, 0.5
+    height = max(2.0, 2.0 * float((centres[:, 2] + [s.radius_m for s in shapes]).max()))
+    for axis in (0, 1):
+        extents = [half + 2 * thick, half + 2 * thick, height / 2.0]
+        extents[axis] = thick
+        wall = p.createCollisionShape(p.GEOM_BOX, halfExtents=extents, physicsClientId=cid)
+        for sign in (-1.0, 1.0):
+            position = [0.0, 0.0, height / 2.0]
+            position[axis] = sign * (half + thick)
+            statics.append(p.createMultiBody(0.0, wall, basePosition=position, physicsClientId=cid))
+    for body in statics:
+        p.changeDynamics(body, -1, lateralFriction=physics.friction, physicsClientId=cid)
+    made: dict[int, int] = {}
+    bodies = []
+    for s, q, c in zip(shapes, quats, centres):
+        if id(s) not in made:  # one collision shape per distinct object
+            made[id(s)] = p.createCollisionShape(p.GEOM_MESH, vertices=s.vertices_body.tolist(),
+                                                 physicsClientId=cid)
+        mass = physics.density_kg_m3 * s.volume_m3
+        body = p.createMultiBody(mass, made[id(s)], basePosition=c.tolist(), baseOrientation=q.tolist(),
+                                 useMaximalCoordinates=True, physicsClientId=cid)
+        # mass again with the inertia: for a maximal-coordinates body, pybullet
+        # 3.2.7 sets the mass to 0 when only localInertiaDiagonal is given.
+        p.changeDynamics(body, -1, mass=mass, localInertiaDiagonal=(physics.density_kg_m3 * s.inertia_body).tolist(),
+                         lateralFriction=physics.friction, rollingFriction=physics.rolling_friction,
+                         spinningFriction=physics.spinning_friction, linearDamping=physics.linear_damping,
+                         angularDamping=physics.angular_damping, collisionMargin=physics.collision_margin_m,
+                         physicsClientId=cid)
+        bodies.append(body)
+    return bodies
+
+
+def _simulate(p, cid, bodies: list[int], physics: PhysicsSettings) -> tuple[int, bool]:
+    """Step until every body has been slower than both thresholds for
+    ``rest_steps`` steps in a row (a body at the top of a bounce is still
+    for one step only), or ``max_steps``."""
+    quiet = 0
+    lin2, ang2 = physics.linear_tol_mps ** 2, physics.angular_tol_rps ** 2
+    for step in range(1, physics.max_steps + 1):
+        p.stepSimulation(physicsClientId=cid)
+        still = True
+        for body in bodies:
+            v, w = p.getBaseVelocity(body, physicsClientId=cid)
+            speed2, spin2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2], w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+            if not (speed2 <= lin2 and spin2 <= ang2):  # so that a NaN (a blown-up simulation) is never still
+                still = False
+                break
+        quiet = quiet + 1 if still else 0
+        if quiet >= physics.rest_steps:
+            return step, True
+    return physics.max_steps, False
+
+
+# --- upright ------------------------------------------------------------------------
+
+#: Upright mode: tries per object, each a fresh yaw and x, y, before giving up.
+UPRIGHT_TRIES = 200
+
+
+def _footprint(vertices_xy: np.ndarray) -> np.ndarray:
+    """The convex footprint (K, 2) of points, counter-clockwise."""
+    return vertices_xy[ConvexHull(vertices_xy).vertices]
+
+
+def _separation(a: np.ndarray, b: np.ndarray) -> float:
+    """A lower bound of the distance between convex polygons ``a`` and ``b``
+    (counter-clockwise): the widest gap along one of their edge normals
+    (separating axes). Negative when they overlap."""
+    best = -np.inf
+    for poly, other in ((a, b), (b, a)):
+        edges = np.roll(poly, -1, axis=0) - poly
+        normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)  # outward for counter-clockwise
+        normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+        gaps = np.einsum("ekd,ed->ek", other[None, :, :] - poly[:, None, :], normals).min(axis=1)
+        best = max(best, float(gaps.max()))
+    return best
+
+
+def _upright(shapes: list[CollisionShape], room: Room, rng: np.random.Generator, min_gap_m: float,
+             upright_from: str) -> SettledScene:
+    rests = [s.R_rest_from_obj if upright_from == "stable" else np.eye(3) for s in shapes]
+    area = room.spawn_size_m ** 2
+    total = sum(ConvexHull((np.asarray(s.hull.vertices) @ R.T)[:, :2]).volume for s, R in zip(shapes, rests))
+    if total > area:
+        raise SpecError(None, "room.spawn_size_m", f"{len(shapes)} upright footprints cover {total:.3g} m^2, more "
+                                                   f"than the spawn square of {room.spawn_size_m} m ({area:.3g} m^2)")
+    lo, hi = -room.spawn_size_m / 2.0, room.spawn_size_m / 2.0
+    placed: list[np.ndarray] = []
+    poses = np.zeros((len(shapes), 4, 4))
+    for k, (s, R_rest) in enumerate(zip(shapes, rests)):
+        for _ in range(UPRIGHT_TRIES):
+            yaw, u = rng.uniform(0.0, 2.0 * np.pi), rng.uniform(0.0, 1.0, 2)
+            R = Rotation.from_rotvec([0.0, 0.0, yaw]).as_matrix() @ R_rest
+            vertices = np.asarray(s.hull.vertices) @ R.T
+            foot = _footprint(vertices[:, :2])
+            low, high = lo - foot.min(axis=0), hi - foot.max(axis=0)  # the shifts that keep it in the square
+            if (low > high).any():
+                continue
+            shift = low + u * (high - low)
+            moved = foot + shift
+            if all(_separation(moved, other) >= min_gap_m for other in placed):
+                break
+        else:
+            raise SpecError(None, "room.spawn_size_m",
+                            f"no free place for object {k} ({s.name}) after {UPRIGHT_TRIES} tries with min_gap_m = "
+                            f"{min_gap_m} in a spawn square of {room.spawn_size_m} m: fewer objects or a larger square")
+        placed.append(moved)
+        poses[k] = np.eye(4)
+        poses[k, :3, :3] = R
+        poses[k, :3, 3] = [shift[0], shift[1], -vertices[:, 2].min()]  # the lowest vertex on the floor
+    return SettledScene(poses, 0, True)
