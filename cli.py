@@ -52,18 +52,15 @@ def _int_in(lo: int | None = None, hi: int | None = None, bounds=None):
 
 def _render(args) -> int:
     workers = _workers(args)
-    from pvnet_data import render_dataset
+    from pvnet_data import read_manifest, render_dataset
     from pvnet_data.spec import load_spec
     from pvnet_data.renderers import RendererFactory, default_gl
 
     spec = load_spec(args.spec, args.set)
-    gl = args.gl or default_gl()
-    factory = RendererFactory.for_spec(spec, gl, llvmpipe_threads=1)
-    root = render_dataset(spec, factory, workers=workers, progress=not args.quiet, overwrite=args.overwrite, gl=gl,
+    factory = RendererFactory.for_spec(spec, args.gl or default_gl(), llvmpipe_threads=1)
+    root = render_dataset(spec, factory, workers=workers, progress=not args.quiet, overwrite=args.overwrite,
                           executor=args.executor, ray_address=args.ray_address)
-    made = f"{spec.renders.count * len(spec.objects)} renders"
-    if spec.composites is not None:
-        made += f", {spec.composites.count * len(spec.objects)} composites"
+    made = ", ".join(f"{part.count} {name}" for name, part in read_manifest(root).parts.items())
     print(f"wrote {root} ({made}); inspect it with `pvnet-data inspect {root}`")
     return 0
 
@@ -92,9 +89,8 @@ def _truncate(args) -> int:
     src = Path(args.source).resolve()
     settings = TruncateSettings(source=src, out=Path(args.out), visible=(lo, hi), size=args.size, seed=args.seed,
                                 shard_size=args.shard_size, image_format=args.image_format)
-    gl = args.gl or default_gl()
-    root = truncate_dataset(settings, RendererFactory(gl, llvmpipe_threads=1), workers=workers,
-                            progress=not args.quiet, overwrite=args.overwrite, gl=gl)
+    root = truncate_dataset(settings, RendererFactory(args.gl or default_gl(), llvmpipe_threads=1), workers=workers,
+                            progress=not args.quiet, overwrite=args.overwrite)
     part = read_manifest(root).parts["truncated"]
     print(f"wrote {root}: {part.count} truncated samples from {part.planned} instances of {src}; "
           f"{part.skipped} skipped (no window keeps {lo:g} to {hi:g} of the object with some of it visible)")
@@ -294,9 +290,8 @@ def _import(args) -> int:
                               classes=tuple(args.classes or ()), shard_size=args.shard_size,
                               image_format=args.image_format, keypoints=args.keypoints,
                               pixel_convention=args.pixel_convention)
-    gl = args.gl or default_gl()
-    root = import_dataset(settings, RendererFactory(gl, llvmpipe_threads=1), workers=workers,
-                          progress=not args.quiet, overwrite=args.overwrite, gl=gl)
+    root = import_dataset(settings, RendererFactory(args.gl or default_gl(), llvmpipe_threads=1), workers=workers,
+                          progress=not args.quiet, overwrite=args.overwrite)
     manifest = read_manifest(root)
     split = manifest.source["split"]  # the split --split auto chose
     part = manifest.parts[split]

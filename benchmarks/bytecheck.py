@@ -54,10 +54,20 @@ def _steps(work: Path) -> list[list[str]]:
     ]
 
 
+#: Facts a part's plan records in the manifest that follow from the spec and
+#: decide no sample (``exact_masks``: whether its masks are the renderer's own
+#: silhouettes, which truncation reads); left out, so that a listing made before
+#: a part recorded one compares with one made after.
+RECORDED_FACTS = ("exact_masks",)
+
+
 def _digest(path: Path) -> str:
     if path.name == "dataset.json":  # what decides the samples, not where they were written or by what
         m = json.loads(path.read_text())
         decisive = {k: m.get(k) for k in ("spec_hash", "parts", "objects")}
+        for part in (decisive["parts"] or {}).values():
+            for key in RECORDED_FACTS:
+                part.pop(key, None)
         return hashlib.sha256(json.dumps(decisive, sort_keys=True).encode()).hexdigest()
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -80,13 +90,24 @@ def make(out: Path, python: str) -> None:
                              cwd=work)
         if run.returncode != 0:
             raise SystemExit(f"{' '.join(step)} failed:\n{run.stderr}")
-    listing = {p.relative_to(work).as_posix(): _digest(p) for p in sorted(work.rglob("*")) if p.is_file()}
+    listing = _listing(work)
     out.mkdir(parents=True, exist_ok=True)
     shutil.move(str(work), str(out / "work"))
     (out / "listing.json").write_text(json.dumps(listing, indent=1) + "\n")
     version = subprocess.run([python, "-c", "import pvnet_data; print(pvnet_data.__file__)"], capture_output=True,
                              text=True, cwd=out).stdout.strip()
     print(f"wrote {out / 'listing.json'}: {len(listing)} files, made by {version}")
+
+
+def _listing(work: Path) -> dict:
+    return {p.relative_to(work).as_posix(): _digest(p) for p in sorted(work.rglob("*")) if p.is_file()}
+
+
+def relist(out: Path) -> None:
+    """List a made set again (``OUT/work``), by this script's rules."""
+    listing = _listing(out / "work")
+    (out / "listing.json").write_text(json.dumps(listing, indent=1) + "\n")
+    print(f"wrote {out / 'listing.json'}: {len(listing)} files")
 
 
 def compare(a: Path, b: Path) -> int:
@@ -108,12 +129,17 @@ def main() -> int:
     mk.add_argument("out", type=Path)
     mk.add_argument("--python", default=sys.executable,
                     help="the Python of the venv whose pvnet-data makes the set (default: this one)")
+    rl = sub.add_parser("relist", help="list a made set (OUT/work) again, by this script's rules")
+    rl.add_argument("out", type=Path)
     cmp = sub.add_parser("compare", help="compare two listings; exit 1 when they differ")
     cmp.add_argument("a", type=Path)
     cmp.add_argument("b", type=Path)
     args = ap.parse_args()
     if args.command == "make":
         make(args.out, args.python)
+        return 0
+    if args.command == "relist":
+        relist(args.out)
         return 0
     return compare(args.a, args.b)
 

@@ -104,7 +104,7 @@ class Bar(_tqdm.tqdm):
         return super().update(n)
 engine.progress_bar = Bar  # the job engine's progress bar: its first update is the first image
 t0 = time.perf_counter()
-render_dataset(spec, RendererFactory.for_spec(spec, gl, 1), workers=workers, progress=True, gl=gl)
+render_dataset(spec, RendererFactory.for_spec(spec, gl, 1), workers=workers, progress=True)
 t1 = time.perf_counter()
 n = spec.renders.count * len(spec.objects)
 print(json.dumps({"total_s": t1 - t0, "steady_s": t1 - first["t"], "steady_n": n - 1,

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 __all__ = ["PvnetDataError", "SpecError", "ModelError", "DatasetError", "OutputError", "MissingDependencyError",
-           "WorkerError"]
+           "WorkerError", "validation_field", "validation_message"]
 
 
 class PvnetDataError(Exception):
@@ -73,3 +73,32 @@ class WorkerError(PvnetDataError):
 
     def __reduce__(self):
         return type(self), (self.where, self.sample, self.message, self.traceback)
+
+
+def validation_field(loc: tuple) -> str:
+    """The field path of a pydantic validation error's ``loc``, as a spec writes it (``objects[0].mesh``)."""
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in ("function-after", "tuple", "constrained-str"):
+            continue
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def validation_message(err: dict) -> str:
+    """A pydantic validation error in the words of our errors: what was expected, and what was given."""
+    msg = err["msg"]
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
+    kind = err["type"]
+    if kind == "extra_forbidden":
+        return "unknown key (check its spelling; docs/spec.md lists the fields)"
+    if kind == "missing":
+        return "missing required field"
+    got = err.get("input")
+    if kind not in ("value_error",) and got is not None and not isinstance(got, (dict, list)):
+        msg += f", got {got!r}"
+    return msg[0].lower() + msg[1:] if msg and not msg.startswith("expected") else msg

@@ -53,6 +53,15 @@ class Placed:
             x, y, w, h = 0, 0, 1, 1
         return cls(image[y:y + h, x:x + w], x, y, image.shape)
 
+    def tightened(self) -> "Placed":
+        """The same image, its crop cut down to the box of its non-zero pixels;
+        with none, a 1x1 zero crop at (0, 0) (what :meth:`tight` gives for an
+        empty image)."""
+        x, y, w, h = pixel_extent(self.crop != 0 if self.crop.ndim == 2 else np.any(self.crop != 0, axis=2))
+        if w <= 0:
+            return Placed(np.zeros((1, 1) + self.crop.shape[2:], self.crop.dtype), 0, 0, self.shape)
+        return Placed(self.crop[y:y + h, x:x + w], self.x + x, self.y + y, self.shape)
+
     @property
     def height(self) -> int:
         return int(self.crop.shape[0])
@@ -88,12 +97,19 @@ class Placed:
         x1, y1 = max(min(width, self.x + self.width), x0), max(min(height, self.y + self.height), y0)
         return Placed(self.crop[y0 - self.y:y1 - self.y, x0 - self.x:x1 - self.x], x0, y0, (height, width))
 
-    def draw_into(self, window: np.ndarray, x: int, y: int) -> None:
+    def draw_into(self, window: np.ndarray, x: int = 0, y: int = 0, where: np.ndarray | None = None) -> None:
         """Copy the crop into ``window``, an array whose top-left pixel is at
-        (x, y) of the same image, where they meet."""
+        (x, y) of the same image, where they meet: the whole crop, or only its
+        pixels where ``where`` (bool, the crop's shape) is set. The one plain
+        paste (:func:`pvnet_data.generation.blending.paste` blends)."""
         hit = overlap(self.x - x, self.y - y, self.width, self.height, window.shape[1], window.shape[0])
-        if hit is not None:
+        if hit is None:
+            return
+        if where is None:
             window[hit[1]] = self.crop[hit[0]]
+        else:
+            keep = where[hit[0]]
+            window[hit[1]][keep] = self.crop[hit[0]][keep]
 
     def region(self, image: np.ndarray) -> np.ndarray:
         """The view of ``image`` under the crop (the crop must lie inside it)."""

@@ -22,36 +22,11 @@ import yaml
 from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator,
                       model_validator)
 
-from pvnet_data.errors import SpecError
+from pvnet_data.errors import SpecError, validation_field, validation_message
 from pvnet_data.overrides import apply_overrides, override_of
+from pvnet_data.spec_types import _Frozen, _range
 
 SCHEMA_VERSION = 1
-
-
-def _range(lo_bound: float | None = None, hi_bound: float | None = None, integer: bool = False):
-    """A ``[lo, hi]`` pair with ``lo <= hi`` inside optional bounds."""
-
-    def check(v):
-        lo, hi = v
-        if lo > hi:
-            raise ValueError(f"expected two numbers lo <= hi, got [{lo}, {hi}]")
-        if lo_bound is not None and lo < lo_bound:
-            raise ValueError(f"expected values >= {lo_bound}, got [{lo}, {hi}]")
-        if hi_bound is not None and hi > hi_bound:
-            raise ValueError(f"expected values <= {hi_bound}, got [{lo}, {hi}]")
-        return v
-
-    def shape(v):
-        if not isinstance(v, (list, tuple)) or len(v) != 2:
-            raise ValueError(f"expected two numbers [lo, hi], got {v!r}")
-        return v
-
-    kind = tuple[int, int] if integer else tuple[float, float]
-    return Annotated[kind, BeforeValidator(shape), AfterValidator(check)]
-
-
-class _Frozen(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
 
 
 class ContinuousSymmetry(_Frozen):
@@ -154,6 +129,9 @@ SHADINGS = ("pbr", "phong")
 #: the composition root's registry (``renderers.BACKENDS``), never by the library.
 RENDERERS = ("pyrender",)
 
+#: Mesh files that trimesh reads and the spec accepts (objects, distractors).
+MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf", ".stl", ".off")
+
 
 class RenderSpec(_Frozen):
     count: int = Field(ge=0, le=10_000_000, description="renders per object")
@@ -187,7 +165,7 @@ class CompositeSpec(_Frozen):
     source_min_visib_fract: float = Field(0.9, ge=0.0, le=1.0)
     scale: _range(0.05, 20) = (0.8, 1.2)
     inplane_deg: _range(-180, 180) = (-30.0, 30.0)
-    blending: tuple[Literal["none", "gaussian", "box", "motion", "poisson"], ...] = BLEND_MODES
+    blending: tuple[Literal[BLEND_MODES], ...] = BLEND_MODES
     min_visib_fract: float = Field(0.1, ge=0.0, le=1.0)
     below_min: Literal["redraw", "drop"] = "redraw"
     max_redraws: int = Field(20, ge=0, le=1000)
@@ -308,49 +286,31 @@ class DatasetSpec(_Frozen):
         """An input path of this spec, made absolute against the spec file's folder."""
         return path if path.is_absolute() else (self.base_dir / path).resolve()
 
+    @property
+    def composite_viewpoints(self) -> ViewpointSpec:
+        """The viewpoints of composites' rendered instances: ``composites.viewpoints``,
+        or the renders' when it is not given."""
+        comp = self.composites
+        return comp.viewpoints if comp is not None and comp.viewpoints is not None else self.renders.viewpoints
+
+    @property
+    def composite_lighting(self) -> LightingSpec:
+        """The lighting of composites' rendered instances: ``composites.lighting``,
+        or the renders' when it is not given."""
+        comp = self.composites
+        return comp.lighting if comp is not None and comp.lighting is not None else self.renders.lighting
+
     def to_dict(self) -> dict[str, Any]:
-        """The resolved spec as plain data (paths as written), as saved with the output.
-        Options added after the first data sets (:data:`LATER_OPTIONS`) are left
-        out where they hold their default, so that the manifests and spec hashes
-        of data sets made before an option existed stay what they were; a spec
-        without one means its default."""
-        data = self.model_dump(mode="json", by_alias=True)
-        for section, key, default in LATER_OPTIONS:
-            if isinstance(data.get(section), dict) and key in data[section] and data[section][key] == default:
-                del data[section][key]
-        return data
+        """The resolved spec as plain data, every field (paths as written), as
+        saved with the output; :func:`spec_hash` decides what of it counts."""
+        return self.model_dump(mode="json", by_alias=True)
 
 
-#: (section, option, default) of options added after data sets were made; see
-#: :meth:`DatasetSpec.to_dict`.
+#: (section, option, default) of options added after data sets were made:
+#: :func:`spec_hash` leaves them out where they hold their default, so that the
+#: spec hashes of data sets made before an option existed stay what they were
+#: (a spec without one means its default).
 LATER_OPTIONS = (("renders", "shading", "pbr"), ("renders", "renderer", "pyrender"), ("composites", "pool", None))
-
-
-def _format_loc(loc: tuple) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        elif part in ("function-after", "tuple", "constrained-str"):
-            continue
-        else:
-            out += ("." if out else "") + str(part)
-    return out
-
-
-def _format_message(err: dict) -> str:
-    msg = err["msg"]
-    if msg.startswith("Value error, "):
-        msg = msg[len("Value error, "):]
-    kind = err["type"]
-    if kind == "extra_forbidden":
-        return "unknown key (check its spelling; docs/spec.md lists the fields)"
-    if kind == "missing":
-        return "missing required field"
-    got = err.get("input")
-    if kind not in ("value_error",) and got is not None and not isinstance(got, (dict, list)):
-        msg += f", got {got!r}"
-    return msg[0].lower() + msg[1:] if msg and not msg.startswith("expected") else msg
 
 
 def parse_spec(data: Any, file: Path | None = None) -> DatasetSpec:
@@ -366,7 +326,7 @@ def parse_spec(data: Any, file: Path | None = None) -> DatasetSpec:
         spec = DatasetSpec.model_validate({**data, "source": file.resolve() if file else None})
     except ValidationError as exc:
         err = exc.errors()[0]
-        raise SpecError(file, _format_loc(err["loc"]), _format_message(err)) from None
+        raise SpecError(file, validation_field(err["loc"]), validation_message(err)) from None
     _check_files(spec, file)
     return spec
 
@@ -376,8 +336,9 @@ def _check_files(spec: DatasetSpec, file: Path | None) -> None:
         path = spec.resolve(obj.mesh)
         if not path.is_file():
             raise SpecError(file, f"objects[{i}].mesh", f"expected a mesh file, {path} does not exist")
-        if path.suffix.lower() not in (".ply", ".obj", ".glb", ".gltf", ".off", ".stl"):
-            raise SpecError(file, f"objects[{i}].mesh", f"expected a .ply, .obj, .glb or .gltf file, got {path.name}")
+        if path.suffix.lower() not in MESH_SUFFIXES:
+            raise SpecError(file, f"objects[{i}].mesh", f"expected a mesh file ({', '.join(MESH_SUFFIXES)}), "
+                                                        f"got {path.name}")
     if spec.backgrounds.dir is not None:
         path = spec.resolve(spec.backgrounds.dir)
         if not path.is_dir():
@@ -440,8 +401,13 @@ def canonical_json(data: Any) -> str:
 def spec_hash(spec: DatasetSpec, asset_digests: dict[str, str]) -> str:
     """Hash of everything that decides the samples: the spec (without the output
     folder, which only says where they go, and the training settings, which do
-    not touch the data) and the digests of its assets."""
+    not touch the data) and the digests of its assets; options of
+    :data:`LATER_OPTIONS` at their defaults count as absent."""
     content = spec.to_dict()
+    for section, key, default in LATER_OPTIONS:
+        where = content if section is None else content.get(section)
+        if isinstance(where, dict) and key in where and where[key] == default:
+            del where[key]
     content["output"] = {k: v for k, v in content["output"].items() if k != "dir"}
     content.pop("train", None)
     blob = canonical_json({"spec": content, "assets": asset_digests})

@@ -27,7 +27,7 @@ nothing in pyrender; no other module of pvnet-data touches pyrender's private na
    fragment shader for :data:`PHONG_SHADER`.
 
 What this relies on in the installed pyrender is checked by
-``tests/test_renderer_registry.py::test_the_pyrender_internals_the_adapter_relies_on``
+``tests/renderers/test_renderer_registry.py::test_the_pyrender_internals_the_adapter_relies_on``
 (which fails when a pyrender release renames or reshapes any of it):
 ``OffscreenRenderer._renderer``; ``Renderer._program_cache``;
 ``Renderer._configure_main_framebuffer`` calling the module global

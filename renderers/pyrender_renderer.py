@@ -73,6 +73,9 @@ class _Context:
             self.add(obj_id, mesh)
 
     def add(self, obj_id: int, mesh) -> None:
+        old = self.nodes.get(obj_id)
+        if old is not None:  # added again (a worker's parts share one renderer): the new mesh replaces it
+            self.scene.remove_node(old)
         node = self.scene.add(pyrender.Mesh.from_trimesh(mesh, smooth=True), name=f"obj_{obj_id}")
         node.mesh.is_visible = False
         self.nodes[obj_id] = node
@@ -116,6 +119,7 @@ class PyrenderRenderer:
         self._contexts: "OrderedDict[tuple[int, int], _Context]" = OrderedDict()
 
     def add_object(self, obj_id: int, mesh) -> None:
+        """Upload ``mesh`` as object ``obj_id``; an id added again gets the new mesh."""
         self._meshes[obj_id] = mesh
         bounds = np.asarray(mesh.bounds)
         center = bounds.mean(axis=0)

@@ -49,6 +49,14 @@ def tiny_spec_dict(out_dir: Path, **changes) -> dict:
     return spec
 
 
+def composite_changes(**composites) -> dict:
+    """Spec changes for a composites-only tiny data set on a 200x150 camera."""
+    return {"camera": {"width": 200, "height": 150, "K": [[180.0, 0, 100.2], [0, 181.0, 74.6], [0, 0, 1]]},
+            "renders.count": 0,
+            "composites": {"count": 12, "instances": [2, 4], "scale": [0.9, 1.1], "min_visib_fract": 0.0,
+                           "viewpoints": {"distance_m": [0.3, 0.5]}, **composites}}
+
+
 @pytest.fixture
 def write_spec(tmp_path):
     """write_spec(**changes) -> path of a tiny spec file (changes as dotted keys)."""

@@ -2,7 +2,7 @@
 docs/architecture.md ("What may import what") allows, no import cycles between
 its modules, ``import pvnet_data`` (everything but the PVNet trainer) never
 loads OpenGL or torch, and no module grows past a readable size. That the
-library names no renderer backend in a string is tests/test_renderer_registry.py's."""
+library names no renderer backend in a string is tests/renderers/test_renderer_registry.py's."""
 
 from __future__ import annotations
 
@@ -207,7 +207,8 @@ def test_no_module_is_too_long():
 # docs/architecture.md's "What may import what", as data: change the two together.
 # The standard library (sys.stdlib_module_names) is allowed everywhere.
 
-BASE = ("errors", "spec", "overrides", "progress", "geometry", "placed", "keypoints", "metrics")
+BASE = ("errors", "spec", "spec_types", "spec_scenes", "overrides", "progress", "geometry", "placed", "keypoints",
+        "metrics")
 
 
 @dataclass(frozen=True)

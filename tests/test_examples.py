@@ -92,7 +92,7 @@ HELP_EXAMPLES = {
                                        "--workers", "1", "--quiet"], []),
     ("render", "--set renders.count=100"): (["render", "{spec}", "--set", "renders.count=100", "--set",
                                              "output.dir={tmp}/hundred", "--workers", "1", "--quiet"], []),
-    ("render", "auto, or HOST:6379"): None,  # a Ray cluster's address: tests/test_ray.py starts a local one
+    ("render", "auto, or HOST:6379"): None,  # a Ray cluster's address: tests/generation/test_ray.py starts a local one
     ("train", "recipes/demo.yaml"): (["train", "{spec}", "--out", "{tmp}/run", "--set", "output.dir={data}",
                                       "--set", "train.epochs=1", *SMALL_TRAIN], TORCH),
     ("train", "out/duck/renders out/duck/composites"): (["train", "--data", "{data}/renders", "{data}/composites",

@@ -127,3 +127,39 @@ def test_cli_reports_spec_errors_without_traceback(write_spec):
     assert r.stderr.startswith("pvnet-data render: error: --set renders.count=-1: ")  # the option, not the file
     assert "greater than or equal to 0" in r.stderr and f"(it sets renders.count of {path})" in r.stderr
     assert not (path.parent / "out").exists()
+
+
+def test_the_saved_spec_is_whole_and_later_options_keep_old_hashes(write_spec):
+    """The saved spec holds every field, defaults too; the hash of a spec whose
+    later options (renderer, shading, pool) hold their defaults is the hash of
+    the spec as it was saved before they existed: computed here from that older
+    dict by hand, the rule's other side."""
+    import hashlib
+    import json
+
+    spec = load_spec(write_spec(**{"composites.count": 2}))
+    saved = spec.to_dict()
+    assert saved["renders"]["renderer"] == "pyrender" and saved["renders"]["shading"] == "pbr"
+    assert saved["composites"]["pool"] is None and saved["composites"]["viewpoints"] is None
+    older = json.loads(json.dumps(saved))
+    del older["renders"]["renderer"], older["renders"]["shading"], older["composites"]["pool"]
+    older["output"].pop("dir")
+    older.pop("train")
+    blob = json.dumps({"spec": older, "assets": {"a": "1"}}, sort_keys=True, separators=(",", ":"))
+    assert spec_hash(spec, {"a": "1"}) == hashlib.sha256(blob.encode()).hexdigest()[:16]
+    phong = load_spec(write_spec("phong.yaml", **{"composites.count": 2, "renders.shading": "phong"}))
+    assert spec_hash(phong, {"a": "1"}) != spec_hash(spec, {"a": "1"})
+
+
+def test_composites_fall_back_to_the_renders_viewpoints_and_lighting(write_spec):
+    spec = load_spec(write_spec(**{"composites.count": 2}))
+    assert spec.composites.viewpoints is None and spec.composite_viewpoints == spec.renders.viewpoints
+    assert spec.composite_lighting == spec.renders.lighting
+    own = load_spec(write_spec("own.yaml", **{"composites.count": 2, "composites.viewpoints": {"distance_m": [0.5, 0.6]},
+                                              "composites.lighting": {"ambient": [0.1, 0.2]}}))
+    assert own.composite_viewpoints.distance_m == (0.5, 0.6) and own.composite_lighting.ambient == (0.1, 0.2)
+
+
+def test_cut_instances_cannot_be_occluded_by_depth(write_spec):
+    with pytest.raises(SpecError, match="occlusion: depth needs rendered instances"):
+        load_spec(write_spec(**{"composites": {"count": 2, "source": "elsewhere", "occlusion": "depth"}}))

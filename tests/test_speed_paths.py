@@ -86,7 +86,7 @@ def test_default_shading_leaves_specs_and_hashes_unchanged(tmp_path):
     phong = tiny_spec_dict(tmp_path / "out", **{"renders.shading": "phong"})
     a, b, c = (parse_spec(d, None) for d in (plain, explicit, phong))
     assert a.renders.shading == b.renders.shading == "pbr" and c.renders.shading == "phong"
-    assert "shading" not in a.to_dict()["renders"] and a.to_dict() == b.to_dict()
+    assert a.to_dict()["renders"]["shading"] == "pbr" and a.to_dict() == b.to_dict()
     assert c.to_dict()["renders"]["shading"] == "phong"
     assets = {"obj_1": "x"}
     assert spec_hash(a, assets) == spec_hash(b, assets) != spec_hash(c, assets)
@@ -101,7 +101,7 @@ def test_phong_changes_colours_only(make_dataset):
     phong_root = make_dataset("phong", **{"renders.shading": "phong"})
     phong = open_dataset(phong_root)
     assert phong.manifest.spec["renders"]["shading"] == "phong"
-    assert "shading" not in pbr.manifest.spec["renders"]
+    assert pbr.manifest.spec["renders"]["shading"] == "pbr"
     assert pbr.manifest.spec_hash != phong.manifest.spec_hash
     differs = 0
     for a, b in zip(pbr, phong):

@@ -20,6 +20,7 @@ from pvnet_data.assets.model_cache import cached_arrays
 from pvnet_data.errors import ModelError
 from pvnet_data.geometry import bbox_corners
 from pvnet_data.keypoints import surface_keypoints
+from pvnet_data.spec import MESH_SUFFIXES
 from pvnet_data.store.files import atomic_path
 
 __all__ = ["UNIT_SCALE", "MESH_SUFFIXES", "ModelInfo", "ObjectModel", "hull_points", "exact_diameter",
@@ -29,7 +30,6 @@ __all__ = ["UNIT_SCALE", "MESH_SUFFIXES", "ModelInfo", "ObjectModel", "hull_poin
 #: Metres per unit of a mesh file.
 UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
 #: Mesh files that trimesh reads here.
-MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf", ".stl", ".off")
 
 
 @dataclass(frozen=True)

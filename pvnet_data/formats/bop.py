@@ -179,7 +179,7 @@ class BopContext(RealContext):
                 return p
         return d / sub / f"{im:06d}.png"
 
-    def make_sample(self, index: int) -> dict:
+    def make_sample(self, index: int):
         scene, im = self.items[index]
         d = self.split / scene
         gt_all, cam_all, info_all = self._scene(scene)
@@ -222,10 +222,9 @@ class BopContext(RealContext):
             px_all = max(px_all, int(visible.sum()))
             instances.append(instance_annotation(obj_id, R, t, K, self.models[obj_id].info.keypoints_3d, visible,
                                                  px_all, box))
-        return {"index": index, "kind": "real", "rgb": rgb, "rgb_encoded": encoded, "depth": depth, "mask": mask,
-                "K": K, "instances": instances,
-                "params": {"source": f"{self.split.name}/{scene}/{im:06d}", "mask_visib_overlap_px": overlap,
-                           "unknown_objects": unknown}}
+        return self.sample(index, rgb, encoded, depth, mask, K, instances,
+                           {"source": f"{self.split.name}/{scene}/{im:06d}", "mask_visib_overlap_px": overlap,
+                            "unknown_objects": unknown})
 
 
 

@@ -19,9 +19,12 @@ import numpy as np
 
 from pvnet_data.assets.models import load_model
 from pvnet_data.errors import DatasetError
+from pvnet_data.generation.annotations import add_keypoint_flags, model_keypoints
 from pvnet_data.generation.tiles import whole_silhouette
+from pvnet_data.placed import Placed
 from pvnet_data.store.images import decode_image_file, read_image_file
 from pvnet_data.store.outputs import staged_output
+from pvnet_data.store.sample import Sample
 
 __all__ = ["ImportSettings", "SPLIT_AUTO", "SPLIT_NAME", "split_hint", "auto_split", "read_json", "json_field",
            "read_image", "read_color_image", "plain_rgb_format", "resolve_image_format", "check_units", "load_checked",
@@ -231,6 +234,13 @@ class RealContext:
                 self.renderer.add_object(oid, model.mesh)
         return whole_silhouette(self.renderer, self.models[obj_id], R, t, K)
 
+    def sample(self, index: int, rgb, encoded, depth, mask, K, instances, params) -> Sample:
+        """An imported image as a finished sample: full-frame ``mask`` and
+        ``depth`` (or None) placed as the boxes of their non-zero pixels, the
+        keypoint flags set."""
+        sample = Sample(index, "real", rgb, K, Placed.tight(mask), None if depth is None else Placed.tight(depth),
+                        instances, params, rgb_encoded=encoded)
+        return add_keypoint_flags(sample, model_keypoints(self.models.values()))
 
 
 

@@ -161,7 +161,7 @@ class LinemodContext(RealContext):
                 raise DatasetError(cam, f"expected a 3x3 matrix of numbers ({exc})") from None
         self._factory = renderer_factory
 
-    def make_sample(self, index: int) -> dict:
+    def make_sample(self, index: int):
         cls, i = self.items[index]
         custom = self.settings.layout == "custom"
         d = self.root if custom else self.root / cls
@@ -192,9 +192,8 @@ class LinemodContext(RealContext):
         else:
             px_all, box = max(sil.count, int(visible.sum())), sil.bbox()
         inst = instance_annotation(obj_id, R, t, self.K, self.models[obj_id].info.keypoints_3d, visible, px_all, box)
-        return {"index": index, "kind": "real", "rgb": rgb, "rgb_encoded": encoded, "depth": None,
-                "mask": visible.astype(np.uint16),
-                "K": self.K.copy(), "instances": [inst], "params": {"source": str(img_path.relative_to(self.root))}}
+        return self.sample(index, rgb, encoded, None, visible.astype(np.uint16), self.K.copy(), [inst],
+                           {"source": str(img_path.relative_to(self.root))})
 
 
 # --- out --------------------------------------------------------------------------

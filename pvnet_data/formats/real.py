@@ -16,7 +16,7 @@ from pvnet_data.formats.bop import OBJECTS_FILE, BopContext, bop_items, bop_mode
 from pvnet_data.formats.common import SPLIT_AUTO, ImportSettings, read_json, resolve_image_format
 from pvnet_data.formats.linemod import (LinemodContext, linemod_items, linemod_models, linemod_rgb_suffixes,
                                         linemod_split)
-from pvnet_data.generation.jobs import Job, PartPlan, run_job
+from pvnet_data.generation.jobs import Job, PartPlan, RunOptions, run_job
 from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import listing_digest
 
@@ -77,15 +77,15 @@ def import_job(settings: ImportSettings) -> Job:
 
 
 def import_dataset(settings: ImportSettings, renderer_factory, workers: int = 1, progress: bool = True,
-                   overwrite: bool = False, gl: str | None = None) -> Path:
+                   overwrite: bool = False) -> Path:
     """``pvnet-data import``: the data set at ``settings.source`` into ``settings.out``;
     what the layout had that could not be kept as it is (masks two instances
     claim, annotations of objects without a model) is warned about and counted."""
     settings = resolved_settings(settings)
     if settings.layout == "bop" and not (Path(settings.source) / OBJECTS_FILE).is_file():
         log.info(_plain_bop_note(settings))
-    root = run_job(settings, (), lambda: import_job(settings), renderer_factory, max(1, int(workers)), progress,
-                   overwrite, gl)
+    root = run_job(settings, (), lambda: import_job(settings), renderer_factory,
+                   RunOptions(max(1, int(workers)), progress, overwrite))
     for line in import_warnings(open_dataset(root, verify=False)):
         log.warning(line)
     return root

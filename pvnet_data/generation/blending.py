@@ -9,7 +9,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from pvnet_data.placed import overlap
+from pvnet_data.placed import Placed, overlap
 
 #: Pixels of context kept around a pasted object, for blur kernels to spread into.
 PAD = 8
@@ -25,11 +25,11 @@ def motion_kernel(length: int, angle_deg: float) -> np.ndarray:
     return k / k.sum()
 
 
-def paste(canvas: np.ndarray, rgb: np.ndarray, silhouette: np.ndarray, x: int, y: int, mode: str,
-          rng: np.random.Generator) -> dict:
-    """Paste ``rgb`` (h, w, 3) uint8 where ``silhouette`` (h, w) bool is set onto
-    ``canvas`` (H, W, 3) uint8, in place, with its top-left pixel at (x, y) (the
-    patch lies inside the canvas). Returns the mode's drawn parameters."""
+def paste(canvas: np.ndarray, layer: Placed, silhouette: np.ndarray, mode: str, rng: np.random.Generator) -> dict:
+    """Paste ``layer`` (an (h, w, 3) uint8 crop placed inside the canvas) where
+    ``silhouette`` (h, w) bool is set onto ``canvas`` (H, W, 3) uint8, in
+    place. Returns the mode's drawn parameters."""
+    rgb, x, y = layer.crop, layer.x, layer.y
     h, w = silhouette.shape
     H, W = canvas.shape[:2]
     if not silhouette.any():
@@ -37,7 +37,7 @@ def paste(canvas: np.ndarray, rgb: np.ndarray, silhouette: np.ndarray, x: int, y
     if mode == "poisson":
         return _poisson(canvas, rgb, silhouette, x, y)
     if mode == "none":  # a plain copy: what the float path below gives for it, bit for bit
-        canvas[y:y + h, x:x + w][silhouette] = rgb[silhouette]
+        layer.draw_into(canvas, where=silhouette)
         return {"mode": mode}
     # Work on the patch grown by PAD pixels of context, inside the canvas.
     x0, y0 = max(0, x - PAD), max(0, y - PAD)

@@ -42,17 +42,21 @@ import cv2
 import numpy as np
 
 from pvnet_data.assets.backgrounds import Backgrounds, spec_backgrounds
-from pvnet_data.assets.models import MESH_SUFFIXES, ObjectModel, load_model, spec_models
+from pvnet_data.assets.models import ObjectModel, load_model, spec_models
 from pvnet_data.errors import DatasetError
-from pvnet_data.generation.annotations import instance_annotation
+from pvnet_data.generation.annotations import add_keypoint_flags, instance_annotation, model_keypoints
 from pvnet_data.generation.blending import paste
 from pvnet_data.generation.instance_pool import InstancePool, turn_camera
 from pvnet_data.generation.jobs import PartPlan
 from pvnet_data.generation.sampling import pose_from_view, sample_directions, sample_lighting, sample_rng
 from pvnet_data.generation.tiles import ObjectRender, render_object, spec_renderer
+from pvnet_data.generation.warp import warp_box, warp_placed
 from pvnet_data.geometry import bop_bbox_extent, rotation_about_axis
+from pvnet_data.placed import Placed
+from pvnet_data.spec import MESH_SUFFIXES
 from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import listing_digest, shards_digest
+from pvnet_data.store.sample import Sample
 
 __all__ = ["CompositeContext", "composite_context", "composites_plan", "composites_assets", "open_source",
            "too_hidden", "DISTRACTOR_ID_BASE"]
@@ -63,22 +67,24 @@ DISTRACTOR_ID_BASE = 1_000_000
 
 @dataclass
 class Layer:
-    """One pasted thing: its pixels (a box at (x, y) of the image), silhouette,
-    depth, pose and how it was made."""
+    """One pasted thing: what is drawn (its colour, depth and silhouette,
+    placed in the image), its pose and how it was made."""
 
-    rgb: np.ndarray  # (h, w, 3) uint8
-    silhouette: np.ndarray  # (h, w) bool, inside the image
-    depth: np.ndarray | None  # (h, w) float32
-    x: int
-    y: int
+    drawn: ObjectRender
     obj_id: int | None  # None for a distractor
     R: np.ndarray
     t: np.ndarray
     K: np.ndarray
-    px_count_all: int
-    bbox_obj: list
     params: dict = field(default_factory=dict)
-    visible: np.ndarray | None = None  # silhouette less what the layers above cover
+    visible: np.ndarray | None = None  # the silhouette's crop less what the layers above cover
+
+    @property
+    def silhouette(self) -> Placed:
+        return self.drawn.silhouette
+
+    @property
+    def px_count_all(self) -> int:
+        return self.drawn.px_count_all
 
 
 def distractor_files(folder: Path) -> list[Path]:
@@ -117,6 +123,7 @@ class CompositeContext:
         self.spec, self.comp = spec, spec.composites
         self.models = models
         self.by_id = {m.info.obj_id: m for m in models}
+        self.keypoints = model_keypoints(models)
         self.distractors = distractors
         self.renderer = renderer
         self.backgrounds = backgrounds
@@ -148,18 +155,18 @@ class CompositeContext:
         spec, comp = self.spec, self.comp
         W, H = spec.camera.width, spec.camera.height
         K = np.asarray(spec.camera.K, np.float64)
-        vp = comp.viewpoints or spec.renders.viewpoints
+        vp = spec.composite_viewpoints
         d, el, az = sample_directions(rng, 1, vp.elevation_deg, vp.azimuth_deg)
         inplane = float(rng.uniform(*vp.inplane_deg) + rng.uniform(*comp.inplane_deg))
         scale = float(rng.uniform(*comp.scale))
         distance = float(rng.uniform(*vp.distance_m)) / scale
         center_px = rng.uniform([0.0, 0.0], [W, H])
         R, t = pose_from_view(d[0], inplane, distance, model.info.center_3d, K, center_px)
-        lighting = sample_lighting(rng, comp.lighting or spec.renders.lighting, R @ model.info.center_3d + t)
+        lighting = sample_lighting(rng, spec.composite_lighting, R @ model.info.center_3d + t)
         obj = render_object(self.renderer, model, R, t, K, W, H, lighting)
-        return _layer(obj, model, annotated, R, t, K,
-                      {"source": "render", "elevation_deg": float(el[0]), "azimuth_deg": float(az[0]),
-                       "inplane_deg": inplane, "distance_m": distance, "center_px": center_px.tolist()})
+        return Layer(obj, model.info.obj_id if annotated else None, R, t, K,
+                     {"source": "render", "elevation_deg": float(el[0]), "azimuth_deg": float(az[0]),
+                      "inplane_deg": inplane, "distance_m": distance, "center_px": center_px.tolist()})
 
     def _pooled_layer(self, rng, index: int, model: ObjectModel, annotated: bool) -> Layer:
         """An entry of the instance pool turned to a random place and roll
@@ -167,7 +174,7 @@ class CompositeContext:
         spec, comp = self.spec, self.comp
         W, H = spec.camera.width, spec.camera.height
         K = np.asarray(spec.camera.K, np.float64)
-        vp = comp.viewpoints or spec.renders.viewpoints
+        vp = spec.composite_viewpoints
         block, j, entry = self.pool.draw(rng, index, model)
         inplane = float(rng.uniform(*vp.inplane_deg) + rng.uniform(*comp.inplane_deg))
         center_px = rng.uniform([0.0, 0.0], [W, H])
@@ -175,12 +182,12 @@ class CompositeContext:
         obj = None
         if entry is not None:
             R, t = pose_from_view(entry.direction, inplane, entry.distance_m, model.info.center_3d, K, center_px)
-            obj = turn_camera(entry.rgb, entry.depth, entry.x0, entry.y0, K, R @ entry.R.T, W, H)
+            obj = turn_camera(entry.rgb, entry.depth, K, R @ entry.R.T, W, H)
             params.update(elevation_deg=entry.elevation_deg, azimuth_deg=entry.azimuth_deg,
                           distance_m=entry.distance_m)
         if obj is None:  # too near to tile or to turn: a fresh render in its place
             return self._render_layer(rng, model, annotated)
-        return _layer(obj, model, annotated, R, t, K, params)
+        return Layer(obj, model.info.obj_id if annotated else None, R, t, K, params)
 
     def _cut_layer(self, rng) -> Layer:
         """An instance cut from the source data set, warped exactly (module docstring)."""
@@ -206,34 +213,30 @@ class CompositeContext:
         A = np.diag([s, s, 1.0])
         A[:2, 2] = target - (lin @ centroid)[:2]
         M = A @ roll  # source pixel -> composite pixel
-        corners = np.array([[x, y, 1], [x + w, y, 1], [x, y + h, 1], [x + w, y + h, 1]], np.float64) - [0.5, 0.5, 0]
-        warped = (M @ corners.T).T[:, :2]
-        lo = np.floor(warped.min(axis=0)).astype(int) - 1
-        hi = np.ceil(warped.max(axis=0)).astype(int) + 1
+        lo, hi, _ = warp_box(M, x, y, w, h, affine=True)
         lo = np.maximum(lo, 0)
         hi = np.minimum(hi, [W - 1, H - 1])
         R2, t2 = Rz @ inst["R"], Rz @ inst["t"]
         K2 = A @ K
         if np.any(hi < lo):  # lands outside the image entirely
-            return Layer(np.zeros((0, 0, 3), np.uint8), np.zeros((0, 0), bool), None, 0, 0, inst["obj_id"],
-                         R2, t2, K2, 1, [-1, -1, -1, -1], {"source": "cut"})
-        tw, th = int(hi[0] - lo[0] + 1), int(hi[1] - lo[1] + 1)
-        # Map from the crop's own pixel grid to the tile's.
-        T_crop = np.array([[1, 0, x], [0, 1, y], [0, 0, 1]], np.float64)
-        T_tile = np.array([[1, 0, -lo[0]], [0, 1, -lo[1]], [0, 0, 1]], np.float64)
-        M_tile = (T_tile @ M @ T_crop)[:2]
-        out_rgb = cv2.warpAffine(np.ascontiguousarray(rgb), M_tile, (tw, th), flags=cv2.INTER_LINEAR,
-                                 borderMode=cv2.BORDER_CONSTANT)
-        out_sil = cv2.warpAffine(sil.astype(np.uint8), M_tile, (tw, th), flags=cv2.INTER_NEAREST) > 0
+            empty = ObjectRender(Placed(np.zeros((0, 0, 3), np.uint8), 0, 0, (H, W)), None,
+                                 Placed(np.zeros((0, 0), bool), 0, 0, (H, W)), 1, [-1, -1, -1, -1])
+            return Layer(empty, inst["obj_id"], R2, t2, K2, {"source": "cut"})
+        box = (int(lo[0]), int(lo[1]), int(hi[0] - lo[0] + 1), int(hi[1] - lo[1] + 1))
+        out_rgb = warp_placed(Placed(rgb, x, y, (H, W)), box, cv2.INTER_LINEAR, affine=True, dst_from_src=M)
+        out_sil = warp_placed(Placed(sil.astype(np.uint8), x, y, (H, W)), box, cv2.INTER_NEAREST, affine=True,
+                              dst_from_src=M).crop > 0
         out_depth = None
         if depth is not None:
-            out_depth = cv2.warpAffine(np.ascontiguousarray(depth, np.float32), M_tile, (tw, th),
-                                       flags=cv2.INTER_NEAREST) * out_sil
+            warped = warp_placed(Placed(np.asarray(depth, np.float32), x, y, (H, W)), box, cv2.INTER_NEAREST,
+                                 affine=True, dst_from_src=M)
+            out_depth = Placed(warped.crop * out_sil, box[0], box[1], (H, W))
         whole = render_object(self.renderer, model, R2, t2, K2, W, H, None)
         px_all = max(whole.px_count_all, int(np.count_nonzero(out_sil)))
-        return Layer(out_rgb, out_sil, out_depth, int(lo[0]), int(lo[1]), inst["obj_id"], R2, t2, K2, px_all,
-                     whole.bbox_obj, {"source": "cut", "from": sample["id"], "instance": ii, "scale": s,
-                                      "inplane_deg": theta, "center_px": target.tolist()})
+        drawn = ObjectRender(out_rgb, out_depth, Placed(out_sil, box[0], box[1], (H, W)), px_all, whole.bbox_obj)
+        return Layer(drawn, inst["obj_id"], R2, t2, K2, {"source": "cut", "from": sample["id"], "instance": ii,
+                                                        "scale": s, "inplane_deg": theta,
+                                                        "center_px": target.tolist()})
 
     def _instance_layer(self, rng, index: int, model: ObjectModel, annotated: bool) -> Layer:
         if self.pool is not None:
@@ -257,21 +260,21 @@ class CompositeContext:
                 layers.append(self._instance_layer(rng, index, model, False))
         order = rng.permutation(len(layers))  # random 2D order: later layers are in front
         layers = [layers[i] for i in order]
-        shape = (self.spec.camera.height, self.spec.camera.width)
         if comp.occlusion_mode == "depth":
             return occlude_by_depth(layers)
-        occupied = np.zeros(shape, bool)
+        x0, y0, w, h = union_box([layer.silhouette for layer in layers])
+        occupied = np.zeros((h, w), bool)
         for layer in reversed(layers):
-            h, w = layer.silhouette.shape
-            region = occupied[layer.y:layer.y + h, layer.x:layer.x + w]
-            layer.visible = layer.silhouette & ~region
-            region |= layer.silhouette
+            sil = layer.silhouette
+            region = occupied[sil.y - y0:sil.y - y0 + sil.height, sil.x - x0:sil.x - x0 + sil.width]
+            layer.visible = sil.crop & ~region
+            region |= sil.crop
         return layers
 
     def _too_hidden(self, layer: Layer) -> bool:
         return too_hidden(layer, self.comp.min_visib_fract)
 
-    def make_sample(self, index: int) -> dict:
+    def make_sample(self, index: int) -> Sample:
         spec, comp = self.spec, self.comp
         W, H = spec.camera.width, spec.camera.height
         rng = sample_rng(spec.seed, "composites", index)
@@ -285,33 +288,36 @@ class CompositeContext:
             redraws += 1
 
         image = background
-        depth = np.zeros((H, W), np.float32)
-        mask = np.zeros((H, W), np.uint16)
+        # Mask and depth cover the layers' union only, placed in the image.
+        ux, uy, uw, uh = union_box([layer.silhouette for layer in layers])
+        depth = np.zeros((uh, uw), np.float32)
+        mask = np.zeros((uh, uw), np.uint16)
         instances, layer_params = [], []
         by_depth = comp.occlusion_mode == "depth"
         for layer in layers:
             mode = comp.blending[int(rng.integers(len(comp.blending)))]
             # By depth, layers come far to near and each shows only where it is the nearest surface.
-            drawn = layer.visible if by_depth else layer.silhouette
-            blend = paste(image, layer.rgb, drawn, layer.x, layer.y, mode, rng)
-            h, w = layer.silhouette.shape
-            if layer.depth is not None:
-                region = depth[layer.y:layer.y + h, layer.x:layer.x + w]
-                region[drawn] = layer.depth[drawn]
+            drawn = layer.visible if by_depth else layer.silhouette.crop
+            blend = paste(image, layer.drawn.rgb, drawn, mode, rng)
+            sil = layer.silhouette
+            window = np.s_[sil.y - uy:sil.y - uy + sil.height, sil.x - ux:sil.x - ux + sil.width]
+            if layer.drawn.depth is not None:
+                depth[window][drawn] = layer.drawn.depth.crop[drawn]
             kept = layer.obj_id is not None and not self._too_hidden(layer)
             if kept:
-                region = mask[layer.y:layer.y + h, layer.x:layer.x + w]
-                region[layer.visible] = len(instances) + 1
+                mask[window][layer.visible] = len(instances) + 1
                 model = self.by_id[layer.obj_id]
                 instances.append(instance_annotation(layer.obj_id, layer.R, layer.t, layer.K,
                                                      model.info.keypoints_3d, layer.visible, layer.px_count_all,
-                                                     layer.bbox_obj, offset=(layer.x, layer.y)))
+                                                     layer.drawn.bbox_obj, offset=(sil.x, sil.y)))
             layer_params.append({**layer.params, "obj_id": layer.obj_id, "annotated": kept,
                                  "dropped": layer.obj_id is not None and not kept, "blend": blend})
-        return {"index": index, "kind": "composite", "rgb": image, "depth": depth, "mask": mask,
-                "K": np.asarray(spec.camera.K, np.float64), "instances": instances,
-                "params": {"background": background_name, "redraws": redraws, "occlusion": comp.occlusion_mode,
-                           "layers": layer_params}}
+        shape = (H, W)
+        sample = Sample(index, "composite", image, np.asarray(spec.camera.K, np.float64),
+                        Placed(mask, ux, uy, shape).tightened(), Placed(depth, ux, uy, shape).tightened(), instances,
+                        {"background": background_name, "redraws": redraws, "occlusion": comp.occlusion_mode,
+                         "layers": layer_params})
+        return add_keypoint_flags(sample, self.keypoints)
 
 
 def too_hidden(layer: Layer, min_visib_fract: float) -> bool:
@@ -325,10 +331,13 @@ def too_hidden(layer: Layer, min_visib_fract: float) -> bool:
     return visible == 0 or visible < min_visib_fract * layer.px_count_all
 
 
-def _layer(obj: ObjectRender, model: ObjectModel, annotated: bool, R, t, K, params: dict) -> Layer:
-    """The layer of an object rendered (or turned) in place, under the image's K."""
-    return Layer(obj.rgb.crop, obj.visible, obj.depth.crop, obj.x, obj.y, model.info.obj_id if annotated else None,
-                 R, t, K, obj.px_count_all, obj.bbox_obj, params)
+def union_box(placed: list[Placed]) -> tuple[int, int, int, int]:
+    """The box ``(x, y, w, h)`` that holds every crop of ``placed`` (a 0 x 0 one for none)."""
+    if not placed:
+        return 0, 0, 0, 0
+    x0, y0 = min(p.x for p in placed), min(p.y for p in placed)
+    x1, y1 = max(p.x + p.width for p in placed), max(p.y + p.height for p in placed)
+    return x0, y0, x1 - x0, y1 - y0
 
 
 def occlude_by_depth(layers: list[Layer]) -> list[Layer]:
@@ -337,23 +346,23 @@ def occlude_by_depth(layers: list[Layer]) -> list[Layer]:
     whose surface there is nearest (ties to the later, nearer-ranked layer), as a
     camera sees the scene. Returns the layers in that order."""
     def median_depth(layer):
-        d = layer.depth[layer.silhouette] if layer.depth is not None else np.zeros(0)
+        d = layer.drawn.depth.crop[layer.silhouette.crop] if layer.drawn.depth is not None else np.zeros(0)
         return float(np.median(d)) if d.size else np.inf
 
     layers = sorted(layers, key=median_depth, reverse=True)  # stable: equal depths keep their drawn order
     # The z-buffer covers the layers' union only: the same owners, less memory to fill.
-    boxes = [(layer.x, layer.y, layer.silhouette.shape[1], layer.silhouette.shape[0]) for layer in layers]
-    ux, uy = min(b[0] for b in boxes), min(b[1] for b in boxes)
-    uw, uh = max(b[0] + b[2] for b in boxes) - ux, max(b[1] + b[3] for b in boxes) - uy
+    ux, uy, uw, uh = union_box([layer.silhouette for layer in layers])
     zbuf = np.full((uh, uw), np.inf, np.float32)
     owner = np.full((uh, uw), -1, np.int32)
-    for i, (layer, (x, y, w, h)) in enumerate(zip(layers, boxes)):
-        z = zbuf[y - uy:y - uy + h, x - ux:x - ux + w]
-        nearer = layer.silhouette & (layer.depth <= z)
-        z[nearer] = layer.depth[nearer]
-        owner[y - uy:y - uy + h, x - ux:x - ux + w][nearer] = i
-    for i, (layer, (x, y, w, h)) in enumerate(zip(layers, boxes)):
-        layer.visible = layer.silhouette & (owner[y - uy:y - uy + h, x - ux:x - ux + w] == i)
+    windows = [np.s_[s.y - uy:s.y - uy + s.height, s.x - ux:s.x - ux + s.width]
+               for s in (layer.silhouette for layer in layers)]
+    for i, (layer, window) in enumerate(zip(layers, windows)):
+        z = zbuf[window]
+        nearer = layer.silhouette.crop & (layer.drawn.depth.crop <= z)
+        z[nearer] = layer.drawn.depth.crop[nearer]
+        owner[window][nearer] = i
+    for i, (layer, window) in enumerate(zip(layers, windows)):
+        layer.visible = layer.silhouette.crop & (owner[window] == i)
     return layers
 
 
@@ -393,5 +402,7 @@ def composites_plan(spec) -> PartPlan | None:
     meta = {"per_object": comp.count, "source": comp.source, "occlusion": comp.occlusion_mode}
     if comp.pool is not None:
         meta["pool"] = {"uses": comp.pool.uses, "block": comp.pool.block}
+    # Fresh renders' masks are the renderer's own silhouettes; a pool's are resampled, cut ones warped.
+    meta["exact_masks"] = comp.source == "render" and comp.pool is None
     return PartPlan("composites", "composite", comp.count * len(spec.objects), spec.output.shard_size,
                     composite_context, meta)

@@ -24,7 +24,6 @@ from pathlib import Path
 from typing import Callable, NamedTuple
 
 from pvnet_data.errors import DatasetError, MissingDependencyError, PvnetDataError, WorkerError
-from pvnet_data.generation.annotations import add_keypoint_flags
 from pvnet_data.generation.workers import worker_context
 from pvnet_data.store.shards import shard_name, write_shard
 
@@ -39,7 +38,7 @@ class ShardTask:
     ``root/part/shard-{shard}.h5`` with ``attrs``."""
 
     part: str
-    make_context: Callable  #: (payload, renderer_factory) -> object with make_sample(index) -> dict | None
+    make_context: Callable  #: (payload, renderer_factory) -> object with make_sample(index) -> Sample | None
     shard: int
     first: int
     stop: int
@@ -47,7 +46,6 @@ class ShardTask:
     root: str
     image_format: str
     jpeg_quality: int
-    keypoints_3d: dict  #: obj_id -> (K+1, 3), for the keypoint flags
 
     @property
     def path(self) -> Path:
@@ -70,11 +68,39 @@ class ShardResult(NamedTuple):
 _WORKER: dict = {}
 
 
+class WorkerRenderer:
+    """A worker's renderer factory: the first call makes the renderer, every
+    later one (each part's context) gets the same, so that a worker holds one
+    set of OpenGL contexts whatever parts it makes. Its attributes are the
+    wrapped factory's (``backend``, ``shading``, ``gl``: what
+    :func:`pvnet_data.generation.tiles.spec_renderer` checks)."""
+
+    def __init__(self, factory):
+        self.factory = factory
+        self.renderer = None
+
+    def __getattr__(self, name):
+        if name in ("factory", "renderer"):  # not set yet: no recursion through __getattr__
+            raise AttributeError(name)
+        return getattr(self.factory, name)
+
+    def __call__(self):
+        if self.renderer is None:
+            self.renderer = self.factory()
+        return self.renderer
+
+    def close(self) -> None:
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None
+
+
 def _init_worker(payload, renderer_factory, progress_queue, warm: tuple = ()):
     """Set up a worker: ``warm`` lists ``(part, make_context)`` to build at once,
     so that start-up overlaps the main process's own preparation."""
     _WORKER.clear()
-    _WORKER.update(payload=payload, factory=renderer_factory, queue=progress_queue, contexts={}, errors={})
+    _WORKER.update(payload=payload, factory=WorkerRenderer(renderer_factory), queue=progress_queue, contexts={},
+                   errors={})
     if mp.parent_process() is not None:  # a pool worker: free OpenGL before the interpreter shuts down
         mp.util.Finalize(None, _close_worker, exitpriority=10)
         if progress_queue is not None:  # Ctrl-C is the main process's to handle: it stops the workers
@@ -113,7 +139,8 @@ def _as_user_error(exc: Exception, task: ShardTask, sample: str) -> PvnetDataErr
 
 
 def make_shard(task: ShardTask) -> ShardResult:
-    """Make, annotate and write one shard in this worker."""
+    """Make one shard's samples in this worker (each finished by its part,
+    annotations and keypoint flags included) and write the shard."""
     _report("start", os.getpid(), task.part, task.shard)
     try:
         context = _context(task.part, task.make_context)
@@ -128,7 +155,6 @@ def make_shard(task: ShardTask) -> ShardResult:
         if sample is None:
             skipped += 1
         else:
-            add_keypoint_flags(sample, task.keypoints_3d)
             samples.append(sample)
         _report("tick", 1)
     attrs = {**task.attrs, "shard_index": task.shard, "first_index": task.first, "skipped": skipped}
@@ -141,10 +167,9 @@ def make_shard(task: ShardTask) -> ShardResult:
 
 
 def _close_worker():
-    for context in _WORKER.get("contexts", {}).values():
-        renderer = getattr(context, "renderer", None)
-        if renderer is not None:
-            renderer.close()
+    factory = _WORKER.get("factory")
+    if factory is not None:
+        factory.close()
     _WORKER.clear()
 
 

@@ -46,6 +46,7 @@ import numpy as np
 from pvnet_data.assets.models import ObjectModel
 from pvnet_data.generation.sampling import Lighting, pool_rng, pose_from_view, sample_directions, sample_lighting
 from pvnet_data.generation.tiles import TILE_SIZES, ObjectRender, render_tile
+from pvnet_data.generation.warp import warp_box, warp_placed
 from pvnet_data.geometry import pixel_extent
 from pvnet_data.placed import Placed
 
@@ -60,12 +61,12 @@ _KEPT_BLOCKS = 2
 MIN_DEPTH_RATIO = 0.1
 
 
-def turn_camera(rgb: np.ndarray, depth: np.ndarray, x0: int, y0: int, K: np.ndarray, R_turn: np.ndarray,
-                width: int, height: int) -> ObjectRender | None:
+def turn_camera(rgb: Placed, depth: Placed, K: np.ndarray, R_turn: np.ndarray, width: int,
+                height: int) -> ObjectRender | None:
     """A rendered tile or a crop of one (``rgb`` (h, w, 3) uint8, its ring of
     one pixel around the silhouette filled with object colours by
-    :func:`extend_edges`, and ``depth`` (h, w) float32 metres, 0 off the object;
-    top-left pixel at (x0, y0) of the image of ``K``) as the camera sees it
+    :func:`extend_edges`, and ``depth`` (h, w) float32 metres, 0 off the object,
+    placed at the same pixel of the image of ``K``) as the camera sees it
     after turning by ``R_turn`` about its centre (new camera frame from old):
     placed in a ``width`` x ``height`` image of the same K, with the whole
     silhouette's count and box. None when the turn would graze the object
@@ -77,31 +78,23 @@ def turn_camera(rgb: np.ndarray, depth: np.ndarray, x0: int, y0: int, K: np.ndar
                       [0.0, 1.0 / fy, -cy / fy], [0.0, 0.0, 1.0]])
     H = K @ R_turn @ K_inv  # old pixel -> new pixel
     H_inv = K @ R_turn.T @ K_inv  # unnormalized: its third row gives each new pixel's depth scale
-    sil = depth > 0
+    sil = depth.crop > 0
     x, y, w, h = pixel_extent(sil)
     if w <= 0:
         return None
-    corners = np.array([[x - 0.5, y - 0.5, 1.0], [x + w - 0.5, y - 0.5, 1.0], [x - 0.5, y + h - 0.5, 1.0],
-                        [x + w - 0.5, y + h - 0.5, 1.0]]) + [x0, y0, 0.0]
-    hom = corners @ H.T
-    # hom[:, 2] is each corner's new depth over its old: near 0, the turn grazes the object.
-    if np.any(hom[:, 2] < MIN_DEPTH_RATIO):
+    lo, hi, scale = warp_box(H, depth.x + x, depth.y + y, w, h)
+    # scale is each corner's new depth over its old: near 0, the turn grazes the object.
+    if np.any(scale < MIN_DEPTH_RATIO):
         return None
     # All corners in front: the box maps to the convex hull of its corners' images.
-    uv = hom[:, :2] / hom[:, 2:]
-    lo = np.floor(uv.min(axis=0)).astype(int) - 1
-    hi = np.ceil(uv.max(axis=0)).astype(int) + 1
     bw, bh = int(hi[0] - lo[0] + 1), int(hi[1] - lo[1] + 1)
     if max(bw, bh) > TILE_SIZES[-1]:  # stretched past any tile: render it instead
         return None
-    T_box = np.array([[1.0, 0.0, lo[0]], [0.0, 1.0, lo[1]], [0.0, 0.0, 1.0]])
-    x, y, w, h = _with_ring(x, y, w, h, depth.shape)  # for the colour's bilinear taps
-    T_src = np.array([[1.0, 0.0, -(x0 + x)], [0.0, 1.0, -(y0 + y)], [0.0, 0.0, 1.0]])
-    M = T_src @ H_inv @ T_box  # new box pixel -> pixel of that box
-    depth, rgb = depth[y:y + h, x:x + w], rgb[y:y + h, x:x + w]
-    inverse = cv2.WARP_INVERSE_MAP
-    z = cv2.warpPerspective(np.ascontiguousarray(depth), M, (bw, bh), flags=cv2.INTER_NEAREST | inverse,
-                            borderValue=0)
+    box = (int(lo[0]), int(lo[1]), bw, bh)
+    x, y, w, h = _with_ring(x, y, w, h, sil.shape)  # for the colour's bilinear taps
+    window = np.s_[y:y + h, x:x + w]
+    z = warp_placed(Placed(depth.crop[window], depth.x + x, depth.y + y), box, cv2.INTER_NEAREST,
+                    src_from_dst=H_inv).crop
     us = np.arange(lo[0], lo[0] + bw, dtype=np.float64)
     vs = np.arange(lo[1], lo[1] + bh, dtype=np.float64)
     q3 = H_inv[2, 0] * us[None, :] + H_inv[2, 1] * vs[:, None] + H_inv[2, 2]
@@ -109,12 +102,12 @@ def turn_camera(rgb: np.ndarray, depth: np.ndarray, x0: int, y0: int, K: np.ndar
     z = np.where(on, z / q3, 0.0).astype(np.float32)
     # Colour: bilinear; the ring around the silhouette carries object colours
     # (extend_edges), so no background is mixed in at the rim.
-    out = cv2.warpPerspective(np.ascontiguousarray(rgb), M, (bw, bh), flags=cv2.INTER_LINEAR | inverse,
-                              borderMode=cv2.BORDER_REPLICATE)
+    out = warp_placed(Placed(rgb.crop[window], rgb.x + x, rgb.y + y), box, cv2.INTER_LINEAR,
+                      src_from_dst=H_inv, border=cv2.BORDER_REPLICATE).crop
     out *= on[..., None]
-    whole = Placed(on, int(lo[0]), int(lo[1]))
-    return ObjectRender(Placed(out, int(lo[0]), int(lo[1])).inside(width, height),
-                        Placed(z, int(lo[0]), int(lo[1])).inside(width, height), whole.count, whole.bbox())
+    whole = Placed(on, box[0], box[1])
+    return ObjectRender.from_depth(Placed(out, box[0], box[1]).inside(width, height),
+                                   Placed(z, box[0], box[1]).inside(width, height), whole.count, whole.bbox())
 
 
 def _with_ring(x: int, y: int, w: int, h: int, shape) -> tuple[int, int, int, int]:
@@ -142,14 +135,12 @@ def extend_edges(rgb: np.ndarray, silhouette: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class PoolEntry:
     """One rendered instance of a pool: its silhouette's box of the rendered
-    tile with a ring of one pixel (colours extended into it), placed at (x0,
-    y0) of the image, the pose it was rendered at
-    (centre on the optical axis, no roll) and the view it came from."""
+    tile with a ring of one pixel (colours extended into it), colour and depth
+    placed at the same pixel of the image, the pose it was rendered at (centre
+    on the optical axis, no roll) and the view it came from."""
 
-    rgb: np.ndarray  # (h, w, 3) uint8, the ring extended
-    depth: np.ndarray  # (h, w) float32, 0 off the object
-    x0: int
-    y0: int
+    rgb: Placed  # (h, w, 3) uint8, the ring extended
+    depth: Placed  # (h, w) float32, 0 off the object
     R: np.ndarray
     t: np.ndarray
     direction: np.ndarray  # (3,) object centre to camera, object frame
@@ -210,12 +201,12 @@ class InstancePool:
     def _render(self, block: int, model: ObjectModel, j: int) -> PoolEntry | None:
         spec, comp = self.spec, self.comp
         rng = pool_rng(spec.seed, block, model.info.obj_id, j)
-        vp = comp.viewpoints or spec.renders.viewpoints
+        vp = spec.composite_viewpoints
         K = np.asarray(spec.camera.K, np.float64)
         d, el, az = sample_directions(rng, 1, vp.elevation_deg, vp.azimuth_deg)
         distance = float(rng.uniform(*vp.distance_m)) / float(rng.uniform(*comp.scale))
         R, t = pose_from_view(d[0], 0.0, distance, model.info.center_3d, K)
-        lighting = sample_lighting(rng, comp.lighting or spec.renders.lighting, R @ model.info.center_3d + t)
+        lighting = sample_lighting(rng, spec.composite_lighting, R @ model.info.center_3d + t)
         tiled = render_tile(self.renderer, model, R, t, K, lighting)
         if tiled is None:
             return None
@@ -226,5 +217,6 @@ class InstancePool:
             return None
         x, y, w, h = _with_ring(x, y, w, h, sil.shape)  # the tile has a margin around the projection
         box = np.s_[y:y + h, x:x + w]
-        return PoolEntry(extend_edges(out.rgb[box], sil[box]), out.depth[box], x0 + x, y0 + y, R, t, d[0],
-                         float(el[0]), float(az[0]), distance, lighting)
+        return PoolEntry(Placed(extend_edges(out.rgb[box], sil[box]), x0 + x, y0 + y),
+                         Placed(out.depth[box], x0 + x, y0 + y), R, t, d[0], float(el[0]), float(az[0]), distance,
+                         lighting)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import logging
 import platform
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -32,9 +32,9 @@ from pvnet_data.store.files import file_sha256
 from pvnet_data.store.lock import DatasetLock
 from pvnet_data.store.manifest import MANIFEST, Manifest, PartEntry, ShardRecord, read_manifest, write_manifest
 from pvnet_data.store.outputs import DATASET, SHARD_FILE, SHARD_TEMP, claim_output, remove_ours
-from pvnet_data.store.shards import SHARD_FORMAT_VERSION, ShardReader, read_shard_attrs, shard_name
+from pvnet_data.store.shards import KEYPOINT_ROWS, SHARD_FORMAT_VERSION, ShardReader, read_shard_attrs, shard_name
 
-__all__ = ["PartPlan", "Job", "run_job"]
+__all__ = ["PartPlan", "Job", "RunOptions", "run_job"]
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +49,7 @@ class PartPlan:
     kind: str
     total: int
     shard_size: int
-    make_context: Callable  # (payload, renderer_factory) -> object with make_sample(index) -> dict | None
+    make_context: Callable  # (payload, renderer_factory) -> object with make_sample(index) -> Sample | None
     meta: dict = field(default_factory=dict)
     exact_counts: bool = True
 
@@ -77,9 +77,26 @@ class Job:
     out_option: str = "--out"  #: how the user named ``root``, for messages
 
 
-def _environment(gl: str | None) -> dict:
+@dataclass(frozen=True)
+class RunOptions:
+    """How a job runs, whatever it makes: none of these changes a sample."""
+
+    workers: int = 1  #: worker processes (or Ray actors)
+    progress: bool = True  #: show a progress bar
+    overwrite: bool = False  #: replace a data set made from other inputs
+    executor: str = "local"  #: 'local' (a process pool) or 'ray'
+    ray_address: str | None = None  #: the Ray cluster to join (None: a local one)
+
+    def capped(self, shards: int) -> "RunOptions":
+        """These options with no more workers than there are shards (at least one)."""
+        return replace(self, workers=max(1, min(int(self.workers), shards)))
+
+
+def _environment(renderer_factory) -> dict:
+    """What the data set was made with, recorded in the manifest; the OpenGL
+    platform is the renderer factory's (None for a factory that names none)."""
     return {"python": sys.version.split()[0], "platform": platform.platform(), "numpy": np.__version__,
-            "h5py": h5py.__version__, "opencv": cv2.__version__, "gl": gl}
+            "h5py": h5py.__version__, "opencv": cv2.__version__, "gl": getattr(renderer_factory, "gl", None)}
 
 
 def _check_existing(root: Path, digest: str, overwrite: bool, option: str) -> Manifest | None:
@@ -142,9 +159,8 @@ def _shard_record(plan: PartPlan, k: int, sha: str, count: int, skipped: int = 0
                        None if plan.exact_counts else skipped)
 
 
-def run_job(payload, warm: tuple, build: Callable[[], Job], renderer_factory, workers: int = 1,
-            progress: bool = True, overwrite: bool = False, gl: str | None = None,
-            executor: str = "local", ray_address: str | None = None) -> Path:
+def run_job(payload, warm: tuple, build: Callable[[], Job], renderer_factory,
+            options: RunOptions = RunOptions()) -> Path:
     """Make every missing shard of the job that ``build`` describes and record
     them in its manifest; returns the data set folder.
 
@@ -153,32 +169,29 @@ def run_job(payload, warm: tuple, build: Callable[[], Job], renderer_factory, wo
         warm: ``(part, make_context)`` pairs that workers build at once, so that
             their start-up overlaps ``build`` (model loading, checks) here.
         build: makes the :class:`Job`, in this process.
-        renderer_factory: a picklable callable returning a renderer, called in each worker.
-        workers: worker processes (or Ray actors).
-        progress: show a progress bar.
-        overwrite: replace a data set made from another spec.
-        gl: the OpenGL platform, recorded in the manifest.
-        executor: 'local' (a process pool) or 'ray'.
-        ray_address: the Ray cluster to join (None: a local one).
+        renderer_factory: a picklable callable returning a renderer, called in
+            each worker; its ``gl`` (if any) is recorded in the manifest.
+        options: how it runs (:class:`RunOptions`).
     """
-    runner = create_executor(executor, payload, renderer_factory, workers, warm, ray_address)
+    runner = create_executor(options.executor, payload, renderer_factory, options.workers, warm,
+                             options.ray_address)
     failed = True
     try:
-        root = _run(build(), runner, progress, overwrite, gl)
+        root = _run(build(), runner, options.progress, options.overwrite, renderer_factory)
         failed = False
     finally:
         runner.close(failed)
     return root
 
 
-def _start_manifest(job: Job, overwrite: bool, gl) -> Manifest:
+def _start_manifest(job: Job, overwrite: bool, renderer_factory) -> Manifest:
     """The manifest to resume (same digest) or a fresh one; models written."""
     root = job.root
     manifest = _check_existing(root, job.digest, overwrite, job.out_option)
     root.mkdir(parents=True, exist_ok=True)
     if manifest is None:
         manifest = Manifest(job.name, job.digest, __version__, provenance=dict(job.provenance))
-    manifest.environment = _environment(gl)
+    manifest.environment = _environment(renderer_factory)
     files = [f"models/obj_{model.info.obj_id:06d}.ply" for model, _ in job.objects]
     manifest.objects = [{**model.info.to_json(), "model_file": model_file, "units": "m", **extra}
                         for (model, extra), model_file in zip(job.objects, files)]
@@ -208,10 +221,9 @@ class _PartRun:
     def tasks(self, job: Job) -> list[ShardTask]:
         models = [m for m, _ in job.objects]
         attrs = {"part": self.plan.name, "spec_hash": job.digest,
-                 "num_keypoints": max((len(m.info.keypoints_3d) for m in models), default=0)}
-        kp3 = {m.info.obj_id: m.info.keypoints_3d for m in models}
+                 KEYPOINT_ROWS: max((len(m.info.keypoints_3d) for m in models), default=0)}
         return [ShardTask(self.plan.name, self.plan.make_context, k, self.plan.shard_range(k).start,
-                          self.plan.shard_range(k).stop, attrs, str(self.root), job.image_format, job.jpeg_quality, kp3)
+                          self.plan.shard_range(k).stop, attrs, str(self.root), job.image_format, job.jpeg_quality)
                 for k in range(self.plan.num_shards) if k not in self.done]
 
     def update(self, final: bool = False) -> None:
@@ -237,14 +249,14 @@ def _write_manifest(root: Path, manifest: Manifest) -> None:
                                             "run the same command again: the finished shards are kept") from None
 
 
-def _run(job: Job, runner, progress: bool, overwrite: bool, gl) -> Path:
+def _run(job: Job, runner, progress: bool, overwrite: bool, renderer_factory) -> Path:
     claim_output(job.root, DATASET, job.inputs, overwrite, job.out_option, resumable=True)
     with DatasetLock(job.root):
-        return _run_locked(job, runner, progress, overwrite, gl)
+        return _run_locked(job, runner, progress, overwrite, renderer_factory)
 
 
-def _run_locked(job: Job, runner, progress: bool, overwrite: bool, gl) -> Path:
-    manifest = _start_manifest(job, overwrite, gl)
+def _run_locked(job: Job, runner, progress: bool, overwrite: bool, renderer_factory) -> Path:
+    manifest = _start_manifest(job, overwrite, renderer_factory)
     for plan in job.plans:
         part = _PartRun(job, manifest, plan, progress)
         try:

@@ -91,7 +91,7 @@ def check_object_sizes(spec, models) -> None:
         if spec.renders.count else []
     comp = spec.composites
     if comp is not None and comp.count:
-        vp = comp.viewpoints or spec.renders.viewpoints
+        vp = spec.composite_viewpoints
         where = "composites.viewpoints.distance_m" if comp.viewpoints else "renders.viewpoints.distance_m"
         views.append((where, vp.distance_m, comp.scale))
     for i, (obj, model) in enumerate(zip(spec.objects, models)):

@@ -10,7 +10,7 @@ from pathlib import Path
 from pvnet_data.assets.backgrounds import spec_backgrounds
 from pvnet_data.assets.models import spec_models, spec_symmetries
 from pvnet_data.generation.composites import composites_assets, composites_plan
-from pvnet_data.generation.jobs import Job, PartPlan, run_job
+from pvnet_data.generation.jobs import Job, PartPlan, RunOptions, run_job
 from pvnet_data.generation.plausibility import check_object_sizes
 from pvnet_data.generation.renders import renders_plan
 from pvnet_data.spec import DatasetSpec, spec_hash
@@ -26,8 +26,9 @@ def spec_plans(spec: DatasetSpec) -> list[PartPlan]:
     return [p for p in (renders_plan(spec), composites_plan(spec)) if p is not None]
 
 
-def spec_job(spec: DatasetSpec) -> Job:
-    """The job of ``pvnet-data render``: models and assets loaded, digest computed."""
+def spec_job(spec: DatasetSpec, plans: list[PartPlan] | None = None) -> Job:
+    """The job of ``pvnet-data render``: models and assets loaded, digest
+    computed; ``plans`` are :func:`spec_plans` (made here when not given)."""
     models = spec_models(spec)
     check_object_sizes(spec, models)
     assets = {f"obj_{m.info.obj_id}": m.digest for m in models}
@@ -40,7 +41,8 @@ def spec_job(spec: DatasetSpec) -> Job:
     return Job(root=Path(spec.output.dir), digest=spec_hash(spec, assets), name=spec.name,
                provenance={"spec_file": str(spec.source) if spec.source else None, "spec": spec.to_dict(),
                            "assets": assets},
-               objects=objects, plans=spec_plans(spec), image_format=spec.output.image_format,
+               objects=objects, plans=spec_plans(spec) if plans is None else plans,
+               image_format=spec.output.image_format,
                jpeg_quality=spec.output.jpeg_quality, inputs=spec_inputs(spec), out_option="output.dir")
 
 
@@ -60,25 +62,24 @@ def spec_inputs(spec: DatasetSpec) -> tuple[Path, ...]:
 
 
 def render_dataset(spec: DatasetSpec, renderer_factory, workers: int = 1, progress: bool = True,
-                   overwrite: bool = False, gl: str | None = None, executor: str = "local",
-                   ray_address: str | None = None) -> Path:
+                   overwrite: bool = False, executor: str = "local", ray_address: str | None = None) -> Path:
     """``pvnet-data render``: every part the spec asks for, into ``spec.output.dir``.
 
     Args:
         spec: the loaded dataset spec.
-        renderer_factory: a picklable callable returning a renderer (see ``renderers/``).
+        renderer_factory: a picklable callable returning a renderer (see
+            ``renderers/``; ``RendererFactory.for_spec``); its OpenGL platform
+            is recorded in the manifest.
         workers: worker processes (the output is the same whatever it is).
         progress: show a progress bar.
         overwrite: replace a data set made from another spec.
-        gl: the OpenGL platform, recorded in the manifest.
         executor: 'local' (a process pool) or 'ray' (actors on a Ray cluster).
         ray_address: the Ray cluster to join.
     """
     start = time.perf_counter()
     plans = spec_plans(spec)
-    workers = max(1, min(int(workers), sum(p.num_shards for p in plans)))
+    options = RunOptions(workers, progress, overwrite, executor, ray_address).capped(sum(p.num_shards for p in plans))
     warm = tuple((p.name, p.make_context) for p in plans[:1])
-    root = run_job(spec, warm, lambda: spec_job(spec), renderer_factory, workers, progress, overwrite, gl,
-                   executor, ray_address)
+    root = run_job(spec, warm, lambda: spec_job(spec, plans), renderer_factory, options)
     log.info("done in %.1f s", time.perf_counter() - start)
     return root

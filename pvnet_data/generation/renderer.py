@@ -32,7 +32,7 @@ class Renderer(Protocol):
 
     These are all the methods the library calls on a renderer, and only those:
     a backend needs nothing else, and a part that wants more adds it here first
-    (tests/test_renderer_registry.py scans the library's calls). Settings such
+    (tests/renderers/test_renderer_registry.py scans the library's calls). Settings such
     as the shading are fixed when the factory makes the renderer."""
 
     def add_object(self, obj_id: int, mesh) -> None:

@@ -15,11 +15,12 @@ import numpy as np
 
 from pvnet_data.assets.backgrounds import Backgrounds, spec_backgrounds
 from pvnet_data.assets.models import ObjectModel, spec_models
-from pvnet_data.generation.annotations import instance_annotation
+from pvnet_data.generation.annotations import add_keypoint_flags, instance_annotation, model_keypoints
 from pvnet_data.generation.jobs import PartPlan
 from pvnet_data.generation.sampling import sample_lighting, sample_rng, sample_view
 from pvnet_data.generation.tiles import render_object, spec_renderer
 from pvnet_data.placed import Placed
+from pvnet_data.store.sample import Sample
 
 __all__ = ["RenderContext", "render_context", "renders_plan"]
 
@@ -33,7 +34,10 @@ class RenderContext:
     renderer: object
     backgrounds: Backgrounds
 
-    def make_sample(self, index: int) -> dict:
+    def __post_init__(self):
+        self.keypoints = model_keypoints(self.models)
+
+    def make_sample(self, index: int) -> Sample:
         spec = self.spec
         model = self.models[index // spec.renders.count]
         info = model.info
@@ -48,16 +52,14 @@ class RenderContext:
 
         obj = render_object(self.renderer, model, R, t, K, W, H, lighting)
         rgb = background
-        obj.paste(rgb)
-        visible = obj.visible
-        inst = instance_annotation(info.obj_id, R, t, K, info.keypoints_3d, visible, obj.px_count_all,
+        obj.rgb.draw_into(rgb, where=obj.visible)
+        inst = instance_annotation(info.obj_id, R, t, K, info.keypoints_3d, obj.visible, obj.px_count_all,
                                    obj.bbox_obj, offset=(obj.x, obj.y))
-        return {
-            "index": index, "kind": "render", "rgb": rgb, "depth": obj.depth,
-            "mask": Placed(visible.astype(np.uint16), obj.x, obj.y, (H, W)), "K": K, "instances": [inst],
-            "params": {"view": view.params(), "lighting": lighting.params(), "background": background_name,
-                       "obj_id": info.obj_id},
-        }
+        mask = Placed(obj.visible.astype(np.uint16), obj.x, obj.y, (H, W))
+        sample = Sample(index, "render", rgb, K, mask, obj.depth, [inst],
+                        {"view": view.params(), "lighting": lighting.params(), "background": background_name,
+                         "obj_id": info.obj_id})
+        return add_keypoint_flags(sample, self.keypoints)
 
 
 def render_context(spec, renderer_factory) -> RenderContext:
@@ -75,4 +77,4 @@ def renders_plan(spec) -> PartPlan | None:
     if total <= 0:
         return None
     return PartPlan("renders", "render", total, spec.output.shard_size, render_context,
-                    {"per_object": spec.renders.count})
+                    {"per_object": spec.renders.count, "exact_masks": True})

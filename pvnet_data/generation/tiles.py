@@ -27,32 +27,36 @@ TILE_SIZES = (64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048)
 
 @dataclass
 class ObjectRender:
-    """An object rendered alone, as the part of the image that holds it, with
-    its whole silhouette's pixel count and box (BOP's ``px_count_all`` and
-    ``bbox_obj``, also counting what lies outside the image)."""
+    """An object drawn alone, as the part of the image that holds it: the one
+    layer type of every part (a render, a composite's pasted instance, a pool
+    entry turned, a cut instance warped). Colour, depth and silhouette are
+    placed in the same window; ``px_count_all`` and ``bbox_obj`` are its whole
+    silhouette's pixel count and box (BOP's, also counting what lies outside
+    the image or is hidden)."""
 
-    rgb: Placed  # (h, w, 3) uint8, zeros off the object, inside the image
-    depth: Placed  # (h, w) float32, metres, 0 off the object, at the same place
+    rgb: Placed  # (h, w, 3) uint8, zeros off the object
+    depth: Placed | None  # (h, w) float32, metres, 0 off the object; None for a cut instance without depth
+    silhouette: Placed  # (h, w) bool: the object's pixels, inside the image
     px_count_all: int
     bbox_obj: list  # [x, y, w, h] of the whole silhouette in the image, not clipped
 
+    @classmethod
+    def from_depth(cls, rgb: Placed, depth: Placed, px_count_all: int, bbox_obj: list) -> "ObjectRender":
+        """The render whose silhouette is where its depth is set."""
+        return cls(rgb, depth, Placed(depth.crop > 0, depth.x, depth.y, depth.shape), px_count_all, bbox_obj)
+
     @property
     def x(self) -> int:
-        return self.depth.x
+        return self.silhouette.x
 
     @property
     def y(self) -> int:
-        return self.depth.y
+        return self.silhouette.y
 
     @property
     def visible(self) -> np.ndarray:
         """(h, w) bool: the silhouette inside the image."""
-        return self.depth.crop > 0
-
-    def paste(self, image: np.ndarray) -> None:
-        """Draw the object's pixels over ``image`` (H, W, 3) in place."""
-        m = self.visible
-        self.rgb.region(image)[m] = self.rgb.crop[m]
+        return self.silhouette.crop
 
 
 def spec_renderer(renderer_factory, spec):
@@ -105,8 +109,8 @@ def render_object(renderer, model: ObjectModel, R, t, K, width: int, height: int
         visible = out.mask
         rgb = out.rgb if out.rgb is not None else np.zeros((height, width, 3), np.uint8)
         shape = (height, width)
-        return ObjectRender(Placed(rgb, 0, 0, shape), Placed(out.depth, 0, 0, shape), int(np.count_nonzero(visible)),
-                            bop_bbox(visible))
+        return ObjectRender.from_depth(Placed(rgb, 0, 0, shape), Placed(out.depth, 0, 0, shape),
+                                       int(np.count_nonzero(visible)), bop_bbox(visible))
     out, x0, y0 = tiled
     whole = Placed(out.mask, x0, y0)
     depth = Placed(out.depth, x0, y0).inside(width, height)
@@ -114,4 +118,4 @@ def render_object(renderer, model: ObjectModel, R, t, K, width: int, height: int
         rgb = Placed(out.rgb, x0, y0).inside(width, height)
     else:
         rgb = Placed(np.zeros(depth.crop.shape + (3,), np.uint8), depth.x, depth.y, depth.shape)
-    return ObjectRender(rgb, depth, whole.count, whole.bbox())
+    return ObjectRender.from_depth(rgb, depth, whole.count, whole.bbox())

@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from pvnet_data.assets.models import model_from_dataset
-from pvnet_data.generation.annotations import instance_annotation
-from pvnet_data.generation.jobs import Job, PartPlan, run_job
+from pvnet_data.generation.annotations import add_keypoint_flags, instance_annotation, model_keypoints
+from pvnet_data.generation.jobs import Job, PartPlan, RunOptions, run_job
 from pvnet_data.generation.sampling import sample_rng
 from pvnet_data.generation.tiles import whole_silhouette
 from pvnet_data.geometry import shift_K
@@ -34,6 +34,7 @@ from pvnet_data.placed import Placed, overlap
 from pvnet_data.spec import canonical_json
 from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import shards_digest
+from pvnet_data.store.sample import Sample
 
 __all__ = ["TOLERANCE", "TruncateSettings", "in_window_fractions", "choose_window", "TruncateContext",
            "truncate_job", "truncate_dataset"]
@@ -108,6 +109,7 @@ class TruncateContext:
         # checksums: a worker need not hash them again.
         self.source = open_dataset(settings.source, verify=False)
         self.models = source_models(self.source)
+        self.keypoints = model_keypoints(self.models.values())
         self.pairs = source_pairs(self.source)
         self.exact_masks = exact_mask_parts(self.source)
         self.renderer = renderer_factory()
@@ -131,7 +133,7 @@ class TruncateContext:
             return Placed(mine.crop, mask.x + mine.x, mask.y + mine.y)
         return whole_silhouette(self.renderer, self.models[inst["obj_id"]], inst["R"], inst["t"], inst["K"])
 
-    def make_sample(self, index: int) -> dict | None:
+    def make_sample(self, index: int) -> Sample | None:
         st = self.settings
         si, ii = self.pairs[index]
         rng = sample_rng(st.seed, "truncated", index)
@@ -172,21 +174,27 @@ class TruncateContext:
             instances.append(instance_annotation(
                 other["obj_id"], other["R"], other["t"], shift_K(other["K"], X, Y),
                 self.models[other["obj_id"]].info.keypoints_3d, visible, sil.count, sil.bbox(X, Y)))
-        return {"index": index, "kind": "truncated", "rgb": rgb, "depth": depth, "mask": mask,
-                "K": shift_K(s["K"], X, Y), "instances": instances,
-                "params": {"source": s["id"], "instance": ii, "target_instance": 0, "window_xywh": [X, Y, w, h],
-                           "in_window_fract": in_window, "target_fract": target}}
+        sample = Sample(index, "truncated", rgb, shift_K(s["K"], X, Y), Placed.tight(mask),
+                        Placed.tight(depth) if depth is not None else None, instances,
+                        {"source": s["id"], "instance": ii, "target_instance": 0, "window_xywh": [X, Y, w, h],
+                         "in_window_fract": in_window, "target_fract": target})
+        return add_keypoint_flags(sample, self.keypoints)
 
 
 def exact_mask_parts(ds) -> dict[str, bool]:
     """Per part of ``ds``: whether its masks were drawn by our renderer from the
-    meshes (renders, and composites of freshly rendered instances), so that a
-    wholly visible instance's mask is its whole silhouette exactly. Imported and
-    cut instances' masks are not (another renderer, annotators, a warp), nor are
-    those of composites from an instance pool (resampled by the camera's turn)."""
+    meshes, so that a wholly visible instance's mask is its whole silhouette
+    exactly, as its plan recorded (``exact_masks``). Data sets made before
+    plans recorded it: renders, and composites of freshly rendered instances,
+    are exact; imported and cut instances' masks are not (another renderer,
+    annotators, a warp), nor are those of composites from an instance pool
+    (resampled by the camera's turn)."""
     out = {}
     for name, entry in ds.manifest.parts.items():
         meta = entry.meta or {}
+        if "exact_masks" in meta:
+            out[name] = bool(meta["exact_masks"])
+            continue
         fresh = entry.kind == "composite" and meta.get("source") == "render" and not meta.get("pool")
         out[name] = entry.kind == "render" or fresh
     return out
@@ -213,7 +221,8 @@ def truncate_job(settings: TruncateSettings) -> Job:
     decisive = {k: v for k, v in settings.to_dict().items() if k != "source"}  # where it lies decides nothing
     digest = shards_digest(hashlib.sha256(canonical_json(decisive).encode()), src.manifest, src.parts)
     plan = PartPlan("truncated", "truncated", len(pairs), settings.shard_size, truncate_context,
-                    {"visible": list(settings.visible), "size": list(settings.size) if settings.size else None},
+                    {"visible": list(settings.visible), "size": list(settings.size) if settings.size else None,
+                     "exact_masks": False},
                     exact_counts=False)
     models = source_models(src)
     provenance = {"source": {"path": str(settings.source), "name": src.manifest.name,
@@ -226,8 +235,7 @@ def truncate_job(settings: TruncateSettings) -> Job:
 
 
 def truncate_dataset(settings: TruncateSettings, renderer_factory, workers: int = 1, progress: bool = True,
-                     overwrite: bool = False, gl: str | None = None) -> Path:
+                     overwrite: bool = False) -> Path:
     """``pvnet-data truncate``: a truncated data set from any data set in our format."""
-    workers = max(1, int(workers))
     return run_job(settings, (("truncated", truncate_context),), lambda: truncate_job(settings), renderer_factory,
-                   workers, progress, overwrite, gl)
+                   RunOptions(max(1, int(workers)), progress, overwrite))

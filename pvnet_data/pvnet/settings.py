@@ -1,7 +1,7 @@
 """The settings of a new training run (:func:`run_settings`): a spec file's
 train: section with its ``--set`` overrides, or train settings with their
 overrides, and the options given one by one; every problem a
-:class:`PvnetDataError` in the spec's words (:func:`pvnet_data.spec._format_message`)
+:class:`PvnetDataError` in the spec's words (:func:`pvnet_data.errors.validation_message`)
 naming where the value came from: the option (``--epochs: ...``), the override
 (``--set train.epochs=0: ...``) or the spec file and field. Needs no torch."""
 
@@ -12,9 +12,9 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from pvnet_data.errors import PvnetDataError, SpecError
+from pvnet_data.errors import PvnetDataError, SpecError, validation_field, validation_message
 from pvnet_data.overrides import apply_overrides, override_of
-from pvnet_data.spec import DatasetSpec, TrainSpec, _format_loc, _format_message, load_spec
+from pvnet_data.spec import DatasetSpec, TrainSpec, load_spec
 
 __all__ = ["OPTIONS", "run_settings", "validate_train_spec", "option_error"]
 
@@ -27,13 +27,13 @@ OPTIONS = {"epochs": "--epochs", "batch_size": "--batch-size", "steps_per_epoch"
 
 def validate_train_spec(data: dict, blame) -> TrainSpec:
     """``data`` as a :class:`TrainSpec`; the first problem becomes ``blame(field,
-    message)`` (the spec's wording: :func:`pvnet_data.spec._format_message`),
+    message)`` (the spec's wording: :func:`pvnet_data.errors.validation_message`),
     the error naming where the value came from."""
     try:
         return TrainSpec.model_validate(data)
     except ValidationError as exc:
         err = exc.errors()[0]
-        raise blame(_format_loc(err["loc"]), _format_message(err)) from None
+        raise blame(validation_field(err["loc"]), validation_message(err)) from None
 
 
 def option_error(field: str, message: str, options: dict) -> PvnetDataError | None:

@@ -19,21 +19,17 @@ from pvnet_data.store.outputs import staged_output
 
 
 def instance_table(ds) -> dict:
-    """Every instance's annotations, as arrays, and per-sample counts."""
-    cols = {k: [] for k in ("obj_id", "R", "t", "visib_fract", "keypoints_in_image", "keypoints_visible")}
-    per_image, in_window, kinds = [], [], []
+    """Every instance's annotations, as arrays (:meth:`Dataset.instance_table`),
+    and per-sample counts, kinds and (truncated sets) in-window fractions."""
+    table = ds.instance_table()
+    out = {k: table.get(k, np.zeros((0,))) for k in ("obj_id", "R", "t", "visib_fract", "keypoints_in_image",
+                                                     "keypoints_visible")}
+    out["per_image"] = np.bincount(table["sample"], minlength=len(ds)) if table else np.zeros(len(ds), np.int64)
+    kinds, in_window = [], []
     for part, _, reader in ds.shards():
-        table = reader.instance_table()
-        n = len(reader)
-        per_image.extend(np.bincount(table["sample"], minlength=n).tolist())
         kinds.extend(reader.kinds())
-        for k in cols:
-            if k in table:
-                cols[k].append(table[k])
         if part == "truncated":
             in_window.extend(p["in_window_fract"] for p in reader.params())
-    out = {k: np.concatenate(v) if v else np.zeros((0,)) for k, v in cols.items()}
-    out["per_image"] = np.asarray(per_image)
     out["in_window_fract"] = np.asarray(in_window)
     out["kinds"] = kinds
     return out

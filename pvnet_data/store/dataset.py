@@ -128,17 +128,15 @@ class Dataset(Sequence):
         return {k: np.concatenate(v) for k, v in cols.items()}
 
     def instance_index(self) -> list[tuple[int, int, int, float]]:
-        """``(sample, instance, obj_id, visib_fract)`` for every instance, read from
-        the shards' annotation tables without decoding any image."""
-        out = []
-        for _, start, reader in self.shards():
-            table = reader.instance_table()
-            seen: dict[int, int] = {}
-            for j, obj_id, visib in zip(table["sample"], table["obj_id"], table["visib_fract"]):
-                k = seen.get(int(j), 0)
-                seen[int(j)] = k + 1
-                out.append((start + int(j), k, int(obj_id), float(visib)))
-        return out
+        """``(sample, instance, obj_id, visib_fract)`` for every instance (its
+        number within its sample), from :meth:`instance_table`."""
+        table = self.instance_table()
+        if not table:
+            return []
+        sample = table["sample"]  # rows come in sample order: an instance's number is its row less its sample's first
+        number = np.arange(len(sample)) - np.searchsorted(sample, sample, side="left")
+        return [(int(s), int(k), int(o), float(v))
+                for s, k, o, v in zip(sample, number, table["obj_id"], table["visib_fract"])]
 
     @property
     def spec(self) -> dict | None:

@@ -20,8 +20,10 @@ import numpy as np
 from pvnet_data.errors import DatasetError
 from pvnet_data.placed import Placed
 from pvnet_data.store.files import atomic_path, file_sha256
+from pvnet_data.store.sample import Instance, Sample
 
-__all__ = ["SHARD_FORMAT", "SHARD_FORMAT_VERSION", "INSTANCE_FIELDS", "FLAG_FIELDS", "shard_name", "encode_image",
+__all__ = ["SHARD_FORMAT", "SHARD_FORMAT_VERSION", "INSTANCE_FIELDS", "FLAG_FIELDS", "KEYPOINT_ROWS", "keypoint_rows",
+           "shard_name", "encode_image",
            "decode_image", "write_shard", "read_shard_attrs", "ShardReader"]
 
 SHARD_FORMAT = "pvnet-data/shard"
@@ -35,6 +37,19 @@ INSTANCE_FIELDS = {  # name: (dtype, trailing shape or None for per-keypoint)
 }
 #: Per-keypoint flags of each instance, (K+1,) bool (see generation.annotations.keypoint_flags).
 FLAG_FIELDS = ("keypoints_in_image", "keypoints_visible")
+
+
+#: The shard attribute holding the rows of each keypoint table: K + 1 (the K
+#: FPS keypoints and the centre). Its stored name is ``num_keypoints`` (format
+#: 2, kept so that shards keep their bytes), which everywhere else in the
+#: library, the manifest and the spec means K: read and write it through
+#: :func:`keypoint_rows` and this name only.
+KEYPOINT_ROWS = "num_keypoints"
+
+
+def keypoint_rows(attrs: dict) -> int:
+    """The rows of each keypoint table of a shard with ``attrs``: K + 1."""
+    return int(attrs[KEYPOINT_ROWS])
 
 
 def shard_name(index: int) -> str:
@@ -66,15 +81,15 @@ def decode_image(data: np.ndarray, color: bool, bgr: bool = False) -> np.ndarray
 _OPTS = dict(track_times=False)  # no timestamps: the same samples give the same bytes
 
 
-def _write_images(f, samples: list[dict], image_format: str, jpeg_quality: int) -> list:
+def _write_images(f, samples: list[Sample], image_format: str, jpeg_quality: int) -> list:
     """The per-sample datasets: index, kind, K, size, params, rgb, boxed mask and
     depth. Returns the HDF5 objects it leaves open (see :func:`write_shard`)."""
     n = len(samples)
-    f.create_dataset("index", data=np.array([s["index"] for s in samples], np.int64), **_OPTS)
-    f.create_dataset("kind", data=np.array([s["kind"] for s in samples], dtype=h5py.string_dtype()), **_OPTS)
-    f.create_dataset("K", data=np.array([s["K"] for s in samples], np.float64).reshape(n, 3, 3), **_OPTS)
-    f.create_dataset("size", data=np.array([s["rgb"].shape[:2] for s in samples], np.int32).reshape(n, 2), **_OPTS)
-    params = [json.dumps(s.get("params", {}), sort_keys=True) for s in samples]
+    f.create_dataset("index", data=np.array([s.index for s in samples], np.int64), **_OPTS)
+    f.create_dataset("kind", data=np.array([s.kind for s in samples], dtype=h5py.string_dtype()), **_OPTS)
+    f.create_dataset("K", data=np.array([s.K for s in samples], np.float64).reshape(n, 3, 3), **_OPTS)
+    f.create_dataset("size", data=np.array([s.rgb.shape[:2] for s in samples], np.int32).reshape(n, 2), **_OPTS)
+    params = [json.dumps(s.params, sort_keys=True) for s in samples]
     f.create_dataset("params", data=np.array(params, dtype=h5py.string_dtype()), **_OPTS)
     vlen = h5py.vlen_dtype(np.uint8)
     rgb = f.create_dataset("rgb", (n,), dtype=vlen, **_OPTS)
@@ -84,16 +99,16 @@ def _write_images(f, samples: list[dict], image_format: str, jpeg_quality: int) 
     depth = f.create_group("depth", track_order=False)
     ds = None
     for i, s in enumerate(samples):
-        given = s.get("rgb_encoded")  # (bytes, format) of a file that decodes to s["rgb"] (imports)
+        given = s.rgb_encoded  # (bytes, format) of a file that decodes to s.rgb (imports)
         rgb[i] = given[0] if given is not None and given[1] == image_format else \
-            encode_image(s["rgb"], image_format, jpeg_quality)
-        # Mask and depth are stored as a box holding their non-zero pixels.
-        mask = Placed.tight(s["mask"])
+            encode_image(s.rgb, image_format, jpeg_quality)
+        # Mask and depth are stored as the boxes the sample places them in.
+        mask = s.mask
         crop = mask.crop.astype(np.uint8) if mask.crop.max(initial=0) < 256 else mask.crop.astype(np.uint16)
         masks[i] = encode_image(crop, "png")
         mask_origin[i] = (mask.x, mask.y)
-        if s.get("depth") is not None:
-            d = Placed.tight(s["depth"])
+        if s.depth is not None:
+            d = s.depth
             ds = depth.create_dataset(f"{i:06d}", data=np.asarray(d.crop, np.float32), compression="gzip",
                                       compression_opts=1, shuffle=True, **_OPTS)
             ds.attrs["origin_xy"] = np.array([d.x, d.y], np.int32)
@@ -101,32 +116,37 @@ def _write_images(f, samples: list[dict], image_format: str, jpeg_quality: int) 
     return [rgb, masks, depth, ds]
 
 
-def _write_instances(f, samples: list[dict], n_kp: int):
+def _write_instances(f, samples: list[Sample], keypoint_rows: int):
     """The ``instances/`` table: one row per instance, in sample order; returns
     the group, left open (see :func:`write_shard`)."""
-    inst = [(i, x) for i, s in enumerate(samples) for x in s["instances"]]
+    inst = [(i, x) for i, s in enumerate(samples) for x in s.instances]
+    unflagged = [s.index for i, s in enumerate(samples) for x in s.instances if not x.flagged]
+    if unflagged:
+        raise ValueError(f"samples {unflagged[:5]}: instances without keypoint flags (the part must set them: "
+                         "generation.annotations.add_keypoint_flags)")
     g = f.create_group("instances", track_order=False)
     g.create_dataset("sample", data=np.array([i for i, _ in inst], np.int32), **_OPTS)
     for name, (dtype, shape) in INSTANCE_FIELDS.items():
-        shape = (n_kp, 2) if shape is None else shape
-        values = np.array([x[name] for _, x in inst], dtype=dtype).reshape((len(inst),) + shape)
+        shape = (keypoint_rows, 2) if shape is None else shape
+        values = np.array([getattr(x, name) for _, x in inst], dtype=dtype).reshape((len(inst),) + shape)
         g.create_dataset(name, data=values, **_OPTS)
     for name in FLAG_FIELDS:
-        values = np.array([x[name] for _, x in inst], dtype=bool).reshape(len(inst), n_kp)
+        values = np.array([getattr(x, name) for _, x in inst], dtype=bool).reshape(len(inst), keypoint_rows)
         g.create_dataset(name, data=values, **_OPTS)
     return g
 
 
-def write_shard(path: Path, samples: list[dict], attrs: dict, image_format: str = "jpg",
+def write_shard(path: Path, samples: list[Sample], attrs: dict, image_format: str = "jpg",
                 jpeg_quality: int = 95) -> str:
     """Write ``samples`` to the shard file ``path`` atomically; returns its sha256.
 
     Args:
         path: the shard file, ``PART/`` + :func:`shard_name` of its number.
-        samples: dicts as :func:`pvnet_data.open_dataset` returns them, each
-            instance with its :data:`FLAG_FIELDS`; ``mask`` and ``depth`` may also
-            be :class:`~pvnet_data.placed.Placed`.
-        attrs: the shard's attributes (``part``, ``spec_hash``, ``num_keypoints``, ...).
+        samples: finished :class:`~pvnet_data.store.sample.Sample` s, each
+            instance with its keypoint flags; mask and depth are stored as the
+            boxes they are placed in.
+        attrs: the shard's attributes (``part``, ``spec_hash``, ``num_keypoints``:
+            the rows of each keypoint table, :func:`keypoint_rows`, ...).
         image_format: ``jpg`` or ``png`` for the colour images.
         jpeg_quality: JPEG quality.
 
@@ -148,7 +168,7 @@ def write_shard(path: Path, samples: list[dict], attrs: dict, image_format: str 
         # objects that shard format 2 always held open until the image was taken
         # stay open here too: the bytes are those of every shard made before.
         still_open = _write_images(f, samples, image_format, jpeg_quality)
-        still_open.append(_write_instances(f, samples, int(attrs["num_keypoints"])))
+        still_open.append(_write_instances(f, samples, int(attrs[KEYPOINT_ROWS])))
         f.flush()
         image = f.id.get_file_image()
         del still_open
@@ -270,11 +290,11 @@ class ShardReader:
         """How each sample was made (its ``params``)."""
         return [json.loads(p) for p in self._open()["params"][()]]
 
-    def instances(self, i: int) -> list[dict]:
+    def instance_rows(self, i: int) -> list[Instance]:
+        """Sample ``i``'s instances, typed."""
         table = self.instance_table()
-        rows = np.nonzero(table["sample"] == i)[0]
         out = []
-        for r in rows:
+        for r in np.nonzero(table["sample"] == i)[0]:
             d = {name: table[name][r] for name in INSTANCE_FIELDS}
             for name in FLAG_FIELDS:
                 if name in table:
@@ -283,8 +303,12 @@ class ShardReader:
             for k in ("px_count_all", "px_count_visib"):
                 d[k] = int(d[k])
             d["visib_fract"] = float(d["visib_fract"])
-            out.append(d)
+            out.append(Instance(**d))
         return out
+
+    def instances(self, i: int) -> list[dict]:
+        """Sample ``i``'s instances, as the user's dicts (:meth:`Instance.as_dict`)."""
+        return [inst.as_dict() for inst in self.instance_rows(i)]
 
     def encoded_rgb(self, i: int) -> tuple[bytes, str]:
         """Sample ``i``'s colour image as stored: its encoded bytes and format (jpg or png)."""
@@ -319,13 +343,12 @@ class ShardReader:
         height, width = (int(v) for v in self._sample_columns()["size"][i])
         return Placed(crop, x, y, (height, width)), self.instances(i)
 
-    def read_placed(self, i: int, prefix: str, bgr: bool = False) -> dict:
-        """Sample ``i`` as :meth:`read` gives it, but with ``mask`` and ``depth``
-        as the :class:`~pvnet_data.placed.Placed` boxes they are stored as (not
-        whole frames) and ``rgb`` in BGR order when ``bgr``: for readers that
-        crop anyway."""
-        rgb, crop, (x, y), instances = self.read_boxed(i, bgr)
-        shape = rgb.shape[:2]
+    def read_sample(self, i: int, bgr: bool = False) -> Sample:
+        """Sample ``i`` as it was written: a :class:`~pvnet_data.store.sample.Sample`
+        (``rgb`` in BGR order when ``bgr``)."""
+        image = self._decoded(i, "rgb", color=True, bgr=bgr)
+        crop, x, y = self._mask_box(i)
+        shape = image.shape[:2]
         columns = self._sample_columns()
         key = f"{i:06d}"
         depth = None
@@ -333,12 +356,16 @@ class ShardReader:
             stored = self._handle("depth")[key]
             dx, dy = (int(v) for v in stored.attrs["origin_xy"])
             depth = Placed(stored[()], dx, dy, shape)
-        index = int(columns["index"][i])
-        return {
-            "id": f"{prefix}/{index:06d}", "index": index, "kind": columns["kind"][i],
-            "rgb": rgb, "depth": depth, "mask": Placed(crop, x, y, shape), "K": columns["K"][i].copy(),
-            "instances": instances, "params": json.loads(columns["params"][i]),
-        }
+        return Sample(int(columns["index"][i]), columns["kind"][i], image, columns["K"][i].copy(),
+                      Placed(crop, x, y, shape), depth, self.instance_rows(i), json.loads(columns["params"][i]))
+
+    def read_placed(self, i: int, prefix: str, bgr: bool = False) -> dict:
+        """Sample ``i`` as :meth:`read` gives it, but with ``mask`` and ``depth``
+        as the :class:`~pvnet_data.placed.Placed` boxes they are stored as (not
+        whole frames) and ``rgb`` in BGR order when ``bgr``: for readers that
+        crop anyway."""
+        sample = self.read_sample(i, bgr)
+        return sample.as_dict(f"{prefix}/{sample.index:06d}")
 
     def _sample_columns(self) -> dict:
         """The per-sample columns a read needs (index, kind, K, size, mask
@@ -352,14 +379,8 @@ class ShardReader:
         return self._columns
 
     def read(self, i: int, prefix: str) -> dict:
-        sample = self.read_placed(i, prefix)
-        for key, dtype in (("mask", np.uint16), ("depth", np.float32)):
-            placed = sample[key]
-            if placed is not None:
-                whole = np.zeros(placed.shape, dtype)
-                placed.region(whole)[...] = placed.crop
-                sample[key] = whole
-        return sample
+        """Sample ``i`` as the user's dict (:meth:`Sample.as_dict`), mask and depth as whole frames."""
+        return Sample.full_frames(self.read_placed(i, prefix))
 
     def close(self):
         self._handles = {}

@@ -9,6 +9,7 @@ import pytest
 
 from pvnet_data import open_dataset
 from pvnet_data.generation.instance_pool import extend_edges, turn_camera
+from pvnet_data.placed import Placed
 from pvnet_data.geometry import rotation_about_axis
 
 from conftest import DEMO_MESH
@@ -46,7 +47,7 @@ def test_turned_plane_against_ray_plane_intersection(axis, angle):
     rgb, depth = _disc_tile(100, 60, 96, centre, radius, z)
     R_turn = rotation_about_axis(np.asarray(axis, float) / np.linalg.norm(axis), np.radians(angle))
     W, H = 320, 240
-    out = turn_camera(rgb, depth, 100, 60, K, R_turn, W, H)
+    out = turn_camera(Placed(rgb, 100, 60), Placed(depth, 100, 60), K, R_turn, W, H)
     assert out is not None
     vv, uu = np.mgrid[0:H, 0:W].astype(np.float64)
     su, sv, rz = _source_points(R_turn, uu, vv)
@@ -70,7 +71,7 @@ def test_whole_silhouette_counts_what_leaves_the_image():
     centre, radius = (150.0, 110.0), 30.0
     rgb, depth = _disc_tile(100, 60, 96, centre, radius, 0.5)
     R_turn = rotation_about_axis(np.array([0.0, 1.0, 0.0]), np.radians(-28.0))  # moves the image to the left
-    out = turn_camera(rgb, depth, 100, 60, K, R_turn, 320, 240)
+    out = turn_camera(Placed(rgb, 100, 60), Placed(depth, 100, 60), K, R_turn, 320, 240)
     vv, uu = np.mgrid[-300:540, -300:620].astype(np.float64)  # room for all of it, left of the image too
     su, sv, _ = _source_points(R_turn, uu, vv)
     r = np.hypot(su - centre[0], sv - centre[1])
@@ -86,7 +87,7 @@ def test_turning_behind_or_grazing_is_refused():
     rgb, depth = _disc_tile(100, 60, 96, (150.0, 110.0), 30.0, 0.5)
     for angle in (100.0, 89.9, 86.0):
         R_turn = rotation_about_axis(np.array([0.0, 1.0, 0.0]), np.radians(angle))
-        assert turn_camera(rgb, depth, 100, 60, K, R_turn, 320, 240) is None, angle
+        assert turn_camera(Placed(rgb, 100, 60), Placed(depth, 100, 60), K, R_turn, 320, 240) is None, angle
 
 
 def test_turned_slanted_plane_depth_within_a_pixel_of_sampling():
@@ -101,7 +102,7 @@ def test_turned_slanted_plane_depth_within_a_pixel_of_sampling():
     depth = np.where(inside, d / (rays @ n), 0.0).astype(np.float32)
     rgb = extend_edges(np.where(inside[..., None], np.uint8(128), np.zeros(3, np.uint8)).astype(np.uint8), inside)
     R_turn = rotation_about_axis(np.array([0.3, 1.0, -0.2]) / np.linalg.norm([0.3, 1.0, -0.2]), np.radians(11.0))
-    out = turn_camera(rgb, depth, x0, y0, K, R_turn, 320, 240)
+    out = turn_camera(Placed(rgb, x0, y0), Placed(depth, x0, y0), K, R_turn, 320, 240)
     got = np.zeros((240, 320), np.float32)
     out.depth.draw_into(got, 0, 0)
     vv, uu = np.mgrid[0:240, 0:320].astype(np.float64)
@@ -255,11 +256,12 @@ def test_pooled_samples_do_not_depend_on_the_order_of_work(tmp_path):
     made = {i: b.make_sample(i) for i in jumping}
     for i, x in enumerate(forward):
         y = made[i]
-        for key in ("rgb", "mask", "depth"):
-            np.testing.assert_array_equal(x[key], y[key])
-        assert x["params"] == y["params"]
-    assert {layer["entry"][0] for s in forward for layer in s["params"]["layers"]} == {0, 1, 2, 3}
-    layers = [layer for s in forward for layer in s["params"]["layers"]]
+        np.testing.assert_array_equal(x.rgb, y.rgb)
+        for key in ("mask", "depth"):
+            np.testing.assert_array_equal(getattr(x, key).full(), getattr(y, key).full())
+        assert x.params == y.params
+    assert {layer["entry"][0] for s in forward for layer in s.params["layers"]} == {0, 1, 2, 3}
+    layers = [layer for s in forward for layer in s.params["layers"]]
     assert any(layer["obj_id"] is None and layer["source"] == "pool" for layer in layers)  # distractors too
     assert len(renders) < len(layers)
 
@@ -285,8 +287,9 @@ def test_pool_needs_rendered_instances(tmp_path):
 
 
 def test_a_spec_without_a_pool_keeps_its_hash(tmp_path):
-    """The option is left out of the saved spec when unset, so data sets made
-    before it existed keep their spec hash; set, it is recorded."""
+    """The saved spec holds the option, unset; the hash leaves it out then (so
+    data sets made before it existed keep their spec hash: test_spec.py); set,
+    it is recorded."""
     import yaml
 
     from pvnet_data.spec import load_spec
@@ -295,7 +298,7 @@ def test_a_spec_without_a_pool_keeps_its_hash(tmp_path):
 
     path = tmp_path / "s.yaml"
     path.write_text(yaml.safe_dump(tiny_spec_dict(tmp_path / "out", **{"composites": {"count": 2}})))
-    assert "pool" not in load_spec(path).to_dict()["composites"]
+    assert load_spec(path).to_dict()["composites"]["pool"] is None
     path.write_text(yaml.safe_dump(tiny_spec_dict(tmp_path / "out", **POOL_CHANGES)))
     assert load_spec(path).to_dict()["composites"]["pool"] == {"uses": 4, "block": 16}
 

@@ -14,7 +14,7 @@ import trimesh
 from pvnet_data import open_dataset
 from pvnet_data.errors import DatasetError
 from pvnet_data import export_bop, export_clean_pvnet
-from pvnet_data.formats.common import ImportSettings, check_units, resolve_image_format
+from pvnet_data.formats.common import ImportSettings, resolve_image_format
 from pvnet_data.formats.linemod import LINEMOD_K
 from pvnet_data.formats.real import import_dataset, import_job
 from pvnet_data.renderers import RendererFactory
@@ -199,9 +199,3 @@ def test_malformed_files_are_named(ours, tmp_path):
     (bop / "models" / "models_info.json").write_text("{ broken")
     with pytest.raises(DatasetError, match=r"models_info.json: not valid JSON"):
         import_dataset(ImportSettings("bop", bop, tmp_path / "w", split="test"), FACTORY, progress=False)
-
-
-def test_unit_guard_names_the_likely_unit():
-    assert "likely in millimetres" in check_units("m.ply", 106.0, "m")
-    assert "likely in metres" in check_units("m.ply", 0.000106, "mm")
-    assert check_units("m.ply", 0.106, "m") is None

@@ -12,7 +12,7 @@ import pytest
 
 from pvnet_data import open_dataset
 from pvnet_data.assets.models import load_model
-from pvnet_data.generation.truncation import TruncateSettings, in_window_fractions, truncate_dataset
+from pvnet_data.generation.truncation import TruncateSettings, truncate_dataset
 from pvnet_data.renderers import RendererFactory
 
 from conftest import DEMO_MESH
@@ -72,17 +72,6 @@ def test_unreachable_samples_are_skipped_and_counted(source):
     part = m["parts"]["truncated"]
     assert part["complete"] and part["count"] == 0 and part["skipped"] == part["planned"] == 8
     assert len(open_dataset(out)) == 0
-
-
-def test_in_window_fractions_by_summed_area_table():
-    rng = np.random.default_rng(0)
-    sil = rng.random((13, 17)) > 0.5
-    frac, X0, Y0 = in_window_fractions(sil, 40, 30, 5, 4)
-    for (j, i) in [(0, 0), (3, 7), (frac.shape[0] - 1, frac.shape[1] - 1), (10, 2)]:
-        X, Y = X0 + i, Y0 + j
-        canvas = np.zeros((100, 100), bool)
-        canvas[30:43, 40:57] = sil
-        assert frac[j, i] == pytest.approx(canvas[Y:Y + 4, X:X + 5].sum() / sil.sum())
 
 
 def test_deterministic_and_resumable(source):

@@ -20,9 +20,8 @@ from pvnet_data import (DatasetError, OutputError, PvnetDataError, export_bop, e
 from pvnet_data.assets.models import load_model
 from pvnet_data.renderers import RendererFactory
 
-from conftest import DEMO_MESH, LINEMOD_K
+from conftest import DEMO_MESH, LINEMOD_K, composite_changes
 from raycast import raycast
-from test_composites import composite_changes
 
 pytestmark = pytest.mark.gl
 FACTORY = RendererFactory("osmesa", 1)

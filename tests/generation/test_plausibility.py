@@ -16,6 +16,8 @@ from pvnet_data import render_dataset
 from pvnet_data.errors import DatasetError, SpecError
 from pvnet_data.generation.composites import Layer, too_hidden
 from pvnet_data.generation.plausibility import size_problems
+from pvnet_data.generation.tiles import ObjectRender
+from pvnet_data.placed import Placed
 from pvnet_data.spec import load_spec
 from pvnet_data.store.manifest import read_manifest
 
@@ -94,8 +96,9 @@ def test_an_instance_with_no_visible_pixel_is_never_kept():
     def layer(visible_px: int, px_all: int, obj_id=1) -> Layer:
         visible = np.zeros((4, 4), bool)
         visible.flat[:visible_px] = True
-        lay = Layer(np.zeros((4, 4, 3), np.uint8), visible, None, 0, 0, obj_id, np.eye(3), np.zeros(3),
-                    np.eye(3), px_all, [0, 0, 4, 4])
+        drawn = ObjectRender(Placed(np.zeros((4, 4, 3), np.uint8), 0, 0), None, Placed(visible, 0, 0), px_all,
+                             [0, 0, 4, 4])
+        lay = Layer(drawn, obj_id, np.eye(3), np.zeros(3), np.eye(3))
         lay.visible = visible
         return lay
 

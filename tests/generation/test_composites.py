@@ -16,20 +16,12 @@ from pvnet_data.spec import load_spec
 from pvnet_data.generation.sampling import pose_from_view
 from pvnet_data.renderers import RendererFactory
 
-from conftest import DEMO_MESH, tiny_spec_dict
+from conftest import DEMO_MESH, composite_changes, tiny_spec_dict
 from raycast import raycast
 
 FACTORY = RendererFactory("osmesa", 1)
 
 pytestmark = pytest.mark.gl
-
-
-def composite_changes(**composites) -> dict:
-    """Spec changes for a composites-only tiny data set on a 200x150 camera."""
-    return {"camera": {"width": 200, "height": 150, "K": [[180.0, 0, 100.2], [0, 181.0, 74.6], [0, 0, 1]]},
-            "renders.count": 0,
-            "composites": {"count": 12, "instances": [2, 4], "scale": [0.9, 1.1], "min_visib_fract": 0.0,
-                           "viewpoints": {"distance_m": [0.3, 0.5]}, **composites}}
 
 
 def composite_spec(tmp, out, **composites):
@@ -82,13 +74,6 @@ def test_random_order_puts_later_layers_in_front(make_dataset):
 
     # Instances are annotated in layer order, back to front.
     _visible_masks_check(ds, later)
-
-
-def test_cut_instances_cannot_be_occluded_by_depth(tmp_path):
-    from pvnet_data.errors import SpecError
-
-    with pytest.raises(SpecError, match="occlusion: depth needs rendered instances"):
-        composite_spec(tmp_path, tmp_path / "x", source="elsewhere", occlusion="depth")
 
 
 @pytest.mark.slow  # ray casts every instance on a canvas nine times the image

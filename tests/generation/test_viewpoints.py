@@ -49,7 +49,19 @@ def test_the_test_rejects_elevation_uniform_in_degrees():
     assert p_z < 1e-6
 
 
-def test_reproducible_in_seed():
-    a = sample_directions(np.random.default_rng(5), 10)[0]
-    b = sample_directions(np.random.default_rng(5), 10)[0]
-    np.testing.assert_array_equal(a, b)
+def test_a_samples_draws_depend_on_its_seed_part_and_index_alone():
+    """What lets any worker make any sample in any order: sample i's view is
+    the same drawn first, last or alone, and another index, part, seed or pool
+    entry draws another one (no two streams coincide)."""
+    from pvnet_data.generation.sampling import PART_KEYS, pool_rng, sample_rng
+
+    def view(rng):
+        return sample_directions(rng, 1)[0][0]
+
+    forward = [view(sample_rng(5, "renders", i)) for i in range(50)]
+    backward = {i: view(sample_rng(5, "renders", i)) for i in reversed(range(50))}
+    assert all(np.array_equal(forward[i], backward[i]) for i in range(50))
+    streams = [view(sample_rng(seed, part, i)) for seed in (5, 6) for part in PART_KEYS for i in range(20)]
+    streams += [view(pool_rng(5, b, 1, e)) for b in range(3) for e in range(5)]
+    distinct = {tuple(np.round(d, 12)) for d in streams}
+    assert len(distinct) == len(streams)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from pvnet_data.generation.blending import motion_kernel, paste
+from pvnet_data.placed import Placed
 
 
 def ellipse(h, w):
@@ -20,7 +21,7 @@ def test_alpha_modes(mode):
     canvas = np.full((120, 160, 3), 100, np.uint8)
     sil = ellipse(40, 50)
     rgb = np.full((40, 50, 3), 220, np.uint8)
-    paste(canvas, rgb, sil, 30, 20, mode, np.random.default_rng(0))
+    paste(canvas, Placed(rgb, 30, 20), sil, mode, np.random.default_rng(0))
     inner = cv2.erode(sil.astype(np.uint8), np.ones((11, 11), np.uint8)).astype(bool)
     region = canvas[20:60, 30:80]
     assert np.all(region[inner] == 220)  # the object's inside is the object
@@ -40,7 +41,7 @@ def test_poisson_lands_where_the_silhouette_is():
         canvas = np.full((240, 320, 3), 128, np.uint8)
         sil = ellipse(h, w)
         rgb = rng.integers(0, 256, (h, w, 3)).astype(np.uint8)
-        paste(canvas, rgb, sil, x, y, "poisson", rng)
+        paste(canvas, Placed(rgb, x, y), sil, "poisson", rng)
         ys, xs = np.nonzero(sil)
         scores = {}
         for dy in (-1, 0, 1):
