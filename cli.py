@@ -60,7 +60,8 @@ def _render(args) -> int:
     factory = RendererFactory.for_spec(spec, args.gl or default_gl(), llvmpipe_threads=1)
     root = render_dataset(spec, factory, workers=workers, progress=not args.quiet, overwrite=args.overwrite,
                           executor=args.executor, ray_address=args.ray_address)
-    made = ", ".join(f"{part.count} {name}" for name, part in read_manifest(root).parts.items())
+    made = ", ".join(f"{part.count} {'views of ' if part.kind == 'scene' else ''}{name}"
+                     for name, part in read_manifest(root).parts.items())
     print(f"wrote {root} ({made}); inspect it with `pvnet-data inspect {root}`")
     return 0
 

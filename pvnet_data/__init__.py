@@ -28,7 +28,7 @@ _PUBLIC = {
     "truncate_dataset": "pvnet_data.generation.truncation",
     "ImportSettings": "pvnet_data.formats.common",
     "import_dataset": "pvnet_data.formats.real",
-    "export_bop": "pvnet_data.formats.bop",
+    "export_bop": "pvnet_data.formats.bop_export",
     "export_clean_pvnet": "pvnet_data.formats.linemod",
     "export_linemod": "pvnet_data.formats.linemod",
     "inspect_dataset": "pvnet_data.reports.inspect",

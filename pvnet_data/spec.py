@@ -24,6 +24,7 @@ from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Fi
 
 from pvnet_data.errors import SpecError, validation_field, validation_message
 from pvnet_data.overrides import apply_overrides, override_of
+from pvnet_data.spec_scenes import ScenesSpec
 from pvnet_data.spec_types import _Frozen, _range
 
 SCHEMA_VERSION = 1
@@ -260,6 +261,7 @@ class DatasetSpec(_Frozen):
     backgrounds: BackgroundSpec = BackgroundSpec()
     renders: RenderSpec
     composites: Optional[CompositeSpec] = None
+    scenes: Optional[ScenesSpec] = None
     train: TrainSpec = TrainSpec()
     output: OutputSpec
 
@@ -310,7 +312,8 @@ class DatasetSpec(_Frozen):
 #: :func:`spec_hash` leaves them out where they hold their default, so that the
 #: spec hashes of data sets made before an option existed stay what they were
 #: (a spec without one means its default).
-LATER_OPTIONS = (("renders", "shading", "pbr"), ("renders", "renderer", "pyrender"), ("composites", "pool", None))
+LATER_OPTIONS = (("renders", "shading", "pbr"), ("renders", "renderer", "pyrender"), ("composites", "pool", None),
+                 (None, "scenes", None))
 
 
 def parse_spec(data: Any, file: Path | None = None) -> DatasetSpec:
@@ -328,6 +331,7 @@ def parse_spec(data: Any, file: Path | None = None) -> DatasetSpec:
         err = exc.errors()[0]
         raise SpecError(file, validation_field(err["loc"]), validation_message(err)) from None
     _check_files(spec, file)
+    _check_scene_files(spec, file)
     return spec
 
 
@@ -354,6 +358,16 @@ def _check_files(spec: DatasetSpec, file: Path | None) -> None:
             if not (path / "dataset.json").is_file() and not (path.parent / "dataset.json").is_file():
                 raise SpecError(file, "composites.source", "expected 'render' or a pvnet-data data set folder "
                                 f"(or one of its parts) to cut instances from; {path} is neither")
+
+
+def _check_scene_files(spec: DatasetSpec, file: Path | None) -> None:
+    scenes = spec.scenes
+    if scenes is None:
+        return
+    for field, folder, what in (("scenes.room.textures_dir", scenes.room.textures_dir, "texture images"),
+                                ("scenes.distractors.dir", scenes.distractors.dir, "meshes")):
+        if folder is not None and not spec.resolve(folder).is_dir():
+            raise SpecError(file, field, f"expected a folder of {what}, {spec.resolve(folder)} is not a folder")
 
 
 def load_spec(path: str | Path, overrides: list[str] | None = None) -> DatasetSpec:

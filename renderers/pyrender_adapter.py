@@ -26,6 +26,12 @@ nothing in pyrender; no other module of pvnet-data touches pyrender's private na
    files and defines, and is where the ``phong`` shading swaps pyrender's PBR
    fragment shader for :data:`PHONG_SHADER`.
 
+3. **Mesh bounds without ``np.infty``.** pyrender 0.1.45's ``Mesh.bounds``
+   starts from ``np.infty``, which numpy 2 removed; scenes need the bounds
+   (the directional lights' shadow cameras are fit to the scene's).
+   :func:`with_bounds` computes them from the primitives, as pyrender would,
+   into the mesh's ``_bounds``, which the property returns when it is set.
+
 What this relies on in the installed pyrender is checked by
 ``tests/renderers/test_renderer_registry.py::test_the_pyrender_internals_the_adapter_relies_on``
 (which fails when a pyrender release renames or reshapes any of it):
@@ -34,7 +40,7 @@ What this relies on in the installed pyrender is checked by
 ``glRenderbufferStorageMultisample``; ``ShaderProgramCache.get_program``'s
 signature, its ``_program_cache`` dict (which ``clear()`` deletes) and
 ``shader_dir``; ``ShaderProgram(vertex_shader, fragment_shader,
-geometry_shader, defines)`` taking shader file paths.
+geometry_shader, defines)`` taking shader file paths; ``Mesh._bounds``.
 """
 
 from __future__ import annotations
@@ -42,6 +48,8 @@ from __future__ import annotations
 import os
 from contextlib import contextmanager
 from pathlib import Path
+
+import numpy as np
 
 import pyrender.renderer as _pyrender_renderer
 from pyrender.shader_program import ShaderProgram, ShaderProgramCache
@@ -114,3 +122,12 @@ def adapt(offscreen, shading: str = "pbr") -> ProgramCache:
     # renderers in the process keep pyrender's multisampled framebuffers.
     renderer._configure_main_framebuffer = configure_single_sampled
     return programs
+
+
+def with_bounds(mesh):
+    """``mesh`` (a ``pyrender.Mesh``) with its bounds set from its primitives
+    (point 3 of the module docstring); returns it."""
+    lo = np.min([p.bounds[0] for p in mesh.primitives], axis=0)
+    hi = np.max([p.bounds[1] for p in mesh.primitives], axis=0)
+    mesh._bounds = np.array([lo, hi])
+    return mesh

@@ -42,6 +42,7 @@ from pvnet_data.geometry import camera_pose_gl_in_obj, make_T
 from pvnet_data.spec import SHADINGS
 
 from .pyrender_adapter import adapt
+from .pyrender_scene import SceneContext
 
 _INSTALL_HINT = {
     "osmesa": "OSMesa needs Mesa's software renderer: apt-get install libosmesa6 libgl1-mesa-dri, "
@@ -117,6 +118,7 @@ class PyrenderRenderer:
         self._meshes: dict = {}
         self._radius: dict[int, float] = {}
         self._contexts: "OrderedDict[tuple[int, int], _Context]" = OrderedDict()
+        self._scene_contexts: dict[tuple[int, int], SceneContext] = {}
 
     def add_object(self, obj_id: int, mesh) -> None:
         """Upload ``mesh`` as object ``obj_id``; an id added again gets the new mesh."""
@@ -171,10 +173,25 @@ class PyrenderRenderer:
         color, depth = ctx.offscreen.render(ctx.scene, flags=pyrender.RenderFlags.NONE)
         return RenderResult(np.ascontiguousarray(color[..., :3]), np.ascontiguousarray(depth, dtype=np.float32))
 
+    def render_scene(self, scene, R_cam_from_world, t_cam_from_world, K, width, height):
+        """A :class:`pvnet_data.generation.scene.Scene` from a camera: colour,
+        depth and the instance-index image (:mod:`renderers.pyrender_scene`)."""
+        size = (int(width), int(height))
+        ctx = self._scene_contexts.get(size)
+        if ctx is None:
+            try:
+                ctx = self._scene_contexts[size] = SceneContext(size[0], size[1], self.shading)
+            except Exception as exc:
+                raise PvnetDataError(
+                    f"--gl {self.gl}: cannot create an OpenGL context ({type(exc).__name__}: {exc}). "
+                    + _INSTALL_HINT[self.gl]) from None
+        return ctx.render(scene, R_cam_from_world, t_cam_from_world, K)
+
     def close(self) -> None:
-        for ctx in self._contexts.values():
+        for ctx in [*self._contexts.values(), *self._scene_contexts.values()]:
             ctx.delete()
         self._contexts.clear()
+        self._scene_contexts.clear()
 
 
 __all__ = ["PyrenderRenderer"]

@@ -245,7 +245,7 @@ _ROWS = (
     Row("pvnet", ("base", "store", "assets", "generation", "formats", "reports", "pvnet"), ("pvnet_data",),
         ("numpy", "scipy", "cv2", "pydantic", "torch"), ("matplotlib",)),
     Row("api"),  # pvnet_data/__init__.py: names the public API's modules, imported by name on first use
-    Row("renderers", ("renderers",), ("pvnet_data.generation.renderer", "pvnet_data.geometry", "pvnet_data.errors",
+    Row("renderers", ("renderers",), ("pvnet_data.generation.renderer", "pvnet_data.generation.scene", "pvnet_data.geometry", "pvnet_data.errors",
                                       "pvnet_data.spec", "pvnet_data.store.files"), ("numpy", "pyrender", "OpenGL")),
 )
 LAYER_TABLE = {row.layer: row for row in _ROWS}

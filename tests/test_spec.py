@@ -131,7 +131,7 @@ def test_cli_reports_spec_errors_without_traceback(write_spec):
 
 def test_the_saved_spec_is_whole_and_later_options_keep_old_hashes(write_spec):
     """The saved spec holds every field, defaults too; the hash of a spec whose
-    later options (renderer, shading, pool) hold their defaults is the hash of
+    later options (renderer, shading, pool, scenes) hold their defaults is the hash of
     the spec as it was saved before they existed: computed here from that older
     dict by hand, the rule's other side."""
     import hashlib
@@ -141,8 +141,9 @@ def test_the_saved_spec_is_whole_and_later_options_keep_old_hashes(write_spec):
     saved = spec.to_dict()
     assert saved["renders"]["renderer"] == "pyrender" and saved["renders"]["shading"] == "pbr"
     assert saved["composites"]["pool"] is None and saved["composites"]["viewpoints"] is None
+    assert saved["scenes"] is None
     older = json.loads(json.dumps(saved))
-    del older["renders"]["renderer"], older["renders"]["shading"], older["composites"]["pool"]
+    del older["renders"]["renderer"], older["renders"]["shading"], older["composites"]["pool"], older["scenes"]
     older["output"].pop("dir")
     older.pop("train")
     blob = json.dumps({"spec": older, "assets": {"a": "1"}}, sort_keys=True, separators=(",", ":"))

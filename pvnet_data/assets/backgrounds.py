@@ -42,7 +42,7 @@ class Backgrounds:
     left out (``unreadable``; the caller warns once); a folder with no readable
     photo is a :class:`~pvnet_data.errors.SpecError` naming ``spec_file``."""
 
-    def __init__(self, folder: Path | None, spec_file: Path | None = None):
+    def __init__(self, folder: Path | None, spec_file: Path | None = None, field: str = "backgrounds.dir"):
         self.folder = folder
         self.files: list[Path] = []
         self.unreadable: list[Path] = []
@@ -52,10 +52,10 @@ class Backgrounds:
             self.files = [p for p, ok in zip(found, readable) if ok]
             self.unreadable = [p for p, ok in zip(found, readable) if not ok]
             if not found:
-                raise SpecError(spec_file, "backgrounds.dir", f"expected jpg or png photos under {folder}, found none "
-                                "(set backgrounds.dir: null for built-in procedural backgrounds)")
+                raise SpecError(spec_file, field, f"expected jpg or png images under {folder}, found none "
+                                f"(set {field}: null for built-in procedural ones)")
             if not self.files:
-                raise SpecError(spec_file, "backgrounds.dir", f"none of the {len(found)} photo file(s) under {folder} "
+                raise SpecError(spec_file, field, f"none of the {len(found)} image file(s) under {folder} "
                                 f"is a readable jpg or png (e.g. {found[0].name}: not JPEG or PNG data)")
         self._warned: set[Path] = set()
         self._cache: OrderedDict[Path, np.ndarray] = OrderedDict()  # decoded photos, least recently used first

@@ -94,6 +94,8 @@ def check_object_sizes(spec, models) -> None:
         vp = spec.composite_viewpoints
         where = "composites.viewpoints.distance_m" if comp.viewpoints else "renders.viewpoints.distance_m"
         views.append((where, vp.distance_m, comp.scale))
+    if spec.scenes is not None and spec.scenes.count:
+        views.append(("scenes.cameras.distance_m", spec.scenes.cameras.distance_m, (1.0, 1.0)))
     for i, (obj, model) in enumerate(zip(spec.objects, models)):
         seen = set()
         for distance_field, distances, scale in views:

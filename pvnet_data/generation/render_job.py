@@ -1,5 +1,6 @@
-"""The job of ``pvnet-data render``: every part a spec asks for (renders, and
-composites when it has a ``composites:`` section), into ``spec.output.dir``."""
+"""The job of ``pvnet-data render``: every part a spec asks for (renders,
+composites when it has a ``composites:`` section, scenes when it has a
+``scenes:`` one), into ``spec.output.dir``."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from pvnet_data.generation.composites import composites_assets, composites_plan
 from pvnet_data.generation.jobs import Job, PartPlan, RunOptions, run_job
 from pvnet_data.generation.plausibility import check_object_sizes
 from pvnet_data.generation.renders import renders_plan
+from pvnet_data.generation.scenes import scenes_assets, scenes_plan
 from pvnet_data.spec import DatasetSpec, spec_hash
 from pvnet_data.store.dataset import dataset_root
 
@@ -23,7 +25,7 @@ log = logging.getLogger(__name__)
 
 def spec_plans(spec: DatasetSpec) -> list[PartPlan]:
     """The parts that ``pvnet-data render`` makes for a spec."""
-    return [p for p in (renders_plan(spec), composites_plan(spec)) if p is not None]
+    return [p for p in (renders_plan(spec), composites_plan(spec), scenes_plan(spec)) if p is not None]
 
 
 def spec_job(spec: DatasetSpec, plans: list[PartPlan] | None = None) -> Job:
@@ -36,6 +38,7 @@ def spec_job(spec: DatasetSpec, plans: list[PartPlan] | None = None) -> Job:
     backgrounds.warn_unreadable()
     assets["backgrounds"] = backgrounds.digest()
     assets.update(composites_assets(spec))
+    assets.update(scenes_assets(spec))
     objects = [(m, {"mesh": str(o.mesh), "num_keypoints": spec.keypoints.count, **spec_symmetries(o)})
                for m, o in zip(models, spec.objects)]
     return Job(root=Path(spec.output.dir), digest=spec_hash(spec, assets), name=spec.name,
@@ -58,6 +61,10 @@ def spec_inputs(spec: DatasetSpec) -> tuple[Path, ...]:
             paths.append(spec.resolve(comp.distractors.dir))
         if comp.source != "render":
             paths.append(dataset_root(spec.resolve(Path(comp.source))))
+    if spec.scenes is not None:
+        for folder in (spec.scenes.room.textures_dir, spec.scenes.distractors.dir):
+            if folder is not None:
+                paths.append(spec.resolve(folder))
     return tuple(p for p in paths if p is not None)
 
 

@@ -9,11 +9,14 @@ and call it inside each worker process. The pyrender implementation lives in
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Optional, Protocol
+from typing import TYPE_CHECKING, Callable, Optional, Protocol
 
 import numpy as np
 
 from pvnet_data.generation.sampling import Lighting
+
+if TYPE_CHECKING:
+    from pvnet_data.generation.scene import Scene, SceneRender
 
 
 @dataclass
@@ -27,8 +30,8 @@ class RenderResult:
 
 
 class Renderer(Protocol):
-    """Renders one object at a time; each pixel (u, v) is sampled at its centre,
-    exactly where ``K @ (R x + t)`` puts it (OpenCV convention).
+    """Renders one object at a time, or a whole scene; each pixel (u, v) is
+    sampled at its centre, exactly where ``K @ (R x + t)`` puts it (OpenCV convention).
 
     These are all the methods the library calls on a renderer, and only those:
     a backend needs nothing else, and a part that wants more adds it here first
@@ -42,6 +45,12 @@ class Renderer(Protocol):
                lighting: Optional[Lighting]) -> RenderResult:
         """Colour and depth of object ``obj_id`` at pose (R, t) under intrinsics K;
         ``lighting=None`` renders depth only (cheaper)."""
+
+    def render_scene(self, scene: "Scene", R_cam_from_world: np.ndarray, t_cam_from_world: np.ndarray,
+                     K: np.ndarray, width: int, height: int) -> "SceneRender":
+        """A :class:`~pvnet_data.generation.scene.Scene` seen from a camera at
+        ``T_cam_from_world``: colour, depth and the exact instance-index image,
+        no antialiasing; a backend may keep what it uploaded for ``scene.key``."""
 
     def close(self) -> None:
         """Free the OpenGL context."""

@@ -26,11 +26,11 @@ import numpy as np
 
 from pvnet_data.geometry import look_at_R_cam_from_obj, rotation_about_axis, rotation_between
 
-__all__ = ["PART_KEYS", "sample_rng", "pool_rng", "View", "sample_directions", "pose_from_view", "sample_view",
+__all__ = ["PART_KEYS", "sample_rng", "scene_rng", "pool_rng", "View", "sample_directions", "pose_from_view", "sample_view",
            "PointLight", "Lighting", "sample_lighting"]
 
 #: Keys of the parts in the per-sample seed; never renumber them.
-PART_KEYS = {"renders": 1, "composites": 2, "truncated": 3}
+PART_KEYS = {"renders": 1, "composites": 2, "truncated": 3, "scenes": 5}
 
 
 def sample_rng(seed: int, part: str, index: int) -> np.random.Generator:
@@ -40,6 +40,16 @@ def sample_rng(seed: int, part: str, index: int) -> np.random.Generator:
 
 #: Key of composites' instance pools in the seed, apart from every part's.
 POOL_KEY = 4
+
+
+#: Key of the scenes' set-up (objects, placement, room, lights), apart from every part's views.
+SCENE_KEY = 6
+
+
+def scene_rng(seed: int, scene: int) -> np.random.Generator:
+    """The generator of scene ``scene``'s set-up (:mod:`pvnet_data.generation.scenes`):
+    the same for every view of it, whichever worker draws them."""
+    return np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(SCENE_KEY, scene)))
 
 
 def pool_rng(seed: int, block: int, obj_id: int, entry: int) -> np.random.Generator:

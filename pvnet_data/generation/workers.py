@@ -28,7 +28,7 @@ __all__ = ["WORKER_PRELOAD", "worker_context", "start_worker_server"]
 #: the modules the composition root adds, such as its renderer backends: the
 #: library names none).
 WORKER_PRELOAD = ("pvnet_data.generation.executors", "pvnet_data.generation.renders",
-                  "pvnet_data.generation.composites", "pvnet_data.generation.truncation",
+                  "pvnet_data.generation.composites", "pvnet_data.generation.scenes", "pvnet_data.generation.truncation",
                   "pvnet_data.formats.real", "trimesh")
 _preload_more: list[str] = []
 

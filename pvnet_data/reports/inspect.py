@@ -69,7 +69,7 @@ def summarize(path: str | Path, verify: bool = True) -> tuple[str, list[str]]:
         damaged = []
         per_obj: dict[int, int] = {}
         sizes = set()
-        visib = []
+        visib, redraws = [], 0
         for reader in readers.get(part, []):
             try:
                 table = reader.instance_table()
@@ -81,11 +81,15 @@ def summarize(path: str | Path, verify: bool = True) -> tuple[str, list[str]]:
             for oid in table["obj_id"]:
                 per_obj[int(oid)] = per_obj.get(int(oid), 0) + 1
             visib.extend(table["visib_fract"].tolist())
+            if entry.kind == "scene":  # views drawn again: out of the room, too near an object, no target seen
+                redraws += sum(int(p.get("view_redraws", 0)) for p in reader.params())
         state = "complete" if entry.complete else f"INCOMPLETE ({len(files)} of {entry.num_shards} shards made)"
         if damaged:
             state = f"DAMAGED: {len(damaged)} of {len(files)} shards cannot be read ({', '.join(damaged)})"
         if entry.skipped:
             state += f", {entry.skipped} of {entry.planned} planned samples skipped"
+        if entry.kind == "scene":
+            state += f", {redraws} views drawn again (out of the room, too near an object or no target seen)"
         size_txt = ", ".join(f"{w}x{h}" for h, w in sorted(sizes))
         lines.append(f"part {part}: kind {entry.kind}, {made} samples in {len(files)} shards "
                      f"of {entry.shard_size}, {_size(nbytes)} ({_size(nbytes / max(made, 1))} a sample), {state}")

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from pvnet_data import DatasetError
-from pvnet_data.formats.bop import bop_visible, distance_image
+from pvnet_data.formats.bop_export import bop_visible, distance_image
 from pvnet_data.formats.common import ImageWriter, plain_rgb_format, read_color_image, write_image
 from pvnet_data.store.shards import decode_image
 

@@ -1,0 +1,133 @@
+"""Scenes on pyrender: a :class:`pvnet_data.generation.scene.Scene` drawn
+from a camera into colour, depth and an instance-index image.
+
+Each scene is built into a ``pyrender.Scene`` once (its meshes, textures,
+materials and lights uploaded when first drawn) and kept while its views are
+drawn; the next scene replaces it, and pyrender frees from the OpenGL context
+what the new one no longer holds, so a long run keeps one scene's worth of
+memory. Scenes are drawn in OpenGL contexts of their own (one per image
+size), apart from the single-object contexts of whole silhouettes, so that
+switching between the two never uploads a mesh again.
+
+The camera is exactly K (as for single objects: principal point + 0.5 for
+pyrender's window coordinates), single-sampled (the adapter), so every pixel
+is sampled at its centre. The index image is pyrender's segmentation pass:
+each object drawn flat in a colour that encodes ``j + 1``, the room in
+black, read back as bytes: exact, no blending.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyrender
+
+from pvnet_data.generation.scene import Scene, SceneRender
+from pvnet_data.geometry import camera_pose_gl_in_obj
+
+from .pyrender_adapter import adapt, with_bounds
+
+__all__ = ["SceneContext"]
+
+
+def _index_color(j: int) -> np.ndarray:
+    """The segmentation colour of index ``j + 1`` (24 bits: red the low byte)."""
+    k = j + 1
+    return np.array([k & 255, (k >> 8) & 255, (k >> 16) & 255], np.uint8)
+
+
+def _surface_mesh(surface) -> pyrender.Mesh:
+    m = surface.mesh
+    if surface.emissive:
+        glow = surface.texture.reshape(-1, 3)[0].astype(np.float64) / 255.0
+        material = pyrender.MetallicRoughnessMaterial(baseColorFactor=[0.0, 0.0, 0.0, 1.0], emissiveFactor=glow,
+                                                      metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True)
+        uv = None
+    else:
+        sampler = pyrender.Sampler(wrapS=pyrender.constants.GLTF.REPEAT, wrapT=pyrender.constants.GLTF.REPEAT)
+        texture = pyrender.Texture(source=np.ascontiguousarray(surface.texture), source_channels="RGB",
+                                   sampler=sampler)
+        material = pyrender.MetallicRoughnessMaterial(baseColorTexture=texture, metallicFactor=0.0,
+                                                      roughnessFactor=0.9, doubleSided=True)
+        uv = np.asarray(m.visual.uv, np.float64)
+    primitive = pyrender.Primitive(positions=np.asarray(m.vertices, np.float64),
+                                   normals=np.asarray(m.vertex_normals, np.float64), texcoord_0=uv,
+                                   indices=np.asarray(m.faces, np.int64), material=material)
+    return with_bounds(pyrender.Mesh([primitive]))
+
+
+def _object_mesh(obj) -> pyrender.Mesh:
+    mesh = pyrender.Mesh.from_trimesh(obj.mesh, smooth=True)
+    mat = obj.material
+    for primitive in mesh.primitives:
+        m = primitive.material
+        if not isinstance(m, pyrender.MetallicRoughnessMaterial):
+            continue
+        base = np.asarray(m.baseColorFactor, np.float64).copy()
+        base[:3] = np.clip(base[:3] * np.asarray(mat.color_scale), 0.0, 1.0)
+        m.baseColorFactor = base
+        if mat.roughness is not None:
+            m.roughnessFactor = mat.roughness
+        if mat.metallic is not None:
+            m.metallicFactor = mat.metallic
+        m.alphaMode = "OPAQUE"  # pyrender makes vertex-coloured meshes BLEND: opaque objects, opaque here
+    return with_bounds(mesh)
+
+
+class _Built:
+    """One scene as pyrender holds it."""
+
+    def __init__(self, scene: Scene):
+        self.key = scene.key
+        self.pr = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=np.asarray(scene.ambient, np.float64))
+        self.camera = pyrender.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0, znear=0.01, zfar=4.0 * scene.extent_m + 1.0)
+        self.camera_node = self.pr.add(self.camera, pose=np.eye(4))
+        self.seg = {}
+        for j, obj in enumerate(scene.objects):
+            node = self.pr.add(_object_mesh(obj), pose=np.asarray(obj.T_world_from_obj, np.float64))
+            self.seg[node] = _index_color(j)
+        for surface in scene.surfaces:
+            node = self.pr.add(_surface_mesh(surface), pose=np.eye(4))
+            self.seg[node] = np.zeros(3, np.uint8)
+        for light in scene.lights:
+            color, intensity = np.asarray(light.color, np.float64), float(light.intensity)
+            if light.kind == "directional":
+                made = pyrender.DirectionalLight(color=color, intensity=intensity)
+            else:
+                made = pyrender.SpotLight(color=color, intensity=intensity, innerConeAngle=0.8 * light.cone_rad,
+                                          outerConeAngle=light.cone_rad)
+            self.pr.add(made, pose=light.T_world_from_light)
+        self.flags = pyrender.RenderFlags.NONE
+        if scene.shadows:
+            self.flags |= pyrender.RenderFlags.SHADOWS_DIRECTIONAL | pyrender.RenderFlags.SHADOWS_SPOT
+
+
+class SceneContext:
+    """Scene rendering in its own OpenGL context of one image size."""
+
+    def __init__(self, width: int, height: int, shading: str):
+        self.size = (width, height)
+        self.offscreen = pyrender.OffscreenRenderer(width, height)
+        adapt(self.offscreen, shading)
+        self.built: _Built | None = None
+
+    def render(self, scene: Scene, R_cam_from_world, t_cam_from_world, K) -> SceneRender:
+        if self.built is None or self.built.key != scene.key:
+            self.built = _Built(scene)  # the old scene's meshes leave the GL context at this scene's first draw
+        b = self.built
+        K = np.asarray(K, np.float64)
+        if abs(K[0, 1]) > 1e-9:
+            raise ValueError("pyrender's IntrinsicsCamera has no skew; K[0, 1] must be 0")
+        cam = b.camera
+        cam.fx, cam.fy = float(K[0, 0]), float(K[1, 1])
+        cam.cx, cam.cy = float(K[0, 2]) + 0.5, float(K[1, 2]) + 0.5
+        b.pr.set_pose(b.camera_node, camera_pose_gl_in_obj(np.asarray(R_cam_from_world, np.float64),
+                                                            np.asarray(t_cam_from_world, np.float64).reshape(3)))
+        color, depth = self.offscreen.render(b.pr, flags=b.flags)
+        seg, _ = self.offscreen.render(b.pr, flags=pyrender.RenderFlags.SEG, seg_node_map=b.seg)
+        seg = np.asarray(seg[..., :3], np.int32)
+        ids = seg[..., 0] | (seg[..., 1] << 8) | (seg[..., 2] << 16)
+        return SceneRender(np.ascontiguousarray(color[..., :3]), np.ascontiguousarray(depth, dtype=np.float32), ids)
+
+    def delete(self) -> None:
+        self.built = None
+        self.offscreen.delete()

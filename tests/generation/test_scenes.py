@@ -1,0 +1,160 @@
+"""Physically placed scenes: labels against ray casting, the camera's rules,
+the same samples whatever the workers, bad input, the BOP export."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+import yaml
+
+from pvnet_data import open_dataset, render_dataset
+from pvnet_data.errors import SpecError
+from pvnet_data.geometry import make_T
+from pvnet_data.spec import load_spec
+
+from conftest import tiny_spec_dict
+
+pytestmark = [pytest.mark.gl, pytest.mark.physics]
+
+SCENES = {"count": 2, "views": 3, "instances": [2, 2], "distractors": {"primitives": [1, 2]},
+          "room": {"size_m": 1.0, "height_m": 1.0}, "spawn_size_m": 0.25,
+          "cameras": {"distance_m": [0.35, 0.5], "elevation_deg": [35, 80], "min_distance_m": 0.15}}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _pybullet():
+    pytest.importorskip("pybullet", reason="scenes drop objects with pybullet: pip install '.[scenes]'")
+
+
+def scene_spec(tmp, name="scenes", **scenes):
+    spec = tiny_spec_dict(tmp / name, **{"renders.count": 0, "output.shard_size": 3})
+    spec["scenes"] = {**SCENES, **scenes}
+    path = tmp / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    return load_spec(path)
+
+
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    from pvnet_data.renderers import RendererFactory
+
+    tmp = tmp_path_factory.mktemp("scenes")
+    spec = scene_spec(tmp)
+    root = render_dataset(spec, RendererFactory.for_spec(spec, "osmesa", 1), workers=2, progress=False)
+    return spec, root
+
+
+def test_labels_agree_with_ray_casting(scenes):
+    """Each stored mask is where ray casting the same scene (rebuilt from its
+    seed) sees that instance, up to boundary pixels; the depth is the ray's."""
+    from pvnet_data.generation.scenes import scene_context
+    from pvnet_data.renderers import RendererFactory
+    from raycast import raycast_scene
+
+    spec, root = scenes
+    ds = open_dataset(root)
+    ctx = scene_context(spec, RendererFactory.for_spec(spec, "osmesa", 1))
+    checked = 0
+    for i in range(len(ds)):
+        s = ds[i]
+        p = s["params"]
+        setup = ctx.setup(p["scene"])
+        R, t = np.asarray(p["cam_R_w2c"]), np.asarray(p["cam_t_w2c"])
+        ids, z = raycast_scene(setup.scene, R, t, s["K"], 160, 120)
+        hit = z > 0
+        both = hit & (s["depth"] > 0)
+        assert np.count_nonzero(hit ^ (s["depth"] > 0)) <= 0.002 * hit.size  # the room fills the view
+        assert np.quantile(np.abs(s["depth"][both] - z[both]), 0.99) < 2e-3
+        assert s["instances"], "a sample with no visible target is never stored"
+        for k, (inst, j) in enumerate(zip(s["instances"], p["instance_objects"])):
+            mine, truth = s["mask"] == k + 1, ids == j + 1
+            union = np.count_nonzero(mine | truth)
+            assert np.count_nonzero(mine ^ truth) <= max(3, 0.08 * union), (i, k)
+            T = make_T(R, t) @ np.asarray(p["objects"][j]["T_world_from_obj"])
+            np.testing.assert_allclose(inst["R"], T[:3, :3], atol=1e-12)
+            np.testing.assert_allclose(inst["t"], T[:3, 3], atol=1e-12)
+            assert inst["px_count_visib"] == np.count_nonzero(mine) <= inst["px_count_all"]
+            checked += 1
+    assert checked >= len(ds)
+
+
+def test_cameras_keep_their_rules(scenes):
+    spec, root = scenes
+    ds = open_dataset(root)
+    room, cams = spec.scenes.room, spec.scenes.cameras
+    for i in range(len(ds)):
+        p = ds[i]["params"]
+        R, t = np.asarray(p["cam_R_w2c"]), np.asarray(p["cam_t_w2c"])
+        centre = -R.T @ t
+        assert np.all(np.abs(centre[:2]) < room.size_m / 2) and 0 < centre[2] < room.height_m
+        assert cams.distance_m[0] - 1e-9 <= np.linalg.norm(centre - np.asarray(p["poi"])) <= cams.distance_m[1] + 1e-9
+        for o in p["objects"]:  # no object's centre nearer than the minimum (its hull is checked in the part)
+            assert np.linalg.norm(np.asarray(o["T_world_from_obj"])[:3, 3] - centre) >= cams.min_distance_m
+        assert p["view"] == i % spec.scenes.views and p["scene"] == i // spec.scenes.views
+
+
+def test_the_same_shards_whatever_the_workers(scenes, tmp_path):
+    from pvnet_data.renderers import RendererFactory
+
+    spec, root = scenes
+    one = render_dataset(scene_spec(tmp_path), RendererFactory.for_spec(spec, "osmesa", 1), workers=1,
+                         progress=False)
+    read = lambda r: {s["file"]: s["sha256"] for s in json.loads((r / "dataset.json").read_text())["parts"]["scenes"]["shards"]}  # noqa: E731
+    assert read(one) == read(root) and len(read(root)) == 2
+
+
+def test_bop_export_has_a_scene_per_placed_scene_and_the_camera_in_it(scenes, tmp_path):
+    from pvnet_data import export_bop
+    from pvnet_data.renderers import RendererFactory
+
+    spec, root = scenes
+    out = export_bop(root, tmp_path / "bop", RendererFactory("osmesa", 1), progress=False)
+    ds = open_dataset(root)
+    for scene_id in (1, 2):
+        camera = json.loads((out / "train" / f"{scene_id:06d}" / "scene_camera.json").read_text())
+        gt = json.loads((out / "train" / f"{scene_id:06d}" / "scene_gt.json").read_text())
+        assert len(camera) == spec.scenes.views
+        for key, cam in camera.items():
+            p = ds[int(key)]["params"]
+            assert p["scene"] == scene_id - 1
+            R_w2c = np.asarray(cam["cam_R_w2c"]).reshape(3, 3)
+            t_w2c = np.asarray(cam["cam_t_w2c"])
+            for inst, j in zip(gt[key], p["instance_objects"]):  # model to camera = world to camera after model to world
+                T_wo = np.asarray(p["objects"][j]["T_world_from_obj"])
+                np.testing.assert_allclose(np.asarray(inst["cam_R_m2c"]).reshape(3, 3), R_w2c @ T_wo[:3, :3],
+                                           atol=1e-9)
+                np.testing.assert_allclose(inst["cam_t_m2c"], R_w2c @ (T_wo[:3, 3] * 1000) + t_w2c, atol=1e-6)
+
+
+def test_a_texture_folder_without_images_is_named(tmp_path):
+    from pvnet_data.renderers import RendererFactory
+
+    (tmp_path / "textures").mkdir()
+    (tmp_path / "textures" / "notes.txt").write_text("no images here")
+    spec = scene_spec(tmp_path, room={"size_m": 1.0, "textures_dir": str(tmp_path / "textures")})
+    with pytest.raises(SpecError, match=r"scenes\.room\.textures_dir: expected jpg or png images under"):
+        render_dataset(spec, RendererFactory.for_spec(spec, "osmesa", 1), workers=1, progress=False)
+
+
+def test_objects_that_cannot_fit_name_the_scene_settings(tmp_path):
+    from pvnet_data.renderers import RendererFactory
+
+    spec = scene_spec(tmp_path, distractors={"primitives": [64, 64], "primitive_size_m": [0.1, 0.12]},
+                      room={"size_m": 0.3, "height_m": 1.0}, spawn_size_m=0.3)
+    with pytest.raises(SpecError, match=r"scenes\.room\.size_m: .*scene 0: 66 objects"):
+        render_dataset(spec, RendererFactory.for_spec(spec, "osmesa", 1), workers=1, progress=False)
+
+
+def test_a_flat_distractor_mesh_is_named(tmp_path):
+    from pvnet_data.errors import ModelError
+    from pvnet_data.renderers import RendererFactory
+
+    (tmp_path / "flat").mkdir()
+    sheet = trimesh.Trimesh([[0, 0, 0], [0.05, 0, 0], [0.05, 0.05, 0], [0, 0.05, 0]], [[0, 1, 2], [0, 2, 3]])
+    sheet.export(tmp_path / "flat" / "sheet.ply")
+    spec = scene_spec(tmp_path, distractors={"dir": str(tmp_path / "flat"), "count": [1, 1], "primitives": [0, 0]})
+    with pytest.raises(ModelError, match="sheet"):
+        render_dataset(spec, RendererFactory.for_spec(spec, "osmesa", 1), workers=1, progress=False)
