@@ -24,7 +24,8 @@ from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Fi
 
 from pvnet_data.errors import SpecError, validation_field, validation_message
 from pvnet_data.overrides import apply_overrides, override_of
-from pvnet_data.spec_scenes import ScenesSpec
+from pvnet_data.spec_bop import expand_bop_objects
+from pvnet_data.spec_scenes import MaterialSpec, ScenesSpec
 from pvnet_data.spec_types import _Frozen, _range
 
 SCHEMA_VERSION = 1
@@ -140,6 +141,8 @@ class RenderSpec(_Frozen):
     lighting: LightingSpec = LightingSpec()
     shading: Literal[SHADINGS] = "pbr"
     renderer: Literal[RENDERERS] = "pyrender"
+    #: Per-render material ranges; the default changes nothing (the mesh's own).
+    materials: MaterialSpec = MaterialSpec()
 
 
 BLEND_MODES = ("none", "gaussian", "box", "motion", "poisson")
@@ -172,6 +175,7 @@ class CompositeSpec(_Frozen):
     max_redraws: int = Field(20, ge=0, le=1000)
     viewpoints: Optional[ViewpointSpec] = None
     lighting: Optional[LightingSpec] = None
+    materials: Optional[MaterialSpec] = None  #: rendered instances' material ranges; None: the renders'
     #: How instances hide each other: ``depth`` (per pixel, the nearest surface
     #: shows, as a camera sees it) or ``random`` (the paper's random 2D order:
     #: later layers in front whatever their depth). None: ``depth`` for
@@ -302,6 +306,13 @@ class DatasetSpec(_Frozen):
         comp = self.composites
         return comp.lighting if comp is not None and comp.lighting is not None else self.renders.lighting
 
+    @property
+    def composite_materials(self) -> MaterialSpec:
+        """The material ranges of composites' rendered instances: ``composites.materials``,
+        or the renders' when it is not given."""
+        comp = self.composites
+        return comp.materials if comp is not None and comp.materials is not None else self.renders.materials
+
     def to_dict(self) -> dict[str, Any]:
         """The resolved spec as plain data, every field (paths as written), as
         saved with the output; :func:`spec_hash` decides what of it counts."""
@@ -313,7 +324,8 @@ class DatasetSpec(_Frozen):
 #: spec hashes of data sets made before an option existed stay what they were
 #: (a spec without one means its default).
 LATER_OPTIONS = (("renders", "shading", "pbr"), ("renders", "renderer", "pyrender"), ("composites", "pool", None),
-                 (None, "scenes", None))
+                 (None, "scenes", None), ("renders", "materials", MaterialSpec().model_dump(mode="json")),
+                 ("composites", "materials", None))
 
 
 def parse_spec(data: Any, file: Path | None = None) -> DatasetSpec:
@@ -325,6 +337,7 @@ def parse_spec(data: Any, file: Path | None = None) -> DatasetSpec:
     if data["schema"] != SCHEMA_VERSION:
         raise SpecError(file, "schema", f"expected schema version {SCHEMA_VERSION}, got {data['schema']!r}"
                         " (this pvnet-data reads schema 1 only)")
+    data = expand_bop_objects(data, file)  # objects: {bop_models: DIR} stands for the list of its objects
     try:
         spec = DatasetSpec.model_validate({**data, "source": file.resolve() if file else None})
     except ValidationError as exc:

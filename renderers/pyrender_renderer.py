@@ -68,6 +68,7 @@ class _Context:
         self.camera = pyrender.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0, znear=0.01, zfar=10.0)
         self.camera_node = self.scene.add(self.camera, pose=np.eye(4))
         self.nodes: dict[int, pyrender.Node] = {}
+        self.materials: dict[int, list] = {}  # obj_id -> (material, its own base colour, roughness, metallic)
         self.light_nodes: list[pyrender.Node] = []  # in the scene, in order
         self.spare_lights: list[pyrender.Node] = []  # made earlier, out of the scene
         for obj_id, mesh in meshes.items():
@@ -80,6 +81,23 @@ class _Context:
         node = self.scene.add(pyrender.Mesh.from_trimesh(mesh, smooth=True), name=f"obj_{obj_id}")
         node.mesh.is_visible = False
         self.nodes[obj_id] = node
+        self.materials[obj_id] = [(p.material, np.array(p.material.baseColorFactor, np.float64),
+                                   p.material.roughnessFactor, p.material.metallicFactor)
+                                  for p in node.mesh.primitives if isinstance(p.material, pyrender.MetallicRoughnessMaterial)]
+
+    def set_material(self, obj_id: int, material) -> None:
+        """Object ``obj_id``'s material for the next render: its own scaled and
+        set by ``material`` (a SceneMaterial), or its own when None. pyrender
+        sends the factors to the shader at each draw, so nothing is uploaded."""
+        for m, base, roughness, metallic in self.materials[obj_id]:
+            if material is None:
+                m.baseColorFactor, m.roughnessFactor, m.metallicFactor = base, roughness, metallic
+                continue
+            scaled = base.copy()
+            scaled[:3] = np.clip(scaled[:3] * np.asarray(material.color_scale), 0.0, 1.0)
+            m.baseColorFactor = scaled
+            m.roughnessFactor = roughness if material.roughness is None else material.roughness
+            m.metallicFactor = metallic if material.metallic is None else material.metallic
 
     def set_lights(self, lights, R, t) -> None:
         """The scene's point lights: ``lights`` (camera frame) placed in the object
@@ -146,7 +164,7 @@ class PyrenderRenderer:
             self._contexts[size] = ctx
         return ctx
 
-    def render(self, obj_id, R, t, K, width, height, lighting):
+    def render(self, obj_id, R, t, K, width, height, lighting, material=None):
         ctx = self._context(width, height)
         R = np.asarray(R, np.float64)
         t = np.asarray(t, np.float64).reshape(3)
@@ -170,7 +188,13 @@ class PyrenderRenderer:
             return RenderResult(None, np.ascontiguousarray(depth, dtype=np.float32))
         ctx.scene.ambient_light = np.asarray(lighting.ambient, np.float64)
         ctx.set_lights(lighting.lights, R, t)
-        color, depth = ctx.offscreen.render(ctx.scene, flags=pyrender.RenderFlags.NONE)
+        if material is not None:
+            ctx.set_material(obj_id, material)
+        try:
+            color, depth = ctx.offscreen.render(ctx.scene, flags=pyrender.RenderFlags.NONE)
+        finally:
+            if material is not None:
+                ctx.set_material(obj_id, None)
         return RenderResult(np.ascontiguousarray(color[..., :3]), np.ascontiguousarray(depth, dtype=np.float32))
 
     def render_scene(self, scene, R_cam_from_world, t_cam_from_world, K, width, height):

@@ -75,7 +75,7 @@ class RaycastRenderer:
     def add_object(self, obj_id, mesh):
         self.meshes[obj_id] = mesh
 
-    def render(self, obj_id, R, t, K, width, height, lighting):
+    def render(self, obj_id, R, t, K, width, height, lighting, material=None):
         from pvnet_data.generation.renderer import RenderResult
 
         hit, z = raycast(self.meshes[obj_id], R, t, K, width, height)

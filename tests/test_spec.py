@@ -131,7 +131,7 @@ def test_cli_reports_spec_errors_without_traceback(write_spec):
 
 def test_the_saved_spec_is_whole_and_later_options_keep_old_hashes(write_spec):
     """The saved spec holds every field, defaults too; the hash of a spec whose
-    later options (renderer, shading, pool, scenes) hold their defaults is the hash of
+    later options (renderer, shading, pool, scenes, materials) hold their defaults is the hash of
     the spec as it was saved before they existed: computed here from that older
     dict by hand, the rule's other side."""
     import hashlib
@@ -144,6 +144,7 @@ def test_the_saved_spec_is_whole_and_later_options_keep_old_hashes(write_spec):
     assert saved["scenes"] is None
     older = json.loads(json.dumps(saved))
     del older["renders"]["renderer"], older["renders"]["shading"], older["composites"]["pool"], older["scenes"]
+    del older["renders"]["materials"], older["composites"]["materials"]
     older["output"].pop("dir")
     older.pop("train")
     blob = json.dumps({"spec": older, "assets": {"a": "1"}}, sort_keys=True, separators=(",", ":"))

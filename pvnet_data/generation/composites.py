@@ -49,6 +49,7 @@ from pvnet_data.generation.blending import paste
 from pvnet_data.generation.instance_pool import InstancePool, turn_camera
 from pvnet_data.generation.jobs import PartPlan
 from pvnet_data.generation.sampling import pose_from_view, sample_directions, sample_lighting, sample_rng
+from pvnet_data.generation.scene import draw_material
 from pvnet_data.generation.tiles import ObjectRender, render_object, spec_renderer
 from pvnet_data.generation.warp import warp_box, warp_placed
 from pvnet_data.geometry import bop_bbox_extent, rotation_about_axis
@@ -163,10 +164,14 @@ class CompositeContext:
         center_px = rng.uniform([0.0, 0.0], [W, H])
         R, t = pose_from_view(d[0], inplane, distance, model.info.center_3d, K, center_px)
         lighting = sample_lighting(rng, spec.composite_lighting, R @ model.info.center_3d + t)
-        obj = render_object(self.renderer, model, R, t, K, W, H, lighting)
-        return Layer(obj, model.info.obj_id if annotated else None, R, t, K,
-                     {"source": "render", "elevation_deg": float(el[0]), "azimuth_deg": float(az[0]),
-                      "inplane_deg": inplane, "distance_m": distance, "center_px": center_px.tolist()})
+        materials = spec.composite_materials  # drawn only when asked for: other layouts keep their draws
+        material = None if materials.is_default else draw_material(rng, materials)
+        obj = render_object(self.renderer, model, R, t, K, W, H, lighting, material)
+        params = {"source": "render", "elevation_deg": float(el[0]), "azimuth_deg": float(az[0]),
+                  "inplane_deg": inplane, "distance_m": distance, "center_px": center_px.tolist()}
+        if material is not None:
+            params["material"] = material.params()
+        return Layer(obj, model.info.obj_id if annotated else None, R, t, K, params)
 
     def _pooled_layer(self, rng, index: int, model: ObjectModel, annotated: bool) -> Layer:
         """An entry of the instance pool turned to a random place and roll

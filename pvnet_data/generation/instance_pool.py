@@ -45,6 +45,7 @@ import numpy as np
 
 from pvnet_data.assets.models import ObjectModel
 from pvnet_data.generation.sampling import Lighting, pool_rng, pose_from_view, sample_directions, sample_lighting
+from pvnet_data.generation.scene import draw_material
 from pvnet_data.generation.tiles import TILE_SIZES, ObjectRender, render_tile
 from pvnet_data.generation.warp import warp_box, warp_placed
 from pvnet_data.geometry import pixel_extent
@@ -207,7 +208,9 @@ class InstancePool:
         distance = float(rng.uniform(*vp.distance_m)) / float(rng.uniform(*comp.scale))
         R, t = pose_from_view(d[0], 0.0, distance, model.info.center_3d, K)
         lighting = sample_lighting(rng, spec.composite_lighting, R @ model.info.center_3d + t)
-        tiled = render_tile(self.renderer, model, R, t, K, lighting)
+        materials = spec.composite_materials
+        material = None if materials.is_default else draw_material(rng, materials)
+        tiled = render_tile(self.renderer, model, R, t, K, lighting, material)
         if tiled is None:
             return None
         out, x0, y0 = tiled

@@ -16,7 +16,7 @@ import numpy as np
 from pvnet_data.generation.sampling import Lighting
 
 if TYPE_CHECKING:
-    from pvnet_data.generation.scene import Scene, SceneRender
+    from pvnet_data.generation.scene import Scene, SceneMaterial, SceneRender
 
 
 @dataclass
@@ -42,9 +42,11 @@ class Renderer(Protocol):
         """Upload a mesh (a ``trimesh.Trimesh`` in metres) once, for all later renders."""
 
     def render(self, obj_id: int, R: np.ndarray, t: np.ndarray, K: np.ndarray, width: int, height: int,
-               lighting: Optional[Lighting]) -> RenderResult:
+               lighting: Optional[Lighting], material: Optional["SceneMaterial"] = None) -> RenderResult:
         """Colour and depth of object ``obj_id`` at pose (R, t) under intrinsics K;
-        ``lighting=None`` renders depth only (cheaper)."""
+        ``lighting=None`` renders depth only (cheaper); ``material`` scales the
+        mesh's base colour and sets its roughness and metallic for this render
+        only (None: the mesh's own)."""
 
     def render_scene(self, scene: "Scene", R_cam_from_world: np.ndarray, t_cam_from_world: np.ndarray,
                      K: np.ndarray, width: int, height: int) -> "SceneRender":

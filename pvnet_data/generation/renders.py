@@ -18,6 +18,7 @@ from pvnet_data.assets.models import ObjectModel, spec_models
 from pvnet_data.generation.annotations import add_keypoint_flags, instance_annotation, model_keypoints
 from pvnet_data.generation.jobs import PartPlan
 from pvnet_data.generation.sampling import sample_lighting, sample_rng, sample_view
+from pvnet_data.generation.scene import draw_material
 from pvnet_data.generation.tiles import render_object, spec_renderer
 from pvnet_data.placed import Placed
 from pvnet_data.store.sample import Sample
@@ -49,16 +50,20 @@ class RenderContext:
         R, t = view.R_cam_from_obj, view.t_cam_from_obj
         lighting = sample_lighting(rng, spec.renders.lighting, R @ info.center_3d + t)
         background, background_name = self.backgrounds.sample(rng, W, H)
+        materials = spec.renders.materials  # drawn last, and only when asked for: other samples keep their draws
+        material = None if materials.is_default else draw_material(rng, materials)
 
-        obj = render_object(self.renderer, model, R, t, K, W, H, lighting)
+        obj = render_object(self.renderer, model, R, t, K, W, H, lighting, material)
         rgb = background
         obj.rgb.draw_into(rgb, where=obj.visible)
         inst = instance_annotation(info.obj_id, R, t, K, info.keypoints_3d, obj.visible, obj.px_count_all,
                                    obj.bbox_obj, offset=(obj.x, obj.y))
         mask = Placed(obj.visible.astype(np.uint16), obj.x, obj.y, (H, W))
-        sample = Sample(index, "render", rgb, K, mask, obj.depth, [inst],
-                        {"view": view.params(), "lighting": lighting.params(), "background": background_name,
-                         "obj_id": info.obj_id})
+        params = {"view": view.params(), "lighting": lighting.params(), "background": background_name,
+                  "obj_id": info.obj_id}
+        if material is not None:
+            params["material"] = material.params()
+        sample = Sample(index, "render", rgb, K, mask, obj.depth, [inst], params)
         return add_keypoint_flags(sample, self.keypoints)
 
 

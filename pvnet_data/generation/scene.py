@@ -35,6 +35,9 @@ class SceneMaterial:
     roughness: float | None = None
     metallic: float | None = None
 
+    def params(self) -> dict:
+        return {"color_scale": list(self.color_scale), "roughness": self.roughness, "metallic": self.metallic}
+
 
 @dataclass(frozen=True, eq=False)
 class SceneObject:

@@ -74,7 +74,7 @@ def spec_renderer(renderer_factory, spec):
     return renderer_factory()
 
 
-def render_tile(renderer, model: ObjectModel, R, t, K, lighting):
+def render_tile(renderer, model: ObjectModel, R, t, K, lighting, material=None):
     """Render ``model`` into the square tile that holds its whole projection:
     ``(RenderResult, x0, y0)`` with the tile's top-left pixel at (x0, y0) of the
     image of K (possibly outside it); None when the projection is unbounded
@@ -88,7 +88,7 @@ def render_tile(renderer, model: ObjectModel, R, t, K, lighting):
         return None
     x0 = window[0] - (tile - window[2]) // 2
     y0 = window[1] - (tile - window[3]) // 2
-    return renderer.render(model.info.obj_id, R, t, shift_K(K, x0, y0), tile, tile, lighting), x0, y0
+    return renderer.render(model.info.obj_id, R, t, shift_K(K, x0, y0), tile, tile, lighting, material), x0, y0
 
 
 def whole_silhouette(renderer, model: ObjectModel, R, t, K) -> Placed | None:
@@ -99,13 +99,16 @@ def whole_silhouette(renderer, model: ObjectModel, R, t, K) -> Placed | None:
     return None if tiled is None else Placed(tiled[0].mask, tiled[1], tiled[2])
 
 
-def render_object(renderer, model: ObjectModel, R, t, K, width: int, height: int, lighting) -> ObjectRender:
+def render_object(renderer, model: ObjectModel, R, t, K, width: int, height: int, lighting,
+                  material=None) -> ObjectRender:
     """Render ``model`` at (R, t) under K into a ``width`` x ``height`` image,
-    by tile when the projection is bounded (see the module docstring)."""
+    by tile when the projection is bounded (see the module docstring), of
+    ``material`` (a :class:`~pvnet_data.generation.scene.SceneMaterial`; None:
+    the mesh's own)."""
     K = np.asarray(K, np.float64)
-    tiled = render_tile(renderer, model, R, t, K, lighting)
+    tiled = render_tile(renderer, model, R, t, K, lighting, material)
     if tiled is None:  # unbounded or huge projection: full frame, whole silhouette as far as it is seen
-        out = renderer.render(model.info.obj_id, R, t, K, width, height, lighting)
+        out = renderer.render(model.info.obj_id, R, t, K, width, height, lighting, material)
         visible = out.mask
         rgb = out.rgb if out.rgb is not None else np.zeros((height, width, 3), np.uint8)
         shape = (height, width)

@@ -207,3 +207,37 @@ def _factory():
     from pvnet_data.renderers import RendererFactory
 
     return RendererFactory("osmesa", 1)
+
+
+def test_a_spec_takes_its_objects_from_a_bop_models_folder(make_dataset, tmp_path):
+    """An export's models/ folder as a spec's objects: the same names, flags and
+    geometry as the data set it came from (the diameter, computed again from the
+    mm mesh, agrees to float rounding), for renders and every other part."""
+    import yaml
+
+    from pvnet_data import SpecError, export_bop
+    from pvnet_data.renderers import RendererFactory
+    from pvnet_data.spec import load_spec
+
+    from conftest import tiny_spec_dict
+
+    src = make_dataset("bop-objects", **{"renders.count": 2, "objects.0.symmetries": {"continuous": [{"axis": [0, 0, 1]}]},
+                                         "objects.0.symmetric": True})
+    bop = export_bop(src, tmp_path / "bop", RendererFactory("osmesa", 1), progress=False)
+    spec = tiny_spec_dict(tmp_path / "out", **{"renders.count": 2})
+    spec["objects"] = {"bop_models": str(bop / "models")}
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(spec))
+    loaded = load_spec(tmp_path / "s.yaml")
+    (obj,) = loaded.objects
+    original = open_dataset(src).objects[1]
+    assert (obj.id, obj.name, obj.units, obj.symmetric) == (1, original["name"], "mm", True)
+    assert obj.symmetries.continuous[0].axis == (0.0, 0.0, 1.0)
+    assert loaded.to_dict()["objects"][0]["mesh"].endswith("models/obj_000001.ply")
+    from pvnet_data.assets.models import spec_models
+
+    (model,) = spec_models(loaded)
+    assert abs(model.info.diameter - original["diameter"]) < 1e-6
+    spec["objects"] = {"bop_models": str(bop / "models"), "ids": [7]}
+    (tmp_path / "s.yaml").write_text(yaml.safe_dump(spec))
+    with pytest.raises(SpecError, match=r"objects\.ids: objects \[7\] are not in .*models_info.json \(it has \[1\]\)"):
+        load_spec(tmp_path / "s.yaml")
