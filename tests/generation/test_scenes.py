@@ -158,3 +158,49 @@ def test_a_flat_distractor_mesh_is_named(tmp_path):
     spec = scene_spec(tmp_path, distractors={"dir": str(tmp_path / "flat"), "count": [1, 1], "primitives": [0, 0]})
     with pytest.raises(ModelError, match="sheet"):
         render_dataset(spec, RendererFactory.for_spec(spec, "osmesa", 1), workers=1, progress=False)
+
+
+def test_the_objects_stay_put_in_every_view_of_their_scene(scenes):
+    """The scene frame is one frame: every view of a scene holds the same object
+    poses, and each annotated instance's pose, taken back to the world by its
+    view's camera, is that object's."""
+    spec, root = scenes
+    ds = open_dataset(root)
+    by_scene: dict = {}
+    for i in range(len(ds)):
+        s = ds[i]
+        p = s["params"]
+        first = by_scene.setdefault(p["scene"], p["objects"])
+        assert p["objects"] == first
+        R_w2c = np.asarray(p["cam_R_w2c"])
+        t_w2c = np.asarray(p["cam_t_w2c"])
+        for inst, j in zip(s["instances"], p["instance_objects"]):
+            T_wo = np.asarray(first[j]["T_world_from_obj"])
+            np.testing.assert_allclose(R_w2c.T @ inst["R"], T_wo[:3, :3], atol=1e-9)
+            np.testing.assert_allclose(R_w2c.T @ (inst["t"] - t_w2c), T_wo[:3, 3], atol=1e-9)
+    assert len(by_scene) == spec.scenes.count
+
+
+def test_a_bop_export_of_scenes_imports_back_to_the_source(scenes, tmp_path):
+    from pvnet_data import ImportSettings, export_bop, import_dataset
+    from pvnet_data.renderers import RendererFactory
+
+    spec, root = scenes
+    bop = export_bop(root, tmp_path / "bop", RendererFactory("osmesa", 1), progress=False)
+    back = open_dataset(import_dataset(ImportSettings("bop", bop, tmp_path / "back", split="train"),
+                                       RendererFactory("osmesa", 1), progress=False))
+    src = open_dataset(root)
+    assert len(back) == len(src)
+    got = {b["params"]["source"]: b for b in (back[i] for i in range(len(back)))}
+    for i in range(len(src)):
+        s = src[i]
+        b = got[f"train/{s['params']['scene'] + 1:06d}/{i:06d}"]
+        np.testing.assert_allclose(b["K"], s["K"], atol=1e-9)
+        assert [x["obj_id"] for x in b["instances"]] == [x["obj_id"] for x in s["instances"]]
+        for x, y in zip(b["instances"], s["instances"]):
+            np.testing.assert_allclose(x["R"], y["R"], atol=1e-9)
+            np.testing.assert_allclose(x["t"], y["t"], atol=1e-9)
+        # BOP's visible masks are depth-based (15 mm tolerance): equal to ours up to contact pixels.
+        differ = np.count_nonzero((b["mask"] > 0) != (s["mask"] > 0))
+        assert differ <= 0.02 * max(1, np.count_nonzero(s["mask"] > 0)), (i, differ)
+        np.testing.assert_allclose(b["depth"], s["depth"], atol=1e-4)  # BOP stores 0.1 mm steps
