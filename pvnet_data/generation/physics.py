@@ -42,6 +42,10 @@ finds no free place for an object.
 
 from __future__ import annotations
 
+import ctypes
+import os
+import sys
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Sequence
@@ -246,10 +250,32 @@ def settle(shapes: Sequence[trimesh.Trimesh | CollisionShape], room: Room = Room
 
 def _pybullet():
     try:
-        import pybullet
+        with _quiet_stdout():  # its build time, printed as it loads
+            import pybullet
     except ImportError:
         raise MissingDependencyError(f"physically placed scenes need pybullet: {INSTALL_HINT}") from None
     return pybullet
+
+
+@contextmanager
+def _quiet_stdout():
+    """The process's standard output and error (file descriptors 1 and 2) to
+    /dev/null while open: pybullet's C code prints its build time there when
+    it loads, into the middle of a command's output and progress bars."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.dup2(devnull, 2)
+    try:
+        yield
+    finally:
+        ctypes.CDLL(None).fflush(None)  # C's buffered output, while it still goes to /dev/null
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)
 
 
 def _spawn(shapes: list[CollisionShape], room: Room, rng: np.random.Generator):
@@ -283,7 +309,8 @@ def _drop(shapes: list[CollisionShape], room: Room, rng: np.random.Generator,
                                              f"room on average (at most {MAX_COVER:g}): fewer objects or a larger room")
     quats, centres = _spawn(shapes, room, rng)  # every random draw before the simulation
     p = _pybullet()
-    cid = p.connect(p.DIRECT)  # a server of its own: nothing left from an earlier scene
+    with _quiet_stdout():
+        cid = p.connect(p.DIRECT)  # a server of its own: nothing left from an earlier scene
     if cid < 0:
         raise RuntimeError("pybullet could not start a DIRECT physics server")
     try:
