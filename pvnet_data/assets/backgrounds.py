@@ -51,11 +51,12 @@ class Backgrounds:
             readable = [_looks_like_image(p) for p in found]
             self.files = [p for p, ok in zip(found, readable) if ok]
             self.unreadable = [p for p, ok in zip(found, readable) if not ok]
+            what = "photo" if field == "backgrounds.dir" else "image"
             if not found:
-                raise SpecError(spec_file, field, f"expected jpg or png images under {folder}, found none "
+                raise SpecError(spec_file, field, f"expected jpg or png {what}s under {folder}, found none "
                                 f"(set {field}: null for built-in procedural ones)")
             if not self.files:
-                raise SpecError(spec_file, field, f"none of the {len(found)} image file(s) under {folder} "
+                raise SpecError(spec_file, field, f"none of the {len(found)} {what} file(s) under {folder} "
                                 f"is a readable jpg or png (e.g. {found[0].name}: not JPEG or PNG data)")
         self._warned: set[Path] = set()
         self._cache: OrderedDict[Path, np.ndarray] = OrderedDict()  # decoded photos, least recently used first

@@ -45,6 +45,7 @@ from __future__ import annotations
 import ctypes
 import os
 import sys
+import tempfile
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -352,8 +353,7 @@ def _build_world(p, cid, shapes, room, quats, centres, physics) -> list[int]:
     bodies = []
     for s, q, c in zip(shapes, quats, centres):
         if id(s) not in made:  # one collision shape per distinct object
-            made[id(s)] = p.createCollisionShape(p.GEOM_MESH, vertices=s.vertices_body.tolist(),
-                                                 physicsClientId=cid)
+            made[id(s)] = _hull_shape(p, cid, s)
         mass = physics.density_kg_m3 * s.volume_m3
         body = p.createMultiBody(mass, made[id(s)], basePosition=c.tolist(), baseOrientation=q.tolist(),
                                  useMaximalCoordinates=True, physicsClientId=cid)
@@ -366,6 +366,20 @@ def _build_world(p, cid, shapes, room, quats, centres, physics) -> list[int]:
                          physicsClientId=cid)
         bodies.append(body)
     return bodies
+
+
+def _hull_shape(p, cid, shape: CollisionShape) -> int:
+    """pybullet's convex collision shape of ``shape``'s hull, made from an OBJ
+    file of it. Handed as a list (``vertices=``), pybullet 3.2.7 keeps a
+    reference to every vertex list it is given and never lets it go: 400 KiB
+    a scene that a long run never got back. Read from a file it keeps nothing."""
+    hull = ConvexHull(shape.vertices_body)
+    with tempfile.TemporaryDirectory(prefix="pvnet-data-hull-") as folder:
+        path = os.path.join(folder, "hull.obj")
+        with open(path, "w") as f:
+            f.writelines(f"v {x!r} {y!r} {z!r}\n" for x, y, z in shape.vertices_body.tolist())  # repr: every digit
+            f.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in hull.simplices)
+        return p.createCollisionShape(p.GEOM_MESH, fileName=path, physicsClientId=cid)
 
 
 def _simulate(p, cid, bodies: list[int], physics: PhysicsSettings) -> tuple[int, bool]:

@@ -316,3 +316,21 @@ def test_a_collision_shape_has_the_mass_frame_of_its_hull():
         [0.06 ** 2 + 0.04 ** 2, 0.1 ** 2 + 0.04 ** 2, 0.1 ** 2 + 0.06 ** 2])))
     R = s.T_obj_from_body[:3, :3]
     assert np.allclose(R.T @ R, np.eye(3)) and np.linalg.det(R) == pytest.approx(1.0)
+
+
+@pytest.mark.physics
+def test_a_long_run_of_scenes_keeps_no_memory(pybullet):
+    """Each scene's physics leaves nothing behind: no Python object per call
+    (pybullet 3.2.7 kept every vertex list it was handed, 400 KiB a scene)."""
+    import gc
+
+    shapes = [collision_shape(m, f"m{i}") for i, m in enumerate(scene_meshes()[:3])]
+    room = Room(1.0, 0.3)
+    for seed in range(2):
+        settle(shapes, room, seed, mode="drop")
+    gc.collect()
+    before = len(gc.get_objects())
+    for seed in range(10):
+        settle(shapes, room, seed, mode="drop")
+    gc.collect()
+    assert (len(gc.get_objects()) - before) / 10 < 50
