@@ -42,11 +42,6 @@ finds no free place for an object.
 
 from __future__ import annotations
 
-import ctypes
-import os
-import sys
-import tempfile
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Sequence
@@ -57,11 +52,11 @@ from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
 from pvnet_data.errors import MissingDependencyError, ModelError, SpecError
+from pvnet_data.generation.bullet import INSTALL_HINT, hull_shape, load_pybullet, quiet_stdout
 
 __all__ = ["Room", "PhysicsSettings", "CollisionShape", "SettledScene", "collision_shape", "settle",
            "INSTALL_HINT"]
 
-INSTALL_HINT = "pip install 'pvnet-data[scenes]'"
 
 #: Drop mode gives up before simulating when the objects' mean footprints add up
 #: to more than this many floors: a pile three objects deep everywhere is not a scene.
@@ -249,36 +244,6 @@ def settle(shapes: Sequence[trimesh.Trimesh | CollisionShape], room: Room = Room
 
 # --- drop ---------------------------------------------------------------------------
 
-def _pybullet():
-    try:
-        with _quiet_stdout():  # its build time, printed as it loads
-            import pybullet
-    except ImportError:
-        raise MissingDependencyError(f"physically placed scenes need pybullet: {INSTALL_HINT}") from None
-    return pybullet
-
-
-@contextmanager
-def _quiet_stdout():
-    """The process's standard output and error (file descriptors 1 and 2) to
-    /dev/null while open: pybullet's C code prints its build time there when
-    it loads, into the middle of a command's output and progress bars."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = [os.dup(1), os.dup(2)]
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, 1)
-    os.dup2(devnull, 2)
-    try:
-        yield
-    finally:
-        ctypes.CDLL(None).fflush(None)  # C's buffered output, while it still goes to /dev/null
-        os.dup2(saved[0], 1)
-        os.dup2(saved[1], 2)
-        for fd in (*saved, devnull):
-            os.close(fd)
-
-
 def _spawn(shapes: list[CollisionShape], room: Room, rng: np.random.Generator):
     """Start poses (body frames): uniform rotations, x, y uniform in the spawn
     square (the bounding sphere inside it where it fits), each object as low as
@@ -309,8 +274,8 @@ def _drop(shapes: list[CollisionShape], room: Room, rng: np.random.Generator,
         raise SpecError(None, "room.size_m", f"{len(shapes)} objects cover {cover:.1f} floors of a {room.size_m} m "
                                              f"room on average (at most {MAX_COVER:g}): fewer objects or a larger room")
     quats, centres = _spawn(shapes, room, rng)  # every random draw before the simulation
-    p = _pybullet()
-    with _quiet_stdout():
+    p = load_pybullet()
+    with quiet_stdout():
         cid = p.connect(p.DIRECT)  # a server of its own: nothing left from an earlier scene
     if cid < 0:
         raise RuntimeError("pybullet could not start a DIRECT physics server")
@@ -353,7 +318,7 @@ def _build_world(p, cid, shapes, room, quats, centres, physics) -> list[int]:
     bodies = []
     for s, q, c in zip(shapes, quats, centres):
         if id(s) not in made:  # one collision shape per distinct object
-            made[id(s)] = _hull_shape(p, cid, s)
+            made[id(s)] = hull_shape(p, cid, s.vertices_body)
         mass = physics.density_kg_m3 * s.volume_m3
         body = p.createMultiBody(mass, made[id(s)], basePosition=c.tolist(), baseOrientation=q.tolist(),
                                  useMaximalCoordinates=True, physicsClientId=cid)
@@ -366,20 +331,6 @@ def _build_world(p, cid, shapes, room, quats, centres, physics) -> list[int]:
                          physicsClientId=cid)
         bodies.append(body)
     return bodies
-
-
-def _hull_shape(p, cid, shape: CollisionShape) -> int:
-    """pybullet's convex collision shape of ``shape``'s hull, made from an OBJ
-    file of it. Handed as a list (``vertices=``), pybullet 3.2.7 keeps a
-    reference to every vertex list it is given and never lets it go: 400 KiB
-    a scene that a long run never got back. Read from a file it keeps nothing."""
-    hull = ConvexHull(shape.vertices_body)
-    with tempfile.TemporaryDirectory(prefix="pvnet-data-hull-") as folder:
-        path = os.path.join(folder, "hull.obj")
-        with open(path, "w") as f:
-            f.writelines(f"v {x!r} {y!r} {z!r}\n" for x, y, z in shape.vertices_body.tolist())  # repr: every digit
-            f.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in hull.simplices)
-        return p.createCollisionShape(p.GEOM_MESH, fileName=path, physicsClientId=cid)
 
 
 def _simulate(p, cid, bodies: list[int], physics: PhysicsSettings) -> tuple[int, bool]:

@@ -1,0 +1,67 @@
+"""What talking to pybullet takes beyond its API: importing it without its
+build-time line in the command's output, and convex shapes that it does not
+keep in memory after the scene (physics itself is :mod:`pvnet_data.generation.physics`)."""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import sys
+import tempfile
+from contextlib import contextmanager
+
+import numpy as np
+from scipy.spatial import ConvexHull
+
+from pvnet_data.errors import MissingDependencyError
+
+__all__ = ["INSTALL_HINT", "load_pybullet", "hull_shape", "quiet_stdout"]
+
+INSTALL_HINT = "pip install 'pvnet-data[scenes]'"
+
+
+def load_pybullet():
+    """pybullet, imported quietly; a missing one is an error with the install command."""
+    try:
+        with quiet_stdout():  # its build time, printed as it loads
+            import pybullet
+    except ImportError:
+        raise MissingDependencyError(f"physically placed scenes need pybullet: {INSTALL_HINT}") from None
+    return pybullet
+
+
+@contextmanager
+def quiet_stdout():
+    """The process's standard output and error (file descriptors 1 and 2) to
+    /dev/null while open: pybullet's C code prints its build time there when
+    it loads, into the middle of a command's output and progress bars."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.dup2(devnull, 2)
+    try:
+        yield
+    finally:
+        ctypes.CDLL(None).fflush(None)  # C's buffered output, while it still goes to /dev/null
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)
+
+
+def hull_shape(p, cid, vertices: np.ndarray) -> int:
+    """pybullet's convex collision shape of the hull of ``vertices`` (V, 3), made from an OBJ
+    file of it. Handed as a list (``vertices=``), pybullet 3.2.7 keeps a
+    reference to every vertex list it is given and never lets it go: 400 KiB
+    a scene that a long run never got back. Read from a file it keeps nothing."""
+    hull = ConvexHull(vertices)
+    with tempfile.TemporaryDirectory(prefix="pvnet-data-hull-") as folder:
+        path = os.path.join(folder, "hull.obj")
+        with open(path, "w") as f:
+            f.writelines(f"v {x!r} {y!r} {z!r}\n" for x, y, z in np.asarray(vertices).tolist())  # repr: every digit
+            f.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in hull.simplices)
+        return p.createCollisionShape(p.GEOM_MESH, fileName=path, physicsClientId=cid)
+
+
