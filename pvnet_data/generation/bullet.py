@@ -4,8 +4,11 @@ keep in memory after the scene (physics itself is :mod:`pvnet_data.generation.ph
 
 from __future__ import annotations
 
+import atexit
 import ctypes
+import hashlib
 import os
+import shutil
 import sys
 import tempfile
 from contextlib import contextmanager
@@ -51,17 +54,29 @@ def quiet_stdout():
             os.close(fd)
 
 
+_HULLS: list[str] = []  # the folder hull files are written in, one per process
+
+
 def hull_shape(p, cid, vertices: np.ndarray) -> int:
-    """pybullet's convex collision shape of the hull of ``vertices`` (V, 3), made from an OBJ
-    file of it. Handed as a list (``vertices=``), pybullet 3.2.7 keeps a
-    reference to every vertex list it is given and never lets it go: 400 KiB
-    a scene that a long run never got back. Read from a file it keeps nothing."""
-    hull = ConvexHull(vertices)
-    with tempfile.TemporaryDirectory(prefix="pvnet-data-hull-") as folder:
-        path = os.path.join(folder, "hull.obj")
-        with open(path, "w") as f:
-            f.writelines(f"v {x!r} {y!r} {z!r}\n" for x, y, z in np.asarray(vertices).tolist())  # repr: every digit
-            f.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in hull.simplices)
+    """pybullet's convex collision shape of the hull of ``vertices`` (V, 3).
+
+    pybullet 3.2.7 keeps what it is handed: given as a list (``vertices=``),
+    a reference to every vertex list, never let go (400 KiB a scene that a
+    long run never got back); read from a file, the mesh in a cache of its
+    own keyed by the file's name, never emptied. So the hull goes in as an OBJ
+    file named after its vertices' digest: a mesh seen before (every scene's
+    objects) is the cache's entry again, and only new shapes (each scene's
+    primitives, a few kilobytes) are added. The file is removed once read."""
+    v = np.ascontiguousarray(vertices, np.float64)
+    if not _HULLS:
+        _HULLS.append(tempfile.mkdtemp(prefix="pvnet-data-hulls-"))
+        atexit.register(shutil.rmtree, _HULLS[0], True)
+    path = os.path.join(_HULLS[0], hashlib.sha256(v.tobytes()).hexdigest()[:32] + ".obj")
+    hull = ConvexHull(v)
+    with open(path, "w") as f:
+        f.writelines(f"v {x!r} {y!r} {z!r}\n" for x, y, z in v.tolist())  # repr: every digit
+        f.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in hull.simplices)
+    try:
         return p.createCollisionShape(p.GEOM_MESH, fileName=path, physicsClientId=cid)
-
-
+    finally:
+        os.unlink(path)
