@@ -17,7 +17,7 @@ from pvnet_data.spec import load_spec
 
 from conftest import tiny_spec_dict
 
-pytestmark = [pytest.mark.gl, pytest.mark.physics]
+pytestmark = [pytest.mark.gl, pytest.mark.physics, pytest.mark.slow]  # a scene data set: physics and renders, minutes
 
 SCENES = {"count": 2, "views": 3, "instances": [2, 2], "distractors": {"primitives": [1, 2]},
           "room": {"size_m": 1.0, "height_m": 1.0}, "spawn_size_m": 0.25,
