@@ -1,9 +1,9 @@
 """Objects from a BOP ``models/`` folder: ``objects: {bop_models: DIR, ids:
 [...]}`` in a spec stands for the list of those objects, each with its mesh
-(``obj_XXXXXX.ply``, millimetres), its symmetries from ``models_info.json``
+(``obj_{id:06d}.ply``, e.g. ``obj_000001.ply``, millimetres), its symmetries from ``models_info.json``
 (BOP's own format, translations in mm: the mesh's units), ``symmetric`` when
 it has any, and its name from a pvnet-data export's ``pvnet_data_objects.json``
-beside the folder when there is one (else ``obj_XXXXXX``). The expanded list
+beside the folder when there is one (else ``obj_{id:06d}``). The expanded list
 is what is validated, saved and hashed, so a spec written either way means
 the same objects.
 """

@@ -25,7 +25,8 @@ from pvnet_data.store.files import atomic_path
 
 __all__ = ["UNIT_SCALE", "MESH_SUFFIXES", "ModelInfo", "ObjectModel", "hull_points", "exact_diameter",
            "load_mesh", "load_model", "spec_models", "vertex_colors", "model_ply_bytes", "write_ply",
-           "model_from_dataset", "scale_symmetries", "symmetries_in_metres", "spec_symmetries"]
+           "model_from_dataset", "scale_symmetries", "symmetries_in_metres", "spec_symmetries", "mesh_files",
+           "load_distractors"]
 
 #: Metres per unit of a mesh file.
 UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
@@ -293,3 +294,15 @@ def symmetries_in_metres(discrete, continuous, units: str) -> dict:
     scaled = scale_symmetries(discrete, continuous, UNIT_SCALE[units])
     return {"symmetries_discrete": scaled.get("symmetries_discrete", []),
             "symmetries_continuous": scaled.get("symmetries_continuous", [])}
+
+
+def mesh_files(folder: Path) -> list[Path]:
+    """The mesh files under ``folder`` (searched recursively), in name order."""
+    return sorted(p for p in Path(folder).rglob("*") if p.suffix.lower() in MESH_SUFFIXES and p.is_file())
+
+
+def load_distractors(folder: Path, units: str, id_base: int) -> list[ObjectModel]:
+    """The distractor meshes under ``folder``, ids from ``id_base`` on (they are
+    never annotated: one keypoint, few surface samples)."""
+    return [load_model(path, units, id_base + k, path.stem, keypoint_count=1, surface_samples=100)
+            for k, path in enumerate(mesh_files(folder))]

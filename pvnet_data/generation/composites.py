@@ -42,7 +42,7 @@ import cv2
 import numpy as np
 
 from pvnet_data.assets.backgrounds import Backgrounds, spec_backgrounds
-from pvnet_data.assets.models import ObjectModel, load_model, spec_models
+from pvnet_data.assets.models import ObjectModel, load_distractors, mesh_files, spec_models
 from pvnet_data.errors import DatasetError
 from pvnet_data.generation.annotations import add_keypoint_flags, instance_annotation, model_keypoints
 from pvnet_data.generation.blending import paste
@@ -54,7 +54,6 @@ from pvnet_data.generation.tiles import ObjectRender, render_object, spec_render
 from pvnet_data.generation.warp import warp_box, warp_placed
 from pvnet_data.geometry import bop_bbox_extent, rotation_about_axis
 from pvnet_data.placed import Placed
-from pvnet_data.spec import MESH_SUFFIXES
 from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import listing_digest, shards_digest
 from pvnet_data.store.sample import Sample
@@ -88,16 +87,12 @@ class Layer:
         return self.drawn.px_count_all
 
 
-def distractor_files(folder: Path) -> list[Path]:
-    return sorted(p for p in Path(folder).rglob("*") if p.suffix.lower() in MESH_SUFFIXES and p.is_file())
-
-
 def distractor_digests(spec) -> dict:
     comp = spec.composites
     if comp is None or comp.distractors.dir is None:
         return {}
     folder = spec.resolve(comp.distractors.dir)
-    return {"distractors": listing_digest(hashlib.sha256(), folder, distractor_files(folder)).hexdigest()}
+    return {"distractors": listing_digest(hashlib.sha256(), folder, mesh_files(folder)).hexdigest()}
 
 
 def source_digest(spec) -> str:
@@ -136,11 +131,8 @@ class CompositeContext:
     def create(cls, spec, renderer_factory) -> "CompositeContext":
         comp = spec.composites
         models = spec_models(spec)
-        distractors = []
-        if comp.distractors.dir is not None:
-            for k, path in enumerate(distractor_files(spec.resolve(comp.distractors.dir))):
-                distractors.append(load_model(path, comp.distractors.units, DISTRACTOR_ID_BASE + k, path.stem,
-                                              keypoint_count=1, surface_samples=100))
+        distractors = [] if comp.distractors.dir is None else \
+            load_distractors(spec.resolve(comp.distractors.dir), comp.distractors.units, DISTRACTOR_ID_BASE)
         renderer = spec_renderer(renderer_factory, spec)
         for m in models + distractors:
             renderer.add_object(m.info.obj_id, m.mesh)

@@ -29,12 +29,11 @@ from __future__ import annotations
 import hashlib
 import logging
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from pvnet_data.assets.backgrounds import Backgrounds
-from pvnet_data.assets.models import ObjectModel, load_model, spec_models
+from pvnet_data.assets.models import ObjectModel, load_distractors, mesh_files, spec_models
 from pvnet_data.errors import SpecError
 from pvnet_data.generation.annotations import add_keypoint_flags, instance_annotation, model_keypoints
 from pvnet_data.generation.jobs import PartPlan
@@ -44,7 +43,6 @@ from pvnet_data.generation.scene import Scene, SceneObject, draw_material, primi
 from pvnet_data.generation.tiles import render_object, spec_renderer
 from pvnet_data.geometry import look_at_R_cam_from_obj, make_T, rotation_about_axis
 from pvnet_data.placed import Placed
-from pvnet_data.spec import MESH_SUFFIXES
 from pvnet_data.store.files import listing_digest
 from pvnet_data.store.sample import Sample
 
@@ -71,10 +69,6 @@ def scene_textures(spec) -> Backgrounds:
     return Backgrounds(folder, spec.source)
 
 
-def _distractor_files(folder: Path) -> list[Path]:
-    return sorted(p for p in Path(folder).rglob("*") if p.suffix.lower() in MESH_SUFFIXES and p.is_file())
-
-
 def scenes_assets(spec) -> dict:
     """What the scenes of a spec depend on beyond the spec (for its hash): the
     texture folder and the distractor meshes; empty without scenes."""
@@ -86,7 +80,7 @@ def scenes_assets(spec) -> dict:
         assets["scene_textures"] = scene_textures(spec).digest()
     if sc.distractors.dir is not None:
         folder = spec.resolve(sc.distractors.dir)
-        assets["scene_distractors"] = listing_digest(hashlib.sha256(), folder, _distractor_files(folder)).hexdigest()
+        assets["scene_distractors"] = listing_digest(hashlib.sha256(), folder, mesh_files(folder)).hexdigest()
     return assets
 
 
@@ -111,11 +105,8 @@ class SceneContext:
         self.renderer = spec_renderer(renderer_factory, spec)
         for m in self.models:
             self.renderer.add_object(m.info.obj_id, m.mesh)
-        self.distractors: list[ObjectModel] = []
-        if self.sc.distractors.dir is not None:
-            for k, path in enumerate(_distractor_files(spec.resolve(self.sc.distractors.dir))):
-                self.distractors.append(load_model(path, self.sc.distractors.units, SCENE_DISTRACTOR_ID_BASE + k,
-                                                   path.stem, keypoint_count=1, surface_samples=100))
+        self.distractors: list[ObjectModel] = [] if self.sc.distractors.dir is None else load_distractors(
+            spec.resolve(self.sc.distractors.dir), self.sc.distractors.units, SCENE_DISTRACTOR_ID_BASE)
         self.textures = scene_textures(spec)
         self._shapes: dict[int, object] = {}
         self._setup: SetUp | None = None
