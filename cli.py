@@ -57,7 +57,7 @@ def _render(args) -> int:
     from pvnet_data.renderers import RendererFactory, default_gl
 
     spec = load_spec(args.spec, args.set)
-    factory = RendererFactory.for_spec(spec, args.gl or default_gl(), llvmpipe_threads=1)
+    factory = RendererFactory.for_spec(spec, args.gl or default_gl(), llvmpipe_threads=1, workers=workers)
     root = render_dataset(spec, factory, workers=workers, progress=not args.quiet, overwrite=args.overwrite,
                           executor=args.executor, ray_address=args.ray_address)
     made = ", ".join(f"{part.count} {'views of ' if part.kind == 'scene' else ''}{name}"
@@ -274,6 +274,15 @@ def _predict(args) -> int:
                     raise PvnetDataError(f"{out / picture.name}: cannot write this picture")
         write_json_atomic(tmp / "poses.json", results)
     print(f"wrote {out}/poses.json ({sum(len(r['instances']) for r in results)} poses in {len(results)} images)")
+    return 0
+
+
+def _install_cycles(args) -> int:
+    from pvnet_data.renderers.cycles_env import ENV_VAR, install
+
+    python = install(Path(args.dir) if args.dir else None, wheel=args.wheel, base_python=args.python)
+    hint = f"; set {ENV_VAR}={python} to use it" if args.dir else ""
+    print(f"Blender's Python for renders.renderer: cycles is {python}{hint}")
     return 0
 
 
@@ -621,6 +630,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="replace an earlier preview at --out (default: refuse it); any other file is never "
                         "replaced")
     v.set_defaults(func=_preview)
+
+    c = sub.add_parser("install-cycles", help="set up Blender (bpy 5.0.1, numpy<2) in an environment of its own for "
+                                              "renders.renderer: cycles")
+    c.add_argument("--dir", help="where to make the environment (default: ~/.cache/pvnet-data/blender-5.0.1; "
+                                 "elsewhere, point $PVNET_DATA_BLENDER_PYTHON at its bin/python)")
+    c.add_argument("--wheel", help="a downloaded bpy wheel to install instead of PyPI's bpy==5.0.1")
+    c.add_argument("--python", help="the Python 3.11 to make it with (default: this one)")
+    c.set_defaults(func=_install_cycles)
     return p
 
 

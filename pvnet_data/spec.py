@@ -25,6 +25,7 @@ from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Fi
 from pvnet_data.errors import SpecError, validation_field, validation_message
 from pvnet_data.overrides import apply_overrides, override_of
 from pvnet_data.spec_bop import expand_bop_objects
+from pvnet_data.spec_cycles import CyclesSpec
 from pvnet_data.spec_scenes import MaterialSpec, ScenesSpec
 from pvnet_data.spec_types import _Frozen, _range
 
@@ -120,6 +121,10 @@ class LightingSpec(_Frozen):
     distance_m: _range(1e-3, 1e4) = (1.0, 2.0)
     ambient: _range(0, 1) = (0.15, 0.45)
     color_jitter: float = Field(0.1, ge=0.0, le=1.0)
+    #: Strength of the background photo as the world's environment light (the
+    #: paper's renders); 0: none. Cycles lights with the photo itself, pyrender
+    #: adds its mean colour to the ambient light. Renders only.
+    environment: float = Field(0.0, ge=0.0, le=100.0)
 
 
 #: Colour shading of rendered objects: pyrender's PBR shader (the default) or a
@@ -129,7 +134,7 @@ SHADINGS = ("pbr", "phong")
 
 #: The renderer backends a spec may name (``renders.renderer``); each is made by
 #: the composition root's registry (``renderers.BACKENDS``), never by the library.
-RENDERERS = ("pyrender",)
+RENDERERS = ("pyrender", "cycles")
 
 #: Mesh files that trimesh reads and the spec accepts (objects, distractors).
 MESH_SUFFIXES = (".ply", ".obj", ".glb", ".gltf", ".stl", ".off")
@@ -266,6 +271,7 @@ class DatasetSpec(_Frozen):
     renders: RenderSpec
     composites: Optional[CompositeSpec] = None
     scenes: Optional[ScenesSpec] = None
+    cycles: CyclesSpec = CyclesSpec()  #: the Cycles backend's settings (renders.renderer: cycles)
     train: TrainSpec = TrainSpec()
     output: OutputSpec
 
@@ -325,7 +331,8 @@ class DatasetSpec(_Frozen):
 #: (a spec without one means its default).
 LATER_OPTIONS = (("renders", "shading", "pbr"), ("renders", "renderer", "pyrender"), ("composites", "pool", None),
                  (None, "scenes", None), ("renders", "materials", MaterialSpec().model_dump(mode="json")),
-                 ("composites", "materials", None))
+                 ("composites", "materials", None), (None, "cycles", CyclesSpec().model_dump(mode="json")),
+                 ("renders.lighting", "environment", 0.0), ("composites.lighting", "environment", 0.0))
 
 
 def parse_spec(data: Any, file: Path | None = None) -> DatasetSpec:
@@ -432,7 +439,9 @@ def spec_hash(spec: DatasetSpec, asset_digests: dict[str, str]) -> str:
     :data:`LATER_OPTIONS` at their defaults count as absent."""
     content = spec.to_dict()
     for section, key, default in LATER_OPTIONS:
-        where = content if section is None else content.get(section)
+        where = content
+        for name in section.split(".") if section else ():
+            where = where.get(name) if isinstance(where, dict) else None
         if isinstance(where, dict) and key in where and where[key] == default:
             del where[key]
     content["output"] = {k: v for k, v in content["output"].items() if k != "dir"}

@@ -2,7 +2,7 @@
 ``import pvnet_data`` never loads OpenGL.
 
 :data:`BACKENDS` is the one registry of renderer backends by name (a spec's
-``renders.renderer``; today ``pyrender``): a second backend is one entry here
+``renders.renderer``: ``pyrender`` and ``cycles``): a backend is one entry here
 and one name in ``pvnet_data.spec.RENDERERS``. ``create_renderer(gl, ...)``
 returns a :class:`pvnet_data.generation.renderer.Renderer`; ``RendererFactory``
 is the picklable form that worker processes call, made for a spec with
@@ -54,7 +54,7 @@ def _prepare_environment(gl: str, llvmpipe_threads: int | None) -> None:
         os.environ["LP_NUM_THREADS"] = str(llvmpipe_threads)
 
 
-def _pyrender(gl: str, shading: str):
+def _pyrender(gl: str, shading: str, options: dict | None = None):
     try:
         from .pyrender_renderer import PyrenderRenderer
     except ImportError as exc:
@@ -64,13 +64,29 @@ def _pyrender(gl: str, shading: str):
     return PyrenderRenderer(gl, shading)
 
 
-#: Renderer backends by name: ``(gl, shading) -> Renderer``, called in the
-#: process that renders, after the OpenGL platform is set.
-BACKENDS = {"pyrender": _pyrender}
+def _cycles(gl: str, shading: str, options: dict | None = None):
+    """Cycles colour (a Blender process) over pyrender's exact labels;
+    ``options``: the spec's ``cycles:`` settings (:mod:`renderers.cycles_renderer`)."""
+    from pvnet_data.spec_cycles import CyclesSpec
+
+    from .cycles_env import blender_python
+    from .cycles_renderer import CyclesRenderer
+
+    blender_python()  # a missing Blender says how to install it before any OpenGL is made
+    settings = CyclesSpec().model_dump() if options is None else dict(options)
+    if not settings.get("threads"):
+        settings["threads"] = 0
+    return CyclesRenderer(_pyrender(gl, shading), settings)
+
+
+#: Renderer backends by name: ``(gl, shading, options) -> Renderer``, called in
+#: the process that renders, after the OpenGL platform is set; ``options`` is
+#: the backend's own settings from the spec (None: its defaults).
+BACKENDS = {"pyrender": _pyrender, "cycles": _cycles}
 
 
 def create_renderer(gl: str | None = None, llvmpipe_threads: int | None = None, backend: str = "pyrender",
-                    shading: str = "pbr"):
+                    shading: str = "pbr", options: dict | None = None):
     """A renderer of ``backend`` (:data:`BACKENDS`) on ``gl`` ('osmesa' or 'egl';
     default: :func:`default_gl`), colour shaded with ``shading`` (``renders.shading``).
 
@@ -82,7 +98,7 @@ def create_renderer(gl: str | None = None, llvmpipe_threads: int | None = None, 
         raise PvnetDataError(f"renders.renderer: expected one of {', '.join(BACKENDS)}, got {backend!r}")
     gl = gl or default_gl()
     _prepare_environment(gl, llvmpipe_threads)
-    return make(gl, shading)
+    return make(gl, shading, options)
 
 
 @dataclass(frozen=True)
@@ -93,11 +109,26 @@ class RendererFactory:
     llvmpipe_threads: int | None = None
     backend: str = "pyrender"
     shading: str = "pbr"
+    #: The backend's own settings as sorted (name, value) pairs (picklable, hashable); None: its defaults.
+    options: tuple | None = None
 
     @classmethod
-    def for_spec(cls, spec, gl: str | None = None, llvmpipe_threads: int | None = None) -> "RendererFactory":
-        """The factory of a spec's renderer: its ``renders.renderer`` and ``renders.shading``."""
-        return cls(gl, llvmpipe_threads, spec.renders.renderer, spec.renders.shading)
+    def for_spec(cls, spec, gl: str | None = None, llvmpipe_threads: int | None = None,
+                 workers: int = 1) -> "RendererFactory":
+        """The factory of a spec's renderer: its ``renders.renderer`` and
+        ``renders.shading``, and for Cycles the ``cycles:`` settings, with
+        ``threads: 0`` made the machine's cores shared among ``workers``."""
+        options = None
+        if spec.renders.renderer == "cycles":
+            from .cycles_env import blender_python
+
+            blender_python()  # no Blender: the install command now, before any worker starts
+            settings = spec.cycles.model_dump()
+            if settings["threads"] == 0:
+                settings["threads"] = max(1, (os.cpu_count() or 1) // max(1, workers))
+            options = tuple(sorted(settings.items()))
+        return cls(gl, llvmpipe_threads, spec.renders.renderer, spec.renders.shading, options)
 
     def __call__(self):
-        return create_renderer(self.gl, self.llvmpipe_threads, self.backend, self.shading)
+        options = None if self.options is None else dict(self.options)
+        return create_renderer(self.gl, self.llvmpipe_threads, self.backend, self.shading, options)

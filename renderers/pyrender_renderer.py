@@ -41,6 +41,7 @@ from pvnet_data.generation.renderer import RenderResult
 from pvnet_data.geometry import camera_pose_gl_in_obj, make_T
 from pvnet_data.spec import SHADINGS
 
+from .colour import srgb_to_linear
 from .pyrender_adapter import adapt
 from .pyrender_scene import SceneContext
 
@@ -186,7 +187,10 @@ class PyrenderRenderer:
         if lighting is None:
             depth = ctx.offscreen.render(ctx.scene, flags=pyrender.RenderFlags.DEPTH_ONLY)
             return RenderResult(None, np.ascontiguousarray(depth, dtype=np.float32))
-        ctx.scene.ambient_light = np.asarray(lighting.ambient, np.float64)
+        ambient = np.asarray(lighting.ambient, np.float64)
+        if lighting.environment is not None:  # no image-based light here: the photo's mean colour as ambient
+            ambient = ambient + lighting.environment_strength * srgb_to_linear(lighting.environment).mean(axis=(0, 1))
+        ctx.scene.ambient_light = ambient
         ctx.set_lights(lighting.lights, R, t)
         if material is not None:
             ctx.set_material(obj_id, material)
@@ -197,9 +201,10 @@ class PyrenderRenderer:
                 ctx.set_material(obj_id, None)
         return RenderResult(np.ascontiguousarray(color[..., :3]), np.ascontiguousarray(depth, dtype=np.float32))
 
-    def render_scene(self, scene, R_cam_from_world, t_cam_from_world, K, width, height):
+    def render_scene(self, scene, R_cam_from_world, t_cam_from_world, K, width, height, colour: bool = True):
         """A :class:`pvnet_data.generation.scene.Scene` from a camera: colour,
-        depth and the instance-index image (:mod:`renderers.pyrender_scene`)."""
+        depth and the instance-index image (:mod:`renderers.pyrender_scene`);
+        ``colour=False``: depth and ids only (``rgb`` None), for the Cycles backend's labels."""
         size = (int(width), int(height))
         ctx = self._scene_contexts.get(size)
         if ctx is None:
@@ -209,7 +214,7 @@ class PyrenderRenderer:
                 raise PvnetDataError(
                     f"--gl {self.gl}: cannot create an OpenGL context ({type(exc).__name__}: {exc}). "
                     + _INSTALL_HINT[self.gl]) from None
-        return ctx.render(scene, R_cam_from_world, t_cam_from_world, K)
+        return ctx.render(scene, R_cam_from_world, t_cam_from_world, K, colour)
 
     def close(self) -> None:
         for ctx in [*self._contexts.values(), *self._scene_contexts.values()]:

@@ -110,7 +110,9 @@ class SceneContext:
         adapt(self.offscreen, shading)
         self.built: _Built | None = None
 
-    def render(self, scene: Scene, R_cam_from_world, t_cam_from_world, K) -> SceneRender:
+    def render(self, scene: Scene, R_cam_from_world, t_cam_from_world, K, colour: bool = True) -> SceneRender:
+        """Colour, depth and ids; ``colour=False`` skips the colour pass (the
+        labels only, for a backend that draws the colour itself): ``rgb`` is None."""
         if self.built is None or self.built.key != scene.key:
             self.built = _Built(scene)  # the old scene's meshes leave the GL context at this scene's first draw
         b = self.built
@@ -122,11 +124,15 @@ class SceneContext:
         cam.cx, cam.cy = float(K[0, 2]) + 0.5, float(K[1, 2]) + 0.5
         b.pr.set_pose(b.camera_node, camera_pose_gl_in_obj(np.asarray(R_cam_from_world, np.float64),
                                                             np.asarray(t_cam_from_world, np.float64).reshape(3)))
-        color, depth = self.offscreen.render(b.pr, flags=b.flags)
-        seg, _ = self.offscreen.render(b.pr, flags=pyrender.RenderFlags.SEG, seg_node_map=b.seg)
+        color = None
+        if colour:
+            color, depth = self.offscreen.render(b.pr, flags=b.flags)
+            color = np.ascontiguousarray(color[..., :3])
+        seg, seg_depth = self.offscreen.render(b.pr, flags=pyrender.RenderFlags.SEG, seg_node_map=b.seg)
         seg = np.asarray(seg[..., :3], np.int32)
         ids = seg[..., 0] | (seg[..., 1] << 8) | (seg[..., 2] << 16)
-        return SceneRender(np.ascontiguousarray(color[..., :3]), np.ascontiguousarray(depth, dtype=np.float32), ids)
+        depth = depth if colour else seg_depth
+        return SceneRender(color, np.ascontiguousarray(depth, dtype=np.float32), ids)
 
     def delete(self) -> None:
         self.built = None

@@ -112,12 +112,28 @@ def _missing(modules) -> list[str]:
     return [m for m in modules if importlib.util.find_spec(m) is None]
 
 
+def _blender_missing() -> str | None:
+    """Why the Cycles backend cannot run here (no Blender environment), or None."""
+    from pvnet_data.errors import PvnetDataError
+    from pvnet_data.renderers.cycles_env import ENV_VAR, INSTALL_COMMAND, blender_python
+
+    try:
+        found = blender_python(required=False)
+    except PvnetDataError as exc:
+        return str(exc)
+    return None if found else f"no Blender environment (run `{INSTALL_COMMAND}` or set ${ENV_VAR})"
+
+
 def pytest_collection_modifyitems(config, items):
     skips = {}
     for marker, (modules, reason) in NEEDS.items():
         missing = _missing(modules)
         if missing:
             skips[marker] = pytest.mark.skip(reason=f"{reason}; missing {', '.join(missing)}")
+    if any(item.get_closest_marker("cycles") is not None for item in items):
+        why = _blender_missing() if "gl" not in skips else "needs the render extra (pyrender) too"
+        if why:
+            skips["cycles"] = pytest.mark.skip(reason=f"needs Blender for the Cycles backend: {why}")
     for item in items:
         if "make_dataset" in getattr(item, "fixturenames", ()) and item.get_closest_marker("gl") is None:
             item.add_marker(pytest.mark.gl)  # every data set is rendered

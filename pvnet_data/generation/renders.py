@@ -9,7 +9,7 @@ object is rendered by tile (:mod:`pvnet_data.generation.tiles`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -50,6 +50,9 @@ class RenderContext:
         R, t = view.R_cam_from_obj, view.t_cam_from_obj
         lighting = sample_lighting(rng, spec.renders.lighting, R @ info.center_3d + t)
         background, background_name = self.backgrounds.sample(rng, W, H)
+        if spec.renders.lighting.environment > 0:  # the photo lights the object too (the paper's renders)
+            lighting = replace(lighting, environment=background.copy(),
+                               environment_strength=spec.renders.lighting.environment)
         materials = spec.renders.materials  # drawn last, and only when asked for: other samples keep their draws
         material = None if materials.is_default else draw_material(rng, materials)
 

@@ -21,6 +21,7 @@ means the same whatever the distance.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 
@@ -134,11 +135,18 @@ class PointLight:
 class Lighting:
     lights: tuple[PointLight, ...]
     ambient: np.ndarray  # (3,) in [0, 1]
+    #: The background photo, (H, W, 3) uint8, as the world's environment light
+    #: at ``environment_strength`` (``lighting.environment``); None: none.
+    environment: Optional[np.ndarray] = None
+    environment_strength: float = 0.0
 
     def params(self) -> dict:
-        return {"ambient": self.ambient.tolist(),
-                "lights": [{"position_cam": l.position_cam.tolist(), "color": l.color.tolist(),
-                            "intensity": l.intensity} for l in self.lights]}
+        out = {"ambient": self.ambient.tolist(),
+               "lights": [{"position_cam": l.position_cam.tolist(), "color": l.color.tolist(),
+                           "intensity": l.intensity} for l in self.lights]}
+        if self.environment is not None:
+            out["environment_strength"] = self.environment_strength
+        return out
 
 
 def sample_lighting(rng: np.random.Generator, spec, object_center_cam: np.ndarray) -> Lighting:

@@ -1,0 +1,207 @@
+"""The Cycles backend (renders.renderer: cycles): the camera is exactly K, the
+labels are the geometry's, Cycles' own silhouette of every instance agrees
+with them, colours follow pyrender's units, and runs are reproducible and
+resumable whatever the number of workers. Tiny images, few samples."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+import yaml
+
+from pvnet_data import open_dataset
+from pvnet_data.geometry import look_at_R_cam_from_obj, project_points
+from pvnet_data.store.files import file_sha256
+
+from conftest import DEMO_MESH, tiny_spec_dict
+from raycast import raycast
+
+pytestmark = [pytest.mark.gl, pytest.mark.cycles]
+PVNET_DATA = str(Path(sys.executable).with_name("pvnet-data"))
+
+SETTINGS = dict(samples=4, seed=0, denoise=False, max_bounces=4, diffuse_bounces=2, glossy_bounces=2,
+                transmission_bounces=2, transparent_max_bounces=2, threads=2, device="CPU", filter_width=1.5,
+                lamp_radius_m=0.05)
+
+
+@pytest.fixture(scope="module")
+def renderers():
+    from pvnet_data.renderers import create_renderer
+
+    cycles = create_renderer("osmesa", 1, "cycles", "pbr", SETTINGS)
+    plain = create_renderer("osmesa", 1, "pyrender", "pbr")
+    yield cycles, plain
+    cycles.close()
+    plain.close()
+
+
+def _view(direction, distance, center=np.zeros(3)):
+    d = np.asarray(direction, np.float64) / np.linalg.norm(direction)
+    R = look_at_R_cam_from_obj(d)
+    return R, -R @ (center + d * distance)
+
+
+def _lighting(environment=None, strength=0.0):
+    from pvnet_data.generation.sampling import Lighting, PointLight
+
+    return Lighting((PointLight(np.array([0.2, -0.3, 0.0]), np.ones(3), 3.0),), np.full(3, 0.3),
+                    environment, strength)
+
+
+@pytest.mark.parametrize("K", [[[90.0, 0, 40.3], [0, 90.0, 29.6], [0, 0, 1]],       # fx = fy
+                               [[96.0, 0, 35.0], [0, 80.0, 33.2], [0, 0, 1]],       # fx > fy, off centre
+                               [[70.0, 0, 44.7], [0, 88.0, 21.9], [0, 0, 1]]])      # fx < fy
+def test_cycles_silhouette_of_a_box_is_where_K_puts_it(renderers, K):
+    """The camera is exactly K: Cycles' object-index pass of a box equals a ray
+    cast through the integer pixel centres (OpenCV), and the box's projected
+    corners bound it; half a pixel off would change dozens of pixels."""
+    cycles, _ = renderers
+    box = trimesh.creation.box(extents=(0.06, 0.04, 0.05))
+    box.apply_transform(trimesh.transformations.rotation_matrix(0.4, [1, 2, 3]))
+    cycles.add_object(41, box)
+    K = np.asarray(K)
+    R, t = _view([0.5, -0.4, 0.6], 0.3)
+    cycles.render(41, R, t, K, 80, 60, _lighting())
+    silhouette = cycles.last_index == 1
+    hit, _ = raycast(box, R, t, K, 80, 60)
+    assert silhouette.sum() > 200
+    assert np.count_nonzero(silhouette != hit) <= 2, "Cycles' camera is not K"
+    shifted = raycast(box, R, t, K + np.array([[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]]), 80, 60)[0]
+    assert np.count_nonzero(silhouette != shifted) > 10  # the check sees a half-pixel error
+    corners = project_points(np.asarray(box.vertices), K, R, t)
+    ys, xs = np.nonzero(silhouette)
+    assert corners[:, 0].min() - 1 <= xs.min() and xs.max() <= corners[:, 0].max() + 1
+    assert corners[:, 1].min() - 1 <= ys.min() and ys.max() <= corners[:, 1].max() + 1
+
+
+def test_labels_are_the_geometry_and_cycles_agrees(renderers):
+    """Depth and mask are pyrender's geometry pass, bit for bit; the colour is
+    Cycles' and fills exactly the mask; Cycles' own silhouette agrees."""
+    cycles, plain = renderers
+    mesh = trimesh.load(DEMO_MESH, force="mesh")
+    cycles.add_object(1, mesh)
+    plain.add_object(1, mesh)
+    K = np.array([[120.0, 0, 48.2], [0, 121.0, 35.7], [0, 0, 1]])
+    for k, direction in enumerate([[0.3, -0.6, 0.5], [-0.7, 0.1, 0.2], [0.1, 0.2, -0.9]]):
+        R, t = _view(direction, 0.35, mesh.bounds.mean(axis=0))
+        ours = cycles.render(1, R, t, K, 96, 72, _lighting())
+        geometry = plain.render(1, R, t, K, 96, 72, None)
+        assert np.array_equal(ours.depth, geometry.depth)
+        hit, depth = raycast(mesh, R, t, K, 96, 72)
+        assert np.count_nonzero(ours.mask != hit) <= 3
+        assert cycles.last_disagreement[0] <= 3, cycles.last_disagreement
+        assert ours.rgb[~ours.mask].max() == 0 and ours.rgb[ours.mask].max() > 60
+
+
+def test_colours_follow_pyrenders_light_units(renderers):
+    """The same spec looks alike under both backends: a white diffuse plate under
+    one point light and an ambient light, mean brightness within 15 %."""
+    cycles, plain = renderers
+    plate = trimesh.creation.box(extents=(0.1, 0.1, 0.002))
+    plate.visual.vertex_colors = np.tile([255, 255, 255, 255], (len(plate.vertices), 1))
+    for r in renderers:
+        r.add_object(42, plate)
+    K = np.array([[100.0, 0, 32.0], [0, 100.0, 24.0], [0, 0, 1]])
+    R, t = _view([0.0, 0.2, 1.0], 0.4)
+    a = cycles.render(42, R, t, K, 64, 48, _lighting())
+    b = plain.render(42, R, t, K, 64, 48, _lighting())
+    inner = a.mask & b.mask
+    ratio = a.rgb[inner].astype(float).mean() / b.rgb[inner].astype(float).mean()
+    assert 0.85 < ratio < 1.15, ratio
+
+
+def test_the_environment_image_lights_the_object(renderers):
+    cycles, _ = renderers
+    mesh = trimesh.load(DEMO_MESH, force="mesh")
+    cycles.add_object(1, mesh)
+    K = np.array([[120.0, 0, 48.2], [0, 121.0, 35.7], [0, 0, 1]])
+    R, t = _view([0.3, -0.6, 0.5], 0.35, mesh.bounds.mean(axis=0))
+    red = np.zeros((72, 96, 3), np.uint8)
+    red[..., 0] = 255
+    plain = cycles.render(1, R, t, K, 96, 72, _lighting())
+    lit = cycles.render(1, R, t, K, 96, 72, _lighting(red, 2.0))
+    gain = lit.rgb[lit.mask].astype(float).mean(axis=0) - plain.rgb[plain.mask].astype(float).mean(axis=0)
+    assert gain[0] > 10 and gain[0] > 3 * max(gain[1], gain[2], 1.0), gain
+
+
+def test_a_scene_by_cycles_keeps_the_exact_labels(tmp_path):
+    """A placed scene: depth and ids from the geometry agree with a ray cast,
+    and Cycles' silhouette of every instance with the stored mask."""
+    pytest.importorskip("pybullet")
+    from pvnet_data.generation.scenes import scene_context
+    from pvnet_data.renderers import RendererFactory
+    from pvnet_data.spec import parse_spec
+
+    data = tiny_spec_dict(tmp_path / "out", **{"renders.count": 0, "renders.renderer": "cycles"},
+                          scenes={"count": 1, "views": 2, "instances": [2, 2],
+                                  "distractors": {"dir": None, "primitives": [1, 1]},
+                                  "cameras": {"distance_m": [0.4, 0.6]}},
+                          cycles={"samples": 2, "max_bounces": 2})
+    spec = parse_spec(data)
+    ctx = scene_context(spec, RendererFactory.for_spec(spec, "osmesa", 1))
+    try:
+        for view in range(2):
+            sample = ctx.make_sample(view)
+            if sample is None:
+                continue
+            index = ctx.renderer.last_index  # Cycles' object-index pass of this view
+            assert len(ctx.renderer.last_disagreement) == 3  # two targets and a distractor, each compared
+            for j, wrong in enumerate(ctx.renderer.last_disagreement):
+                assert wrong <= 4 + 0.01 * np.count_nonzero(index == j + 1), (j, wrong)
+            stored = sample.mask.full() > 0  # the stored masks of the annotated targets lie on Cycles' objects
+            assert stored.any() and np.count_nonzero(stored & (index == 0)) <= 4
+            assert sample.rgb.shape == (120, 160, 3) and sample.rgb.max() > 0
+    finally:
+        ctx.renderer.close()
+
+
+def _spec_file(tmp_path: Path, name: str, count: int) -> Path:
+    path = tmp_path / f"{name}.yaml"
+    data = tiny_spec_dict(tmp_path / name, **{"renders.count": count, "renders.renderer": "cycles",
+                                               "camera": {"width": 64, "height": 48,
+                                                          "K": [[57.2, 0, 32.1], [0, 57.4, 24.2], [0, 0, 1]]},
+                                               "output.shard_size": 2},
+                          cycles={"samples": 2, "max_bounces": 2})
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def _shards(root: Path) -> dict:
+    return {p.name: file_sha256(p) for p in sorted((root / "renders").glob("shard-*.h5"))}
+
+
+def _render(spec: Path, *args):
+    return subprocess.run([PVNET_DATA, "render", str(spec), "--gl", "osmesa", "--quiet", *args],
+                          capture_output=True, text=True, timeout=600)
+
+
+def test_same_bytes_with_one_and_two_workers_and_after_a_killed_worker(tmp_path):
+    one = _render(_spec_file(tmp_path, "one", 6), "--workers", "1")
+    assert one.returncode == 0, one.stderr
+    two = _render(_spec_file(tmp_path, "two", 6), "--workers", "2")
+    assert two.returncode == 0, two.stderr
+    assert _shards(tmp_path / "one") == _shards(tmp_path / "two") and len(_shards(tmp_path / "one")) == 3
+
+    # A run whose Blender worker is killed after the first shard: the rerun resumes to the same bytes.
+    spec = _spec_file(tmp_path, "killed", 6)
+    proc = subprocess.Popen([PVNET_DATA, "render", str(spec), "--gl", "osmesa", "--quiet", "--workers", "1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    end = time.time() + 300
+    while not list((tmp_path / "killed" / "renders").glob("shard-*.h5")):
+        assert proc.poll() is None and time.time() < end, proc.communicate()
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # the command, its worker and Blender, as a lost machine would
+    proc.wait()
+    assert 0 < len(_shards(tmp_path / "killed")) < 3
+    again = _render(spec, "--workers", "1")
+    assert again.returncode == 0, again.stderr
+    assert _shards(tmp_path / "killed") == _shards(tmp_path / "one")
+    assert open_dataset(tmp_path / "killed").manifest.parts["renders"].complete
