@@ -183,6 +183,7 @@ def _render(spec: Path, *args):
                           capture_output=True, text=True, timeout=600)
 
 
+@pytest.mark.slow
 def test_same_bytes_with_one_and_two_workers_and_after_a_killed_worker(tmp_path):
     one = _render(_spec_file(tmp_path, "one", 6), "--workers", "1")
     assert one.returncode == 0, one.stderr
