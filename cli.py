@@ -635,7 +635,7 @@ def build_parser() -> argparse.ArgumentParser:
                                               "renders.renderer: cycles")
     c.add_argument("--dir", help="where to make the environment (default: ~/.cache/pvnet-data/blender-5.0.1; "
                                  "elsewhere, point $PVNET_DATA_BLENDER_PYTHON at its bin/python)")
-    c.add_argument("--wheel", help="a downloaded bpy wheel to install instead of PyPI's bpy==5.0.1")
+    c.add_argument("--wheel", help="a downloaded bpy wheel to install (default: bpy==5.0.1 from PyPI)")
     c.add_argument("--python", help="the Python 3.11 to make it with (default: this one)")
     c.set_defaults(func=_install_cycles)
     return p

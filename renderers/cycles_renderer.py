@@ -277,7 +277,7 @@ class CyclesRenderer:
         self._scene_key = scene.key
 
     def render_scene(self, scene, R_cam_from_world, t_cam_from_world, K, width, height):
-        labels = self.geometry.render_scene(scene, R_cam_from_world, t_cam_from_world, K, width, height, colour=False)
+        labels = self.geometry.render_scene_labels(scene, R_cam_from_world, t_cam_from_world, K, width, height)
         if self._scene_key != scene.key:
             self._send_scene(scene)
         seed = _render_seed(self.settings["seed"], [hash_key(scene.key), width, height], R_cam_from_world,

@@ -201,10 +201,17 @@ class PyrenderRenderer:
                 ctx.set_material(obj_id, None)
         return RenderResult(np.ascontiguousarray(color[..., :3]), np.ascontiguousarray(depth, dtype=np.float32))
 
-    def render_scene(self, scene, R_cam_from_world, t_cam_from_world, K, width, height, colour: bool = True):
+    def render_scene(self, scene, R_cam_from_world, t_cam_from_world, K, width, height):
         """A :class:`pvnet_data.generation.scene.Scene` from a camera: colour,
-        depth and the instance-index image (:mod:`renderers.pyrender_scene`);
-        ``colour=False``: depth and ids only (``rgb`` None), for the Cycles backend's labels."""
+        depth and the instance-index image (:mod:`renderers.pyrender_scene`)."""
+        return self._scene_context(width, height).render(scene, R_cam_from_world, t_cam_from_world, K)
+
+    def render_scene_labels(self, scene, R_cam_from_world, t_cam_from_world, K, width, height):
+        """Depth and ids of a scene only (``rgb`` None: no colour pass), for a
+        backend that draws the colour itself (the Cycles backend)."""
+        return self._scene_context(width, height).render(scene, R_cam_from_world, t_cam_from_world, K, colour=False)
+
+    def _scene_context(self, width, height) -> SceneContext:
         size = (int(width), int(height))
         ctx = self._scene_contexts.get(size)
         if ctx is None:
@@ -214,7 +221,7 @@ class PyrenderRenderer:
                 raise PvnetDataError(
                     f"--gl {self.gl}: cannot create an OpenGL context ({type(exc).__name__}: {exc}). "
                     + _INSTALL_HINT[self.gl]) from None
-        return ctx.render(scene, R_cam_from_world, t_cam_from_world, K, colour)
+        return ctx
 
     def close(self) -> None:
         for ctx in [*self._contexts.values(), *self._scene_contexts.values()]:

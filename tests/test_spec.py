@@ -131,7 +131,7 @@ def test_cli_reports_spec_errors_without_traceback(write_spec):
 
 def test_the_saved_spec_is_whole_and_later_options_keep_old_hashes(write_spec):
     """The saved spec holds every field, defaults too; the hash of a spec whose
-    later options (renderer, shading, pool, scenes, materials) hold their defaults is the hash of
+    later options (renderer, shading, pool, scenes, materials, cycles, lighting.environment) hold their defaults is the hash of
     the spec as it was saved before they existed: computed here from that older
     dict by hand, the rule's other side."""
     import hashlib
@@ -145,12 +145,16 @@ def test_the_saved_spec_is_whole_and_later_options_keep_old_hashes(write_spec):
     older = json.loads(json.dumps(saved))
     del older["renders"]["renderer"], older["renders"]["shading"], older["composites"]["pool"], older["scenes"]
     del older["renders"]["materials"], older["composites"]["materials"]
+    del older["cycles"], older["renders"]["lighting"]["environment"]
     older["output"].pop("dir")
     older.pop("train")
     blob = json.dumps({"spec": older, "assets": {"a": "1"}}, sort_keys=True, separators=(",", ":"))
     assert spec_hash(spec, {"a": "1"}) == hashlib.sha256(blob.encode()).hexdigest()[:16]
     phong = load_spec(write_spec("phong.yaml", **{"composites.count": 2, "renders.shading": "phong"}))
     assert spec_hash(phong, {"a": "1"}) != spec_hash(spec, {"a": "1"})
+    for change in ({"cycles.samples": 16}, {"renders.lighting.environment": 1.0}):  # off their defaults: hashed
+        other = load_spec(write_spec("later.yaml", **{"composites.count": 2, **change}))
+        assert spec_hash(other, {"a": "1"}) != spec_hash(spec, {"a": "1"}), change
 
 
 def test_composites_fall_back_to_the_renders_viewpoints_and_lighting(write_spec):

@@ -28,10 +28,11 @@ def test_the_spec_names_exactly_the_registered_backends(write_spec):
     assert tuple(BACKENDS) == RENDERERS
     spec = load_spec(write_spec())
     assert spec.renders.renderer == "pyrender" and spec.to_dict()["renders"]["renderer"] == "pyrender"
-    with pytest.raises(SpecError, match=r"renders\.renderer: input should be 'pyrender'"):
-        load_spec(write_spec("cycles.yaml", **{"renders.renderer": "cycles"}))
-    with pytest.raises(PvnetDataError, match=r"renders\.renderer: expected one of pyrender, got 'cycles'"):
-        create_renderer("osmesa", backend="cycles")
+    assert load_spec(write_spec("cycles.yaml", **{"renders.renderer": "cycles"})).renders.renderer == "cycles"
+    with pytest.raises(SpecError, match=r"renders\.renderer: input should be 'pyrender' or 'cycles'"):
+        load_spec(write_spec("mitsuba.yaml", **{"renders.renderer": "mitsuba"}))
+    with pytest.raises(PvnetDataError, match=r"renders\.renderer: expected one of pyrender, cycles, got 'mitsuba'"):
+        create_renderer("osmesa", backend="mitsuba")
 
 
 def test_the_factory_is_made_for_the_spec(write_spec):
@@ -112,17 +113,19 @@ def test_the_protocol_lists_every_method_the_library_calls_on_a_renderer():
     assert _renderer_calls(tree) == {"close", "add_object", "render", "set_shading"}
 
 
-def test_the_pyrender_renderer_implements_the_protocol():
-    """Read from the source, so that it needs no OpenGL: every protocol method, with
-    the protocol's parameter names in order."""
-    path = REPO / "renderers" / "pyrender_renderer.py"
+@pytest.mark.parametrize("file, name", [("pyrender_renderer.py", "PyrenderRenderer"),
+                                        ("cycles_renderer.py", "CyclesRenderer")])
+def test_every_backend_implements_the_protocol(file, name):
+    """Read from the source, so that it needs no OpenGL nor Blender: every protocol
+    method, with the protocol's parameter names in order."""
+    path = REPO / "renderers" / file
     (cls,) = [n for n in ast.walk(ast.parse(path.read_text()))
-              if isinstance(n, ast.ClassDef) and n.name == "PyrenderRenderer"]
+              if isinstance(n, ast.ClassDef) and n.name == name]
     methods = {f.name: [a.arg for a in f.args.posonlyargs + f.args.args + f.args.kwonlyargs]
                for f in cls.body if isinstance(f, ast.FunctionDef)}
-    for name, params in _protocol_methods().items():
-        assert name in methods, f"PyrenderRenderer lacks the Renderer protocol's {name}()"
-        assert methods[name] == params, f"PyrenderRenderer.{name}{tuple(methods[name])}: the protocol has {params}"
+    for method, params in _protocol_methods().items():
+        assert method in methods, f"{name} lacks the Renderer protocol's {method}()"
+        assert methods[method] == params, f"{name}.{method}{tuple(methods[method])}: the protocol has {params}"
 
 
 # --- renderers/pyrender_adapter.py: what it relies on in pyrender ---------------------
