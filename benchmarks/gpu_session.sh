@@ -9,7 +9,10 @@
 # 3. data loading and training images per second on the device;
 # 4. a short training of the demo recipe on the device;
 # 5. fresh held-out renders (another seed, never trained on) and the paper's
-#    metrics on them (ADD(-S), 2D projection, AUC).
+#    metrics on them (ADD(-S), 2D projection, AUC);
+# 6. where Blender's environment is present (pvnet-data install-cycles, or
+#    $PVNET_DATA_BLENDER_PYTHON): recipes/pvnet_rendering.yaml by Cycles on the
+#    device (OPTIX, else CUDA) and on the CPU cores, seconds an image of each.
 # Everything lands in OUT; OUT/summary.json has the figures.
 # `smoke` is a minute-long dry run of the same steps (use it on a CPU with
 # `cpu`); `full` is sized for about 10 minutes of an H100 with 16 cores.
@@ -25,11 +28,13 @@ CPUS=$(nproc)
 if [ "$DEVICE" = cpu ]; then GL=osmesa; else GL=egl; fi
 if [ "$SCALE" = smoke ]; then
   BENCH="--count 60 --repeat 1 --composites 20 --startup-count 40"
-  RENDERS=24; COMPOSITES=12; HELD=8; EPOCHS=1; STEPS=3; BATCH=4; SIZE=64x64; LOAD_BATCHES=4
+  RENDERS=24; COMPOSITES=12; HELD=8; EPOCHS=1; STEPS=3; BATCH=4; SIZE=64x64; LOAD_BATCHES=4; CYCLES_IMAGES=2
 else
   BENCH="--count 2000 --repeat 1 --composites 300 --startup-count 400"
   RENDERS=2000; COMPOSITES=1000; HELD=200; EPOCHS=15; STEPS=200; BATCH=32; SIZE=128x128; LOAD_BATCHES=100
+  CYCLES_IMAGES=40
 fi
+if [ "$DEVICE" = cpu ]; then CYCLES_DEVICES=""; CYCLES_WORKERS=1; else CYCLES_DEVICES="OPTIX CUDA"; CYCLES_WORKERS=1; fi
 WORKERS=$(( CPUS > 2 ? CPUS - 2 : 1 ))
 mkdir -p "$OUT"
 export PYTHONUNBUFFERED=1
@@ -61,6 +66,20 @@ $PVNET_DATA render "$RECIPE" --quiet --gl "$GL" --workers "$CPUS" --set seed=7 -
   --set composites.count=0 --set output.dir="$OUT/held"
 $PVNET_DATA evaluate --model "$OUT/run" --data "$OUT/held" --device "$DEVICE" --out "$OUT/eval" --quiet
 
+log "6. Cycles on $DEVICE and on the CPU (recipes/pvnet_rendering.yaml, $CYCLES_IMAGES images each)"
+if $PY -c "from pvnet_data.renderers.cycles_env import blender_python; import sys; sys.exit(blender_python(required=False) is None)"; then
+  for CYDEV in $CYCLES_DEVICES CPU; do
+    start=$(date +%s.%N)
+    if $PVNET_DATA render "$REPO/recipes/pvnet_rendering.yaml" --quiet --gl "$GL" --workers "$CYCLES_WORKERS" \
+        --set renders.count=$CYCLES_IMAGES --set cycles.device=$CYDEV --set output.dir="$OUT/cycles_$CYDEV"; then
+      echo "{\"device\": \"$CYDEV\", \"images\": $CYCLES_IMAGES, \"seconds\": $($PY -c "print(round($(date +%s.%N) - $start, 2))")}" \
+        >> "$OUT/cycles.jsonl"
+    fi
+  done
+else
+  echo "no Blender environment: step 6 skipped (pvnet-data install-cycles needs PyPI)" | tee "$OUT/cycles_skipped.txt"
+fi
+
 $PY - "$OUT" <<'PY'
 import json, sys
 from pathlib import Path
@@ -75,6 +94,8 @@ summary = {
                  "data_wait_pct_median": sorted(r["data_wait_pct"] for r in train)[len(train) // 2],
                  "val": [r for r in rows if r["kind"] == "val"][-1:]},
     "held_out_evaluation": json.loads((out / "eval" / "results.json").read_text()),
+    "cycles": [json.loads(x) for x in (out / "cycles.jsonl").read_text().splitlines()]
+              if (out / "cycles.jsonl").is_file() else "skipped: no Blender environment",
 }
 (out / "summary.json").write_text(json.dumps(summary, indent=1))
 print(json.dumps({k: summary[k] for k in ("training",)}, indent=1))

@@ -268,6 +268,7 @@ class Worker:
         pixels = np.asarray(inp.read_image(0, 0, 0, spec.nchannels, "float")).reshape(
             spec.height, spec.width, spec.nchannels)
         inp.close()
+        os.remove(self.exr)  # nothing left in /dev/shm between renders, nor after a killed worker
         names = list(spec.channelnames)
 
         def channels(*wanted):
