@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["emission_material", "image", "matrix", "mesh", "principled_material", "set_camera"]
+__all__ = ["emission_material", "image", "matrix", "mesh", "output_only", "principled_material", "set_camera"]
 
 
 def matrix(M):
@@ -96,14 +96,20 @@ def principled_material(bpy, name: str, p: dict, texture=None, has_color=False):
                  "roughness": float(p["roughness"]), "metallic": float(p["metallic"])}
 
 
+def output_only(node_tree, output: str):
+    """Remove every node of ``node_tree`` but its output node ``output``, and return that."""
+    out = node_tree.nodes[output]
+    for n in list(node_tree.nodes):
+        if n.name != out.name:  # compare names: bpy hands out a new wrapper object at each access
+            node_tree.nodes.remove(n)
+    return out
+
+
 def emission_material(bpy, name: str, glow):
     mat = bpy.data.materials.new(name)
     mat.use_nodes = True
     nt = mat.node_tree
-    out = nt.nodes["Material Output"]
-    for n in list(nt.nodes):
-        if n.name != out.name:
-            nt.nodes.remove(n)
+    out = output_only(nt, "Material Output")
     em = nt.nodes.new("ShaderNodeEmission")
     em.inputs["Color"].default_value = (*glow, 1.0)
     em.inputs["Strength"].default_value = 1.0

@@ -106,10 +106,7 @@ class Worker:
         env = bpy.data.worlds.new("environment")
         env.use_nodes = True
         nt = env.node_tree
-        out = nt.nodes["World Output"]
-        for n in list(nt.nodes):
-            if n.name != out.name:
-                nt.nodes.remove(n)
+        out = B.output_only(nt, "World Output")
         self.env_ambient = nt.nodes.new("ShaderNodeBackground")
         self.env_light = nt.nodes.new("ShaderNodeBackground")
         self.env_texture = nt.nodes.new("ShaderNodeTexEnvironment")
