@@ -47,7 +47,7 @@ from .colour import linear_to_srgb8
 from .cycles_env import blender_python
 from .cycles_protocol import ProtocolError, read_message, write_message
 
-__all__ = ["CyclesRenderer", "MAX_DISAGREEMENT", "check_silhouette"]
+__all__ = ["CyclesRenderer", "MAX_DISAGREEMENT", "check_silhouette", "scene_message"]
 
 #: The most pixels Cycles' silhouette of an instance may differ from the
 #: stored mask in: this many, plus 1 % of the mask's area (both are sampled at
@@ -96,6 +96,39 @@ def _primitive_payload(primitives, prefix: str, material=None) -> tuple[list, di
     return heads, arrays
 
 
+def scene_message(scene, lamp_radius_m: float) -> tuple[dict, dict]:
+    """A :class:`pvnet_data.generation.scene.Scene` as the worker's ``scene``
+    request (header, arrays): objects as pyrender reads their meshes, with their
+    materials and poses; the room's surfaces; the lamps."""
+    import pyrender
+
+    objects, arrays = [], {}
+    for j, obj in enumerate(scene.objects):
+        heads, a = _primitive_payload(pyrender.Mesh.from_trimesh(obj.mesh, smooth=True).primitives, f"o{j}_",
+                                      obj.material)
+        objects.append({"primitives": heads, "T_world_from_obj": np.asarray(obj.T_world_from_obj).tolist()})
+        arrays.update(a)
+    surfaces = []
+    for s, surface in enumerate(scene.surfaces):
+        m, key = surface.mesh, f"s{s}_"
+        arrays[key + "positions"] = np.asarray(m.vertices, np.float32)
+        arrays[key + "indices"] = np.asarray(m.faces, np.int32)
+        arrays[key + "normals"] = np.asarray(m.vertex_normals, np.float32)
+        glow = None
+        if surface.emissive:
+            glow = (surface.texture.reshape(-1, 3)[0].astype(np.float64) / 255.0).tolist()
+        else:
+            arrays[key + "uv"] = np.asarray(m.visual.uv, np.float32)
+            arrays[key + "texture"] = np.ascontiguousarray(surface.texture)
+        surfaces.append({"emissive": bool(surface.emissive), "glow": glow})
+    lights = [{"kind": l.kind, "T_world_from_light": np.asarray(l.T_world_from_light).tolist(),
+               "color": np.asarray(l.color, np.float64).tolist(), "intensity": float(l.intensity),
+               "cone_rad": float(l.cone_rad), "radius": float(lamp_radius_m)} for l in scene.lights]
+    header = {"op": "scene", "key": repr(scene.key), "objects": objects, "surfaces": surfaces, "lights": lights,
+              "ambient": np.asarray(scene.ambient, np.float64).tolist()}
+    return header, arrays
+
+
 def _render_seed(base: int, *parts) -> int:
     h = hashlib.blake2b(digest_size=4)
     for part in parts:
@@ -106,11 +139,21 @@ def _render_seed(base: int, *parts) -> int:
 def _straight_srgb(rgba: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Cycles' premultiplied linear film inside ``mask`` as sRGB bytes, each
     pixel divided by its coverage (edge pixels get the object's own colour)."""
-    alpha = rgba[..., 3:4].astype(np.float64)
-    rgb = np.where(alpha > 1e-6, rgba[..., :3] / np.maximum(alpha, 1e-6), 0.0)
-    out = linear_to_srgb8(rgb)
-    out[~mask] = 0
+    out = np.zeros(mask.shape + (3,), np.uint8)
+    inside = rgba[mask].astype(np.float64)  # only the mask's pixels: an object is often a few % of the frame
+    alpha = inside[:, 3:4]
+    out[mask] = linear_to_srgb8(np.where(alpha > 1e-6, inside[:, :3] / np.maximum(alpha, 1e-6), 0.0))
     return out
+
+
+def _uncrop(out: dict, height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """The worker's colour and index, cut to ``out["box"]``, as whole frames."""
+    x0, y0, x1, y1 = (int(v) for v in out["box"])
+    rgba = np.zeros((height, width, 4), np.float32)
+    index = np.zeros((height, width), np.int32)
+    rgba[y0:y1, x0:x1] = out["rgba"]
+    index[y0:y1, x0:x1] = out["index"]
+    return rgba, index
 
 
 def check_silhouette(index: np.ndarray, mask: np.ndarray, what: str) -> int:
@@ -241,39 +284,14 @@ class CyclesRenderer:
         if lighting.environment is not None:
             header["environment_strength"] = float(lighting.environment_strength)
             arrays["environment"] = np.asarray(lighting.environment, np.uint8)
-        _, out = self._call(header, arrays)
+        rgba, index = _uncrop(self._call(header, arrays)[1], height, width)
         mask = geometry.depth > 0
-        self.last_index = out["index"]
-        self.last_disagreement = [check_silhouette(out["index"] == 1, mask, f"object {obj_id}")]
-        return RenderResult(_straight_srgb(out["rgba"], mask), geometry.depth)
+        self.last_index = index
+        self.last_disagreement = [check_silhouette(index == 1, mask, f"object {obj_id}")]
+        return RenderResult(_straight_srgb(rgba, mask), geometry.depth)
 
     def _send_scene(self, scene) -> None:
-        import pyrender
-
-        objects, arrays = [], {}
-        for j, obj in enumerate(scene.objects):
-            heads, a = _primitive_payload(pyrender.Mesh.from_trimesh(obj.mesh, smooth=True).primitives, f"o{j}_",
-                                          obj.material)
-            objects.append({"primitives": heads, "T_world_from_obj": np.asarray(obj.T_world_from_obj).tolist()})
-            arrays.update(a)
-        surfaces = []
-        for s, surface in enumerate(scene.surfaces):
-            m, key = surface.mesh, f"s{s}_"
-            arrays[key + "positions"] = np.asarray(m.vertices, np.float32)
-            arrays[key + "indices"] = np.asarray(m.faces, np.int32)
-            arrays[key + "normals"] = np.asarray(m.vertex_normals, np.float32)
-            glow = None
-            if surface.emissive:
-                glow = (surface.texture.reshape(-1, 3)[0].astype(np.float64) / 255.0).tolist()
-            else:
-                arrays[key + "uv"] = np.asarray(m.visual.uv, np.float32)
-                arrays[key + "texture"] = np.ascontiguousarray(surface.texture)
-            surfaces.append({"emissive": bool(surface.emissive), "glow": glow})
-        lights = [{"kind": l.kind, "T_world_from_light": np.asarray(l.T_world_from_light).tolist(),
-                   "color": np.asarray(l.color, np.float64).tolist(), "intensity": float(l.intensity),
-                   "cone_rad": float(l.cone_rad), "radius": self.settings["lamp_radius_m"]} for l in scene.lights]
-        self._call({"op": "scene", "key": repr(scene.key), "objects": objects, "surfaces": surfaces,
-                    "lights": lights, "ambient": np.asarray(scene.ambient, np.float64).tolist()}, arrays)
+        self._call(*scene_message(scene, self.settings["lamp_radius_m"]))
         self._scene_key = scene.key
 
     def render_scene(self, scene, R_cam_from_world, t_cam_from_world, K, width, height):
@@ -283,11 +301,11 @@ class CyclesRenderer:
         seed = _render_seed(self.settings["seed"], [hash_key(scene.key), width, height], R_cam_from_world,
                             t_cam_from_world, K)
         camera = self._camera(R_cam_from_world, t_cam_from_world, K, width, height, 0.01, 4.0 * scene.extent_m + 1.0)
-        _, out = self._call({"op": "render_scene", "camera": camera, "seed": seed})
-        self.last_index = out["index"]
-        self.last_disagreement = [check_silhouette(out["index"] == j + 1, labels.ids == j + 1, f"scene instance {j}")
+        rgba, index = _uncrop(self._call({"op": "render_scene", "camera": camera, "seed": seed})[1], height, width)
+        self.last_index = index
+        self.last_disagreement = [check_silhouette(index == j + 1, labels.ids == j + 1, f"scene instance {j}")
                                   for j in range(len(scene.objects))]
-        labels.rgb = _straight_srgb(out["rgba"], labels.depth > 0)
+        labels.rgb = _straight_srgb(rgba, labels.depth > 0)
         return labels
 
     def close(self) -> None:

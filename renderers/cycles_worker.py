@@ -8,7 +8,8 @@ what Blender prints (``Fra:``, ``Saved:``) never mixes with the answers; its
 own stdout goes to stderr. It imports nothing of pvnet-data but
 :mod:`cycles_protocol` (beside it), and knows nothing of specs: it gets
 geometry, materials, lights and an OpenCV camera, all in metres, and answers
-colour (linear, straight from Cycles' film) and the object-index pass.
+colour (linear, straight from Cycles' film) and the object-index pass, cut to
+the box of what was drawn (``box``: x0, y0, x1, y1).
 
 Requests (``op`` in the header):
 
@@ -276,7 +277,15 @@ class Worker:
 
         rgba = channels(*(f"ViewLayer.Combined.{c}" for c in "RGBA")).astype(np.float32)
         index = np.rint(channels("ViewLayer.Object Index.X")[..., 0]).astype(np.int32)
-        return {"rgba": rgba, "index": index}  # OpenImageIO reads EXR rows top first
+        # Only the box of what was drawn crosses the pipe (an object is often a few % of the frame);
+        # OpenImageIO reads EXR rows top first, as the caller's arrays are.
+        drawn = (rgba[..., 3] > 0) | (index > 0)
+        rows, cols = np.flatnonzero(drawn.any(axis=1)), np.flatnonzero(drawn.any(axis=0))
+        if rows.size == 0:
+            return {"box": np.zeros(4, np.int64), "rgba": rgba[:0, :0], "index": index[:0, :0]}
+        y0, y1, x0, x1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+        return {"box": np.array([x0, y0, x1, y1], np.int64), "rgba": rgba[y0:y1, x0:x1],
+                "index": index[y0:y1, x0:x1]}
 
     def render(self, h: dict, a: dict) -> dict:
         oid = int(h["obj_id"])
