@@ -105,6 +105,9 @@ def _init_worker(payload, renderer_factory, progress_queue, warm: tuple = ()):
         mp.util.Finalize(None, _close_worker, exitpriority=10)
         if progress_queue is not None:  # Ctrl-C is the main process's to handle: it stops the workers
             signal.signal(signal.SIGINT, signal.SIG_IGN)
+            # Progress messages are not worth a hang: a worker leaving never waits for its queue thread
+            # (which waits forever for the queue's lock when a killed worker died holding it).
+            getattr(progress_queue, "cancel_join_thread", lambda: None)()
     for part, make_context in warm:
         try:
             _context(part, make_context)
@@ -284,6 +287,10 @@ class LocalExecutor:
                 raise DatasetError(Path(task.root) / task.part if task else key[0],
                                    f"shard {key[1]}: its worker died {tries[key]} times (last by {name}); the other "
                                    "shards are kept: run the same command again to resume")
+        # A worker killed while its queue thread held the progress queue's lock leaves the lock held for
+        # good (seen as a pool that hung on shutdown): the fresh pool gets a fresh queue.
+        self.queue = self._ctx.Queue()
+        self._initargs = (self._initargs[0], self._initargs[1], self.queue, self._initargs[3])
         log.warning("a worker died (%s) making shard(s) %s; making them again in a fresh pool",
                     ", ".join(f"pid {p}: exit {codes[p]}" for p in sorted(dead)) or "?",
                     ", ".join(f"{part}/{k}" for part, k in sorted(lost)) or "?")
