@@ -50,19 +50,41 @@ def _int_in(lo: int | None = None, hi: int | None = None, bounds=None):
     return parse
 
 
+def _counted(n: int, noun: str, plural: str | None = None) -> str:
+    """``1 shard``, ``2 shards``."""
+    return f"{n} {noun if n == 1 else plural or noun + 's'}"
+
+
+def _made_shards(root: Path) -> set:
+    """The shards a data set folder's manifest records (empty when there is none)."""
+    from pvnet_data import read_manifest
+
+    try:
+        manifest = read_manifest(root)
+    except Exception:  # none yet, or not one of ours: render says why
+        return set()
+    return {(manifest.spec_hash, name, s.file, s.sha256) for name, part in manifest.parts.items()
+            for s in part.shards}
+
+
 def _render(args) -> int:
+    import shlex
+
     workers = _workers(args)
     from pvnet_data import read_manifest, render_dataset
     from pvnet_data.spec import load_spec
     from pvnet_data.renderers import RendererFactory, default_gl
 
     spec = load_spec(args.spec, args.set)
+    before = _made_shards(Path(spec.output.dir))
     factory = RendererFactory.for_spec(spec, args.gl or default_gl(), llvmpipe_threads=1, workers=workers)
     root = render_dataset(spec, factory, workers=workers, progress=not args.quiet, overwrite=args.overwrite,
                           executor=args.executor, ray_address=args.ray_address)
-    made = ", ".join(f"{part.count} {'views of ' if part.kind == 'scene' else ''}{name}"
-                     for name, part in read_manifest(root).parts.items())
-    print(f"wrote {root} ({made}); inspect it with `pvnet-data inspect {root}`")
+    parts = read_manifest(root).parts
+    made = ", ".join(_counted(part.count, f"view of {name}", f"views of {name}") if part.kind == "scene"
+                     else f"{part.count} {name}" for name, part in parts.items())
+    verb = "already complete, nothing to make:" if before and _made_shards(root) == before else "wrote"
+    print(f"{verb} {root} ({made}); inspect it with `pvnet-data inspect {shlex.quote(str(root))}`")
     return 0
 
 
@@ -306,7 +328,7 @@ def _import(args) -> int:
     split = manifest.source["split"]  # the split --split auto chose
     part = manifest.parts[split]
     print(f"wrote {root}/{split}: {part.count} real samples ({layout} layout); "
-          f"open it with pvnet_data.open_dataset('{root}')")
+          f"open it with pvnet_data.open_dataset({str(root)!r})")
     return 0
 
 

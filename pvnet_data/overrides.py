@@ -15,25 +15,33 @@ __all__ = ["apply_overrides", "override_of"]
 
 
 def apply_overrides(data: dict, overrides: list[str], file: Path | None = None) -> dict:
-    """Apply ``a.b=value`` overrides (value parsed as YAML) to nested spec data."""
+    """Apply ``a.b=value`` overrides (value parsed as YAML) to nested spec data.
+
+    An item that is malformed itself (no ``=``, no key, a value that is not
+    YAML) is the command line's error, named as ``--set ITEM``; one that does
+    not fit the data of ``file`` (an index past a list's end) names both."""
     for item in overrides:
-        if "=" not in item:
-            raise SpecError(file, item, "expected an override of the form key.path=value")
-        key, _, raw = item.partition("=")
+        key, eq, raw = item.partition("=")
+        if not eq or not key.strip():
+            raise SpecError(None, f"--set {item}", "expected KEY=VALUE, e.g. --set renders.count=100 (VALUE as YAML)")
         try:
             value = yaml.safe_load(raw)
         except yaml.YAMLError as exc:
-            raise SpecError(file, key, f"override value {raw!r} is not valid YAML ({exc.problem})") from None
+            raise SpecError(None, f"--set {item}", f"the value {raw!r} is not valid YAML ({exc.problem}); "
+                                                   "quote a string with special characters") from None
+        where = f" of {file}" if file is not None else ""
         parts = key.strip().split(".")
         node: Any = data
         for i, part in enumerate(parts):
             last = i == len(parts) - 1
             if isinstance(node, list):
                 if not part.isdigit() or int(part) >= len(node):
-                    raise SpecError(file, key, f"expected a list index below {len(node)} at {part!r}")
+                    raise SpecError(None, f"--set {item}", f"expected a list index below {len(node)} at {part!r}"
+                                                           f" (the list {'.'.join(parts[:i]) or 'at the top'}{where})")
                 part = int(part)
             elif not isinstance(node, dict):
-                raise SpecError(file, key, f"cannot set a field inside a {type(node).__name__}")
+                raise SpecError(None, f"--set {item}", f"cannot set a field inside a {type(node).__name__} "
+                                                       f"({'.'.join(parts[:i])}{where} is one)")
             if last:
                 node[part] = value
             else:

@@ -49,9 +49,17 @@ def expand_bop_objects(data: dict[str, Any], file: Path | None) -> dict[str, Any
         raise SpecError(file, "objects.bop_models", f"{folder / 'models_info.json'}: expected BOP's object ids as "
                                                     "keys")
     available = sorted(int(k) for k in info)
-    ids = objects.get("ids") or available
-    if not isinstance(ids, list) or not all(isinstance(i, int) for i in ids):
+    ids = objects.get("ids", available)  # left out (or null): every object of the folder
+    if ids is None:
+        ids = available
+    if not isinstance(ids, list) or not all(isinstance(i, int) and not isinstance(i, bool) for i in ids):
         raise SpecError(file, "objects.ids", f"expected a list of object ids, got {ids!r}")
+    if not ids:
+        raise SpecError(file, "objects.ids", f"expected at least one object id, got an empty list (leave ids out "
+                                             f"for every object of {folder / 'models_info.json'}: {available})")
+    repeated = sorted({i for i in ids if ids.count(i) > 1})
+    if repeated:
+        raise SpecError(file, "objects.ids", f"objects {repeated} are listed more than once")
     missing = [i for i in ids if i not in available]
     if missing:
         raise SpecError(file, "objects.ids", f"objects {missing} are not in {folder / 'models_info.json'} "

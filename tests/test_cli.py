@@ -117,3 +117,33 @@ def test_import_export_commands(write_spec, tmp_path):
     assert r.returncode == 0, r.stderr
     r = run("import", "bop", tmp_path / "nothing", "--out", tmp_path / "x")
     assert r.returncode == 2 and "no such folder" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.gl
+def test_render_says_what_it_did_in_words_a_shell_takes(write_spec, tmp_path):
+    """Workers' warnings reach the user as the command's own (with their
+    WARNING: prefix), once however many workers meet them; the closing line's
+    command can be pasted into a shell; a rerun of a finished data set says it
+    made nothing."""
+    import cv2
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    rng = np.random.default_rng(0)
+    cv2.imwrite(str(photos / "good.jpg"), rng.integers(0, 256, (120, 160, 3), dtype=np.uint8))
+    whole = cv2.imencode(".jpg", rng.integers(0, 256, (120, 160, 3), dtype=np.uint8))[1].tobytes()
+    (photos / "half.jpg").write_bytes(whole[: len(whole) // 2])  # a copy that stopped half-way
+    (photos / "blank.jpg").write_bytes(b"\xff\xd8\xff\xe0" + b"\0" * 20 + b"\xff\xd9")  # looks whole, decodes to nothing
+    out = tmp_path / "out dir" / "ü"
+    spec = write_spec(**{"renders.count": 12, "backgrounds.dir": str(photos), "output.dir": str(out)})
+    r = run("render", spec, "--workers", "2", "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.count("WARNING: ") == 2, r.stderr
+    assert r.stderr.count("half.jpg: a JPEG cut short (no end-of-image marker)") == 1
+    assert r.stderr.count("blank.jpg: cannot read this image") == 1  # drawn by both workers, said once
+    assert f"inspect it with `pvnet-data inspect '{out}'`" in r.stdout
+    from pvnet_data import open_dataset
+
+    assert {s["params"]["background"] for s in open_dataset(out)} == {"good.jpg"}
+    r = run("render", spec, "--workers", "1", "--quiet")
+    assert r.returncode == 0 and r.stdout.startswith(f"already complete, nothing to make: {out} (12 renders)")

@@ -83,10 +83,17 @@ def test_missing_required_and_bad_yaml(tmp_path):
 
 
 def test_override_errors(write_spec):
+    """A malformed --set item is the command line's error, never the file's."""
     path = write_spec()
-    with pytest.raises(SpecError, match="key.path=value"):
-        load_spec(path, ["renders.count"])
-    with pytest.raises(SpecError, match="list index below 1"):
+    for item in ("renders.count", "=3", " =3"):
+        with pytest.raises(SpecError) as err:
+            load_spec(path, [item])
+        assert str(err.value) == f"--set {item}: expected KEY=VALUE, e.g. --set renders.count=100 (VALUE as YAML)"
+        assert err.value.file is None
+    with pytest.raises(SpecError, match=r"^--set renders.count=\[1: the value '\[1' is not valid YAML"):
+        load_spec(path, ["renders.count=[1"])
+    with pytest.raises(SpecError, match=r"^--set objects.5.units=mm: expected a list index below 1 at '5' "
+                                        r"\(the list objects of .*tiny.yaml\)"):
         load_spec(path, ["objects.5.units=mm"])
     assert load_spec(path, ["renders.count=3", "seed=11"]).renders.count == 3
 

@@ -23,42 +23,59 @@ CACHE_BYTES = 128 << 20
 
 
 _SIGNATURES = (b"\xff\xd8\xff", b"\x89PNG\r\n\x1a\n")  # JPEG, PNG
+#: How far from its end a whole file's last marker may lie (JPEG: the end-of-image
+#: marker, PNG: the IEND chunk; some cameras append a few bytes after it).
+_TAIL_BYTES = 4096
 
 
-def _looks_like_image(path: Path) -> bool:
-    """Whether the file starts as a JPEG or PNG does (its first bytes only)."""
+def _whole_image(path: Path) -> str | None:
+    """Why the file is not a whole JPEG or PNG, from its first and last bytes
+    (None: it looks whole). A file cut short (a copy that stopped, a download
+    that failed) keeps a valid header but lacks its last marker, and decodes to
+    an error or to half a picture: caught here, before any worker draws it."""
     try:
         with open(path, "rb") as f:
             head = f.read(8)
-    except OSError:
-        return False
-    return any(head.startswith(sig) for sig in _SIGNATURES)
+            size = f.seek(0, 2)
+            f.seek(max(0, size - _TAIL_BYTES))
+            tail = f.read()
+    except OSError as exc:
+        return f"cannot be read ({exc.strerror})"
+    if head.startswith(_SIGNATURES[0]):
+        return None if b"\xff\xd9" in tail else "a JPEG cut short (no end-of-image marker)"
+    if head.startswith(_SIGNATURES[1]):
+        return None if b"IEND" in tail[-64:] else "a PNG cut short (no IEND chunk)"
+    return "not JPEG or PNG data"
 
 
 class Backgrounds:
     """Draws backgrounds of a given size; ``files`` empty means procedural ones.
 
-    Files under ``folder`` that are not JPEG or PNG by their first bytes are
-    left out (``unreadable``; the caller warns once); a folder with no readable
-    photo is a :class:`~pvnet_data.errors.SpecError` naming ``spec_file``."""
+    Files under ``folder`` that are not whole JPEG or PNG files by their first
+    and last bytes are left out (``unreadable``, with the reason; the caller
+    warns once), the same in every process, so that draws stay reproducible; a
+    folder with no readable photo is a :class:`~pvnet_data.errors.SpecError`
+    naming ``spec_file``. A photo that still fails to decode when drawn is
+    drawn again, from the same generator (every process fails on the same file,
+    so the samples stay the same whatever the workers)."""
 
     def __init__(self, folder: Path | None, spec_file: Path | None = None, field: str = "backgrounds.dir"):
         self.folder = folder
         self.files: list[Path] = []
-        self.unreadable: list[Path] = []
+        self.unreadable: list[tuple[Path, str]] = []  # (file, why)
         if folder is not None:
             found = sorted(p for p in Path(folder).rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
-            readable = [_looks_like_image(p) for p in found]
-            self.files = [p for p, ok in zip(found, readable) if ok]
-            self.unreadable = [p for p, ok in zip(found, readable) if not ok]
+            why = [_whole_image(p) for p in found]
+            self.files = [p for p, w in zip(found, why) if w is None]
+            self.unreadable = [(p, w) for p, w in zip(found, why) if w is not None]
             what = "photo" if field == "backgrounds.dir" else "image"
             if not found:
                 raise SpecError(spec_file, field, f"expected jpg or png {what}s under {folder}, found none "
                                 f"(set {field}: null for built-in procedural ones)")
             if not self.files:
                 raise SpecError(spec_file, field, f"none of the {len(found)} {what} file(s) under {folder} "
-                                f"is a readable jpg or png (e.g. {found[0].name}: not JPEG or PNG data)")
-        self._warned: set[Path] = set()
+                                f"is a readable jpg or png (e.g. {found[0].name}: {self.unreadable[0][1]})")
+        self._failed: set[Path] = set()  # files that looked whole but did not decode, in this process
         self._cache: OrderedDict[Path, np.ndarray] = OrderedDict()  # decoded photos, least recently used first
         self._cached_bytes = 0
 
@@ -80,12 +97,13 @@ class Backgrounds:
         return image
 
     def warn_unreadable(self) -> None:
-        """Log, once, the files left out for not being JPEG or PNG data."""
+        """Log, once, the files left out for not being whole JPEG or PNG files."""
         if self.unreadable:
-            names = ", ".join(str(p.relative_to(self.folder)) for p in self.unreadable[:3])
-            more = f" and {len(self.unreadable) - 3} more" if len(self.unreadable) > 3 else ""
-            log.warning("%s: %d of %d photo file(s) are not JPEG or PNG data and are left out: %s%s", self.folder,
-                        len(self.unreadable), len(self.unreadable) + len(self.files), names, more)
+            names = "; ".join(f"{p.relative_to(self.folder)}: {why}" for p, why in self.unreadable[:3])
+            more = f"; and {len(self.unreadable) - 3} more" if len(self.unreadable) > 3 else ""
+            total = len(self.unreadable) + len(self.files)
+            log.warning("%s: %d of %d image files are left out, drawing from the other %d: %s%s", self.folder,
+                        len(self.unreadable), total, len(self.files), names, more)
 
     def digest(self) -> str:
         """Identifies the photo collection (relative names and sizes) for the spec hash."""
@@ -101,18 +119,7 @@ class Backgrounds:
         that OpenCV encodes the finished image without a reordering copy."""
         if not self.files:
             return procedural_background(rng, width, height), "procedural"
-        path = self.files[int(rng.integers(len(self.files)))]
-        try:
-            image = self._photo(path)
-        except DatasetError as exc:
-            image, why = None, exc.message
-        else:
-            why = "smaller than 2x2 pixels"
-        if image is None or image.shape[0] < 2 or image.shape[1] < 2:
-            if path not in self._warned:
-                log.warning("%s: %s; a procedural background is used instead", path, why)
-                self._warned.add(path)
-            return procedural_background(rng, width, height), "procedural"
+        path, image = self._draw(rng)
         h, w = image.shape[:2]
         scale = max(width / w, height / h) * rng.uniform(1.0, 1.5)
         new_w, new_h = max(width, int(np.ceil(w * scale))), max(height, int(np.ceil(h * scale)))
@@ -122,6 +129,28 @@ class Backgrounds:
         y0 = int(rng.integers(0, new_h - height + 1))
         crop = np.ascontiguousarray(image[y0:y0 + height, x0:x0 + width])
         return crop[..., ::-1], str(path.relative_to(self.folder))
+
+
+    def _draw(self, rng: np.random.Generator) -> tuple[Path, np.ndarray]:
+        """A random photo that decodes (at least 2x2 pixels), drawn again from
+        ``rng`` past any that does not (warned once per process)."""
+        while True:
+            path = self.files[int(rng.integers(len(self.files)))]
+            if path in self._failed:
+                continue
+            try:
+                image = self._photo(path)
+            except DatasetError as exc:
+                image, why = None, exc.message
+            else:
+                why = "smaller than 2x2 pixels"
+            if image is not None and image.shape[0] >= 2 and image.shape[1] >= 2:
+                return path, image
+            self._failed.add(path)
+            if len(self._failed) == len(self.files):
+                raise DatasetError(self.folder, f"none of its {len(self.files)} image files decodes (the last, "
+                                                f"{path.name}: {why})")
+            log.warning("%s: %s; it is left out and another image drawn", path, why)
 
 
 def spec_backgrounds(spec) -> Backgrounds:

@@ -95,6 +95,23 @@ class WorkerRenderer:
             self.renderer = None
 
 
+class _ForwardLogs(logging.Handler):
+    """A pool worker's log records, sent to the main process over the progress
+    queue, so that the command's own logging shows them (its format, its
+    ``WARNING:`` prefix; a forked worker has no handler of its own) and says a
+    warning that several workers meet once."""
+
+    def __init__(self, progress_queue):
+        super().__init__(logging.INFO)
+        self.queue = progress_queue
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            self.queue.put(("log", record.levelno, record.name, record.getMessage()))
+        except Exception:  # a log line is not worth a crashed worker
+            self.handleError(record)
+
+
 def _init_worker(payload, renderer_factory, progress_queue, warm: tuple = ()):
     """Set up a worker: ``warm`` lists ``(part, make_context)`` to build at once,
     so that start-up overlaps the main process's own preparation."""
@@ -108,6 +125,9 @@ def _init_worker(payload, renderer_factory, progress_queue, warm: tuple = ()):
             # Progress messages are not worth a hang: a worker leaving never waits for its queue thread
             # (which waits forever for the queue's lock when a killed worker died holding it).
             getattr(progress_queue, "cancel_join_thread", lambda: None)()
+            root = logging.getLogger()
+            root.handlers[:] = [_ForwardLogs(progress_queue)]
+            root.setLevel(logging.INFO)
     for part, make_context in warm:
         try:
             _context(part, make_context)
@@ -208,6 +228,7 @@ class LocalExecutor:
     def __init__(self, payload, renderer_factory, workers: int, warm: tuple, retries: int = 2):
         self.workers, self.retries = workers, retries
         self.pool = None
+        self._logged: set[tuple] = set()
         if workers == 1:
             self._tick = _Tick()
             _init_worker(payload, renderer_factory, self._tick)
@@ -233,6 +254,11 @@ class LocalExecutor:
                 tick(message[1])
             elif message[0] == "start":
                 started[message[1]] = (message[2], message[3])
+            elif message[0] == "log":
+                _, level, name, text = message
+                if (level, name, text) not in self._logged:  # the same warning from every worker: said once
+                    self._logged.add((level, name, text))
+                    logging.getLogger(name).log(level, "%s", text)
 
     def run(self, tasks: list[ShardTask], tick: Callable[[int], None],
             record: Callable[[ShardResult], None]) -> None:

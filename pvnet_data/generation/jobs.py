@@ -108,11 +108,45 @@ def _check_existing(root: Path, digest: str, overwrite: bool, option: str) -> Ma
     manifest = read_manifest(root)
     if manifest.spec_hash == digest:
         return manifest
+    if not _holds_samples(root, manifest):
+        # A run stopped (killed, or an error) before its first shard: nothing of value to lose.
+        log.info("%s: a run that made no sample yet (hash %s) is replaced by this one", root, manifest.spec_hash)
+        _remove_unmade(root)
+        return None
     if not overwrite:
         raise DatasetError(root, f"holds a data set made from other inputs or settings (hash {manifest.spec_hash}, "
                                  f"this one {digest}); choose another {option} or pass --overwrite to replace it")
     remove_ours(root, DATASET)
     return None
+
+
+def _holds_samples(root: Path, manifest: Manifest) -> bool:
+    """Whether the data set in ``root`` holds a shard: recorded in its manifest,
+    or a finished file the manifest did not get to record."""
+    if any(entry.shards for entry in manifest.parts.values()):
+        return True
+    return any(SHARD_FILE.fullmatch(p.name) for p in root.glob("*/*.h5"))
+
+
+def _made_nothing(root: Path) -> bool:
+    """Whether ``root`` holds a manifest of ours that records no shard and no shard file."""
+    try:
+        return not _holds_samples(root, read_manifest(root))
+    except Exception:  # no manifest, or one that cannot be read: leave the folder to the next run's checks
+        return False
+
+
+def _remove_unmade(root: Path) -> None:
+    """Remove a data set that holds no sample (what a run that stopped before
+    its first shard wrote: the manifest, models/, empty part folders), file by
+    file as ``--overwrite`` does: nothing that is not ours."""
+    remove_ours(root, DATASET)
+    for folder in root.iterdir() if root.is_dir() else ():
+        if folder.is_dir() and not folder.is_symlink():
+            try:
+                folder.rmdir()  # an empty part folder; one holding the user's files stays
+            except OSError:
+                pass
 
 
 def _verified_shards(root: Path, plan: PartPlan, entry: PartEntry | None, digest: str) -> dict[int, ShardRecord]:
@@ -250,9 +284,26 @@ def _write_manifest(root: Path, manifest: Manifest) -> None:
 
 
 def _run(job: Job, runner, progress: bool, overwrite: bool, renderer_factory) -> Path:
+    """Run the job in its folder; a run that fails before its first shard
+    leaves the folder as it found it (a folder it made is removed again), so
+    that the corrected command, whatever its spec, starts there afresh."""
+    existed = job.root.exists()
     claim_output(job.root, DATASET, job.inputs, overwrite, job.out_option, resumable=True)
-    with DatasetLock(job.root):
-        return _run_locked(job, runner, progress, overwrite, renderer_factory)
+    fresh = not (job.root / MANIFEST).is_file()
+    try:
+        with DatasetLock(job.root):
+            try:
+                return _run_locked(job, runner, progress, overwrite, renderer_factory)
+            except BaseException:
+                if fresh and _made_nothing(job.root):
+                    _remove_unmade(job.root)
+                raise
+    finally:
+        if not existed:
+            try:
+                job.root.rmdir()  # only when nothing is left in it
+            except OSError:
+                pass
 
 
 def _run_locked(job: Job, runner, progress: bool, overwrite: bool, renderer_factory) -> Path:

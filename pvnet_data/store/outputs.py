@@ -60,6 +60,21 @@ def _few(names: Iterable[str], count: int = 4) -> str:
     return shown + (f" and {len(names) - count} more" if len(names) > count else "")
 
 
+def _some_files(folder: Path, count: int = 4, walk_at_most: int = 1000) -> str:
+    """A few of the files under ``folder``, by their paths relative to it (a
+    folder named alone says little when the file is deep inside it), counted
+    without walking more than ``walk_at_most`` files of a large tree."""
+    found: list[str] = []
+    for top, dirs, files in os.walk(folder):
+        dirs.sort()
+        found += sorted((Path(top) / name).relative_to(folder).as_posix() for name in files)
+        if len(found) > walk_at_most:
+            return ", ".join(found[:count]) + f" and more than {walk_at_most - count} more"
+    if not found:  # empty folders only
+        return _few(f"{p.name}/" for p in folder.iterdir())
+    return _few(found, count)
+
+
 def _json(path: Path):
     try:
         return json.loads(path.read_text())
@@ -227,7 +242,7 @@ def claim_output(out: str | Path, kind: str, inputs: Iterable = (), overwrite: b
                                "elsewhere; pvnet-data writes only into a data set's own folders: make it a "
                                f"folder, or choose another {option}")
     if found is None:
-        raise OutputError(out, f"{option} exists and holds files pvnet-data did not write ({_few(names)}); "
+        raise OutputError(out, f"{option} exists and holds files pvnet-data did not write ({_some_files(out)}); "
                                f"refusing to write there{' even with --overwrite' if overwrite else ''}: choose "
                                f"a new or empty {option}")
     if found != kind:

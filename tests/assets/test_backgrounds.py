@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pvnet_data.assets.backgrounds import Backgrounds
-from pvnet_data.errors import SpecError
+from pvnet_data.errors import DatasetError, SpecError
 
 
 def make_photos(root):
@@ -53,17 +53,60 @@ def test_empty_folder_and_broken_photo(tmp_path, caplog):
     # Beside a good photo it is left out, said once.
     cv2.imwrite(str(tmp_path / "good.png"), np.full((40, 50, 3), 90, np.uint8))
     bg = Backgrounds(tmp_path, spec_file)
-    assert [p.name for p in bg.files] == ["good.png"] and [p.name for p in bg.unreadable] == ["broken.jpg"]
+    assert [p.name for p in bg.files] == ["good.png"] and [p.name for p, _ in bg.unreadable] == ["broken.jpg"]
     bg.warn_unreadable()
-    assert caplog.text.count("not JPEG or PNG data and are left out: broken.jpg") == 1
+    assert caplog.text.count("1 of 2 image files are left out, drawing from the other 1: broken.jpg: not JPEG or "
+                             "PNG data") == 1
     assert {bg.sample(np.random.default_rng(s), 64, 48)[1] for s in range(5)} == {"good.png"}
-    # A file that starts as a JPEG but is cut short decodes to nothing: a procedural background, with a warning.
-    (tmp_path / "good.png").unlink()
-    (tmp_path / "cut.jpg").write_bytes(b"\xff\xd8\xff\xe0" + b"\0" * 20)
-    img, name = Backgrounds(tmp_path).sample(np.random.default_rng(0), 64, 48)
-    assert img.shape == (48, 64, 3) and name == "procedural"
-    assert "cut.jpg: cannot read this image: not png or jpg data, or damaged" in caplog.text
-    assert "a procedural background is used instead" in caplog.text
+
+
+def test_a_photo_cut_short_is_left_out_at_load(tmp_path, caplog):
+    """A JPEG or PNG whose copy stopped half-way keeps a valid header: it is
+    found by its missing last marker when the folder is read, in every process
+    alike, and never drawn (not replaced by a procedural background)."""
+    rng = np.random.default_rng(0)
+    photo = rng.integers(0, 256, (120, 160, 3), dtype=np.uint8)
+    cv2.imwrite(str(tmp_path / "good.jpg"), photo)
+    whole_jpg = cv2.imencode(".jpg", photo)[1].tobytes()
+    whole_png = cv2.imencode(".png", photo)[1].tobytes()
+    (tmp_path / "half.jpg").write_bytes(whole_jpg[: len(whole_jpg) // 2])
+    (tmp_path / "half.png").write_bytes(whole_png[: len(whole_png) // 2])
+    bg = Backgrounds(tmp_path)
+    assert [p.name for p in bg.files] == ["good.jpg"]
+    assert dict((p.name, why) for p, why in bg.unreadable) == {
+        "half.jpg": "a JPEG cut short (no end-of-image marker)", "half.png": "a PNG cut short (no IEND chunk)"}
+    bg.warn_unreadable()
+    assert "2 of 3 image files are left out" in caplog.text
+    assert {bg.sample(np.random.default_rng(s), 64, 48)[1] for s in range(10)} == {"good.jpg"}
+    # A JPEG with bytes after its end marker (some cameras write them) is whole.
+    (tmp_path / "padded.jpg").write_bytes(whole_jpg + b"\0" * 100)
+    assert "padded.jpg" in [p.name for p in Backgrounds(tmp_path).files]
+
+
+def test_a_photo_that_does_not_decode_is_drawn_past_the_same_in_every_process(tmp_path, caplog):
+    """A file that looks whole but does not decode is left out when drawn, and
+    another photo drawn from the same generator: a process that met it before
+    and one that meets it now give the same background."""
+    rng = np.random.default_rng(0)
+    for name in ("a.png", "c.png"):
+        cv2.imwrite(str(tmp_path / name), rng.integers(0, 256, (60, 80, 3), dtype=np.uint8))
+    (tmp_path / "b.jpg").write_bytes(b"\xff\xd8\xff\xe0" + b"\0" * 20 + b"\xff\xd9")  # whole, yet no picture
+    seeds = range(30)
+    fresh = [Backgrounds(tmp_path).sample(np.random.default_rng(s), 32, 24) for s in seeds]
+    caplog.clear()
+    warm = Backgrounds(tmp_path)
+    warmed = [warm.sample(np.random.default_rng(s), 32, 24) for s in seeds]
+    assert {name for _, name in fresh} == {"a.png", "c.png"}
+    for (ia, na), (ib, nb) in zip(fresh, warmed):
+        assert na == nb and np.array_equal(ia, ib)
+    # One process warns once, however often the file is drawn.
+    assert caplog.text.count("it is left out and another image drawn") == 1
+    # When no photo decodes, the draw stops with an error naming the folder.
+    only = tmp_path / "only"
+    only.mkdir()
+    (only / "b.jpg").write_bytes((tmp_path / "b.jpg").read_bytes())
+    with pytest.raises(DatasetError, match="none of its 1 image files decodes"):
+        Backgrounds(only).sample(np.random.default_rng(0), 32, 24)
 
 
 def test_procedural_backgrounds_vary():

@@ -241,3 +241,9 @@ def test_a_spec_takes_its_objects_from_a_bop_models_folder(make_dataset, tmp_pat
     (tmp_path / "s.yaml").write_text(yaml.safe_dump(spec))
     with pytest.raises(SpecError, match=r"objects\.ids: objects \[7\] are not in .*models_info.json \(it has \[1\]\)"):
         load_spec(tmp_path / "s.yaml")
+    # An empty list is not "every object": refused, naming the --set item that made it.
+    with pytest.raises(SpecError, match=r"^--set objects.ids=\[\]: expected at least one object id, got an empty "
+                                        r"list \(leave ids out for every object"):
+        load_spec(tmp_path / "s.yaml", ["objects.ids=[]"])
+    with pytest.raises(SpecError, match=r"^--set objects.ids=\[1, 1\]: objects \[1\] are listed more than once"):
+        load_spec(tmp_path / "s.yaml", ["objects.ids=[1, 1]"])

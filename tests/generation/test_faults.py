@@ -280,8 +280,8 @@ def test_a_full_disk_fails_clearly_and_the_rerun_completes(tmp_path, make_datase
     assert proc.returncode == 2, err
     assert "cannot write this shard" in err and "disk full" in err and "Traceback" not in err
     root = tmp_path / "disk"
-    assert not open_dataset(root, allow_incomplete=True).manifest.parts["renders"].complete
-    assert not list((root / "renders").glob("*.tmp-*")) and not (root / LOCK_FILE).exists()
+    # No shard fitted: the run made no sample, so it leaves no folder (nor a temporary file or a lock).
+    assert not root.exists()
     rerun = _render(spec, "--workers", "2")
     assert rerun.wait(timeout=120) == 0, rerun.communicate()
     assert _shards(root) == _shards(reference)

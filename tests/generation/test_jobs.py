@@ -123,3 +123,42 @@ def test_one_writer_per_data_set(mesh, tmp_path):
         holder.wait()
     _run(FakeSettings(mesh), root)  # the holder is gone: its stale lock is taken over
     assert not (root / LOCK_FILE).exists() and read_manifest(root).parts["renders"].complete
+
+
+def test_a_run_that_fails_before_its_first_shard_leaves_nothing(mesh, reference, tmp_path):
+    """An error in the first sample (the user's to fix: a spec that cannot be
+    made) leaves no folder behind, so the corrected run, of any spec, goes
+    there without --overwrite; into a folder that existed, it leaves the
+    folder as it was (empty)."""
+    root = tmp_path / "new"
+    for workers in (1, 2):
+        with pytest.raises(WorkerError, match="the fake part fails here"):
+            _run(FakeSettings(mesh, crash_at=0), root, workers=workers)
+        assert not root.exists()
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    with pytest.raises(WorkerError):
+        _run(FakeSettings(mesh, crash_at=0), kept)
+    assert kept.is_dir() and list(kept.iterdir()) == []
+    _run(FakeSettings(mesh, seed=4), root)  # another spec: made there as in a new folder
+    assert read_manifest(root).parts["renders"].complete
+
+
+def test_what_a_killed_run_left_before_its_first_shard_is_taken_over(mesh, reference, tmp_path):
+    """A run killed before its first shard (no chance to clean up) leaves a
+    manifest and models but no sample: the next run, of another spec, takes
+    the folder over without --overwrite; one with a shard is still refused."""
+    import shutil
+
+    root = tmp_path / "ds"
+    _run(FakeSettings(mesh, seed=4), root)
+    shutil.rmtree(root / "renders")  # as if killed before its first shard: manifest and models only
+    manifest = json.loads((root / "dataset.json").read_text())
+    for part in manifest["parts"].values():
+        part["shards"], part["count"], part["complete"] = [], 0, False
+    (root / "dataset.json").write_text(json.dumps(manifest))
+    (root / "renders").mkdir()
+    _run(FakeSettings(mesh), root)
+    assert _shards(root) == _shards(reference)
+    with pytest.raises(DatasetError, match="made from other inputs or settings"):
+        _run(FakeSettings(mesh, seed=4), root)  # it holds samples now: refused as before

@@ -68,6 +68,12 @@ def test_a_folder_of_the_users_is_refused_naming_its_files(tmp_path):
     with pytest.raises(OutputError, match=r"holds files pvnet-data did not write \(a\.bib, b\.png, c\.txt, d\.txt "
                                           r"and 1 more\); refusing to write there even with --overwrite"):
         claim_output(out, "export", overwrite=True)
+    # A file deep inside is named by its path, not by the folder at the top.
+    deep = tmp_path / "deep"
+    (deep / "a" / "b").mkdir(parents=True)
+    (deep / "a" / "b" / "thesis.tex").write_text("x")
+    with pytest.raises(OutputError, match=r"did not write \(a/b/thesis\.tex\)"):
+        claim_output(deep, DATASET, resumable=True)
 
 
 def test_overwrite_replaces_only_what_we_wrote(tmp_path):
