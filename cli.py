@@ -337,10 +337,23 @@ def _export(args) -> int:
     from pvnet_data.renderers import RendererFactory, default_gl
 
     progress = not args.quiet
+    if args.xyz and args.format not in ("bop", "bop-webdataset"):
+        from pvnet_data.errors import PvnetDataError
+
+        raise PvnetDataError(f"--xyz: object coordinates are written by --format bop and bop-webdataset only, "
+                             f"not {args.format}")
     if args.format == "bop":
         gl = args.gl or default_gl()
         out = export_bop(args.dataset, args.out, RendererFactory(gl, llvmpipe_threads=1), split=args.split,
-                         convention=args.pixel_convention, overwrite=args.overwrite, progress=progress)
+                         convention=args.pixel_convention, overwrite=args.overwrite, progress=progress,
+                         xyz=args.xyz)
+    elif args.format == "bop-webdataset":
+        from pvnet_data.formats.bop_webdataset import export_bop_webdataset
+
+        workers, factory = _workers(args), RendererFactory(args.gl or default_gl(), llvmpipe_threads=1)
+        out = export_bop_webdataset(args.dataset, args.out, factory, split=args.split, maxcount=args.maxcount,
+                                    seed=args.seed, convention=args.pixel_convention, xyz=args.xyz, workers=workers,
+                                    overwrite=args.overwrite, progress=progress)
     elif args.format == "clean-pvnet":
         out = export_clean_pvnet(args.dataset, args.out, obj_id=args.object, data_root=args.data_root,
                                  overwrite=args.overwrite, progress=progress)
@@ -581,8 +594,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     ex = sub.add_parser("export", help="our data sets out: BOP, clean-pvnet's custom layout, or LINEMOD's")
     ex.add_argument("dataset", help="data set folder or part")
-    ex.add_argument("--format", choices=["bop", "clean-pvnet", "linemod"], required=True,
-                    help="bop: a BOP data set; clean-pvnet: its custom layout; linemod: LINEMOD as clean-pvnet ships "
+    ex.add_argument("--format", choices=["bop", "bop-webdataset", "clean-pvnet", "linemod"], required=True,
+                    help="bop: a BOP data set; bop-webdataset: BOP's streaming tar shards (bop_toolkit's "
+                         "bop_webdataset.py); clean-pvnet: its custom layout; linemod: LINEMOD as clean-pvnet ships "
                          "it (required)")
     ex.add_argument("--out", required=True,
                     help="folder to write (required); never the data set nor inside it")
@@ -602,8 +616,20 @@ def build_parser() -> argparse.ArgumentParser:
                     help="bop: the convention of the written K: corner (BOP's renderers, BlenderProc: principal "
                          "point from the top-left pixel's corner, ours + 0.5; default) or opencv (as ours)")
     ex.add_argument("--gl", choices=["osmesa", "egl"], default=None,
-                    help="bop: OpenGL platform for the masks: osmesa (CPU) or egl (GPU); default: "
+                    help="bop, bop-webdataset: OpenGL platform for the masks: osmesa (CPU) or egl (GPU); default: "
                          "PYOPENGL_PLATFORM when set, else egl with an NVIDIA GPU, else osmesa")
+    ex.add_argument("--xyz", action="store_true",
+                    help="bop: also GDRNPP's object coordinates, SPLIT/xyz_crop/SCENE/IM_GT-xyz.pkl, and "
+                         "models/fps_points.pkl; bop-webdataset: KEY.xyz.npz in the shards and models/fps_points.pkl "
+                         "(default: neither)")
+    ex.add_argument("--maxcount", type=_int_in(1), default=1000,
+                    help="bop-webdataset: images per shard, at most (default: 1000, as bop_toolkit's converter)")
+    ex.add_argument("--seed", type=int, default=0,
+                    help="bop-webdataset: seed of the images' shuffle before sharding, as bop_toolkit's converter "
+                         "shuffles (default: 0)")
+    ex.add_argument("--workers", type=_int_in(1), default=None,
+                    help=f"bop-webdataset: worker processes, each with its own renderer; the shards' bytes do not "
+                         f"depend on it (default: the CPU count, {os.cpu_count() or 1} here)")
     ex.add_argument("--overwrite", action="store_true",
                     help="replace an earlier export of pvnet-data in --out whole (default: refuse it); a folder "
                          "holding anything pvnet-data did not write is never replaced")

@@ -154,3 +154,101 @@ def bop_bbox_extent(bbox) -> list[int]:
     """The window ``[x, y, w, h]`` (w, h counting pixels) of a BOP box."""
     x, y, w, h = (int(v) for v in bbox)
     return [x, y, w + 1, h + 1] if w >= 0 else [-1, -1, -1, -1]
+
+
+def object_coordinates(depth: np.ndarray, K: np.ndarray, R: np.ndarray, t: np.ndarray,
+                       x0: int = 0, y0: int = 0) -> np.ndarray:
+    """(h, w, 3) float64: the point in the object frame (metres) that each pixel
+    of ``depth`` (z along the optical axis, metres; 0 where nothing is) sees,
+    ``R^T (z K^-1 [u, v, 1]^T - t)`` at the pixel's centre (u, v) (integers,
+    OpenCV), zeros where the depth is 0. ``depth`` may be a window of the
+    image with its top-left pixel at (x0, y0): each pixel's point depends on its
+    own depth and coordinates alone."""
+    depth = np.asarray(depth, np.float64)
+    h, w = depth.shape
+    vv, uu = np.mgrid[y0:y0 + h, x0:x0 + w].astype(np.float64)
+    pix = np.stack([uu, vv, np.ones_like(uu)], axis=-1)
+    cam = depth[..., None] * (pix @ np.linalg.inv(np.asarray(K, np.float64)).T)
+    obj = (cam - np.asarray(t, np.float64)) @ np.asarray(R, np.float64)  # rows: R^T (x - t)
+    obj[depth == 0] = 0.0
+    return obj
+
+
+def raycast_object_coordinates(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, R: np.ndarray,
+                               t: np.ndarray, width: int, height: int,
+                               max_pairs: int = 1 << 21) -> tuple[np.ndarray, np.ndarray]:
+    """Ray casting of a mesh at (R, t) under K, exact and without OpenGL: for
+    every pixel centre (integers, OpenCV) of a ``width`` x ``height`` image,
+    the first surface point its ray meets. Returns ``(hit, xyz)``: (H, W) bool
+    and (H, W, 3) float64 object coordinates (metres; zeros where nothing is
+    hit), each point interpolated on its triangle, so on the mesh itself.
+
+    Each triangle in front of the camera (every vertex at z > 0) is tested
+    (Moeller-Trumbore, float64) against the pixel centres inside its projected
+    box only; a triangle reaching behind the camera is tested against every
+    pixel. ``max_pairs`` bounds the (pixel, triangle) pairs held at once."""
+    V = np.asarray(vertices, np.float64)
+    F = np.asarray(faces, np.int64)
+    K = np.asarray(K, np.float64)
+    R, t = np.asarray(R, np.float64), np.asarray(t, np.float64)
+    tri_obj = V[F]  # (n, 3, 3)
+    tri = tri_obj @ R.T + t  # camera frame
+    z = tri[..., 2]
+    front = np.all(z > 0, axis=1)
+    proj = tri @ K.T
+    uv = proj[..., :2] / np.where(front[:, None], z, 1.0)[..., None]
+    lo = np.where(front[:, None], np.ceil(uv.min(axis=1)), 0).astype(np.int64)
+    hi = np.where(front[:, None], np.floor(uv.max(axis=1)), [width - 1, height - 1]).astype(np.int64)
+    lo, hi = np.maximum(lo, 0), np.minimum(hi, [width - 1, height - 1])
+    nu, nv = np.maximum(hi[:, 0] - lo[:, 0] + 1, 0), np.maximum(hi[:, 1] - lo[:, 1] + 1, 0)
+    counts = nu * nv
+    best = np.full(height * width, np.inf)
+    best_tri = np.full(height * width, -1, np.int64)
+    best_bary = np.zeros((height * width, 2))
+    Kinv = np.linalg.inv(K)
+    order = np.nonzero(counts)[0]
+    start = 0
+    while start < len(order):
+        stop = start + max(1, int(np.searchsorted(np.cumsum(counts[order[start:]]), max_pairs)))
+        idx = order[start:stop]
+        start = stop
+        reps = counts[idx]
+        which = np.repeat(idx, reps)
+        k = np.arange(reps.sum()) - np.repeat(np.cumsum(reps) - reps, reps)
+        u = lo[which, 0] + k % nu[which]
+        v = lo[which, 1] + k // nu[which]
+        d = np.stack([u, v, np.ones_like(u)], axis=1).astype(np.float64) @ Kinv.T
+        _nearest_hits(tri[which], d, which, v * width + u, best, best_tri, best_bary)
+    hit = best_tri >= 0
+    xyz = np.zeros((height * width, 3))
+    b = best_bary[hit]
+    corners = tri_obj[best_tri[hit]]
+    xyz[hit] = (1 - b[:, :1] - b[:, 1:]) * corners[:, 0] + b[:, :1] * corners[:, 1] + b[:, 1:] * corners[:, 2]
+    return hit.reshape(height, width), xyz.reshape(height, width, 3)
+
+
+def _nearest_hits(tri, d, which, pixel, best, best_tri, best_bary) -> None:
+    """Moeller-Trumbore of rays from the origin along ``d`` against ``tri``
+    (pairs), keeping in ``best*`` each pixel's nearest hit (ties: the lowest
+    triangle, as the pairs come in triangle order)."""
+    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    p = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, p)
+    ok = np.abs(det) > 1e-18
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = -tri[:, 0]
+    b1 = np.einsum("ij,ij->i", s, p) * inv
+    q = np.cross(s, e1)
+    b2 = np.einsum("ij,ij->i", d, q) * inv
+    dist = np.einsum("ij,ij->i", e2, q) * inv
+    ok &= (b1 >= 0) & (b2 >= 0) & (b1 + b2 <= 1) & (dist > 0)
+    pixel, dist, which, b1, b2 = pixel[ok], dist[ok], which[ok], b1[ok], b2[ok]
+    order = np.lexsort((which, dist, pixel))  # per pixel, nearest first
+    pixel, dist, which, b1, b2 = pixel[order], dist[order], which[order], b1[order], b2[order]
+    first = np.ones(len(pixel), bool)
+    first[1:] = pixel[1:] != pixel[:-1]
+    pixel, dist, which, b1, b2 = pixel[first], dist[first], which[first], b1[first], b2[first]
+    closer = dist < best[pixel]
+    pixel = pixel[closer]
+    best[pixel], best_tri[pixel] = dist[closer], which[closer]
+    best_bary[pixel] = np.stack([b1[closer], b2[closer]], axis=1)
