@@ -211,6 +211,9 @@ class BopContext(RealContext):
             px_all = max(px_all, int(visible.sum()))
             instances.append(instance_annotation(obj_id, R, t, K, self.models[obj_id].info.keypoints_3d, visible,
                                                  px_all, box))
-        return self.sample(index, rgb, encoded, depth, mask, K, instances,
-                           {"source": f"{self.split.name}/{scene}/{im:06d}", "mask_visib_overlap_px": overlap,
-                            "unknown_objects": unknown})
+        params = {"source": f"{self.split.name}/{scene}/{im:06d}", "mask_visib_overlap_px": overlap,
+                  "unknown_objects": unknown}
+        if "cam_R_w2c" in cam or "cam_t_w2c" in cam:  # the camera in the scene's frame (BOP's mm; ours in metres)
+            params["cam_R_w2c"] = json_field(d / "scene_camera.json", cam, key, "cam_R_w2c", (3, 3)).tolist()
+            params["cam_t_w2c"] = (json_field(d / "scene_camera.json", cam, key, "cam_t_w2c", (3,)) / 1000.0).tolist()
+        return self.sample(index, rgb, encoded, depth, mask, K, instances, params)

@@ -33,11 +33,17 @@ vertices or a hull without volume raises :class:`~pvnet_data.errors.ModelError`
 naming the object. There is no silent fallback: a sheet with no volume has no
 mass properties, and guessing a thickness would change what is rendered.
 
+**At rest** is a test of motion over a window (:class:`PhysicsSettings`):
+a drop still moving after ``max_steps`` returns ``at_rest=False``, and the
+caller may draw another placement (the scenes part does, from the scene's
+seed).
+
 **Scenes that cannot be made** raise :class:`~pvnet_data.errors.SpecError` with
 no file (the caller knows the spec file and may re-raise with it) and the
 scene setting at fault as its field: objects whose footprints add up to far
-more than the floor, an object larger than the room, or upright placement that
-finds no free place for an object.
+more than the floor, or an object larger than the room. Upright placement that
+finds no free place for an object this time raises :class:`PlacementFailed`
+(a SpecError): another draw may find one.
 """
 
 from __future__ import annotations
@@ -54,8 +60,14 @@ from scipy.spatial.transform import Rotation
 from pvnet_data.errors import MissingDependencyError, ModelError, SpecError
 from pvnet_data.generation.bullet import INSTALL_HINT, hull_shape, load_pybullet, quiet_stdout
 
-__all__ = ["Room", "PhysicsSettings", "CollisionShape", "SettledScene", "collision_shape", "settle",
-           "INSTALL_HINT"]
+__all__ = ["Room", "PhysicsSettings", "PHYSICS_VERSION", "CollisionShape", "SettledScene", "PlacementFailed",
+           "collision_shape", "settle", "INSTALL_HINT"]
+
+
+class PlacementFailed(SpecError):
+    """Upright placement found no free place for an object this time: another
+    draw (another generator) may; objects that cannot fit at all raise a plain
+    :class:`~pvnet_data.errors.SpecError`."""
 
 
 #: Drop mode gives up before simulating when the objects' mean footprints add up
@@ -88,15 +100,23 @@ class Room:
 class PhysicsSettings:
     """How the drop is simulated and when it counts as at rest.
 
-    The defaults settle a 2 m room of 24 objects in a few simulated seconds:
-    damping and rolling friction stand in for the air and the floor's
-    softness, without which a sphere on a plane rolls for ever."""
+    **At rest**: every object stays within ``rest_tol_m`` of its pose at the
+    start of a window of ``rest_window_steps`` steps (any point of it: its
+    centre's move plus its turn times its bounding radius), looked at every
+    ``rest_check_steps`` steps. Not velocities at one step: Bullet keeps a
+    resting hull of many small faces (a scanned or bumpy object) in a limit
+    cycle of 0.03 mm with spikes of 0.056 rad/s, which a threshold at one step
+    never let pass (issue 28). A roll or spin that goes on leaves the tolerance.
+    Rolling and spinning friction (metres: the lever arm of the torque that
+    resists them) and damping (the share of velocity lost a second) stand in
+    for the air and a real floor's softness, without which a sphere on a plane
+    rolls for ever."""
 
     time_step_s: float = 1.0 / 240.0
     max_steps: int = 4800  # 20 simulated seconds
-    rest_steps: int = 30  # at rest: every object below both thresholds this many steps in a row
-    linear_tol_mps: float = 0.005
-    angular_tol_rps: float = 0.05
+    rest_window_steps: int = 72  # 0.3 s
+    rest_check_steps: int = 4  # the window's poses compared every 4 steps (60 Hz)
+    rest_tol_m: float = 5e-4
     friction: float = 0.8
     rolling_friction: float = 0.002
     spinning_friction: float = 0.002
@@ -108,8 +128,14 @@ class PhysicsSettings:
     collision_margin_m: float = 1e-4
 
     def __post_init__(self):
-        if not (self.time_step_s > 0 and self.max_steps >= 1 and self.rest_steps >= 1):
-            raise ValueError(f"physics: expected time_step_s > 0, max_steps >= 1 and rest_steps >= 1, got {self}")
+        if min(self.max_steps, self.rest_window_steps, self.rest_check_steps) < 1 or not (
+                self.time_step_s > 0 and self.rest_tol_m > 0):
+            raise ValueError(f"physics: expected time_step_s, rest_tol_m and the step counts > 0, got {self}")
+
+
+#: The simulation's version (:class:`PhysicsSettings`): in the spec hash of specs with scenes.
+#: 1: at rest when velocities stayed below thresholds for 30 steps; 2: the rest test over a window.
+PHYSICS_VERSION = 2
 
 
 @dataclass(frozen=True, eq=False)
@@ -281,7 +307,7 @@ def _drop(shapes: list[CollisionShape], room: Room, rng: np.random.Generator,
         raise RuntimeError("pybullet could not start a DIRECT physics server")
     try:
         bodies = _build_world(p, cid, shapes, room, quats, centres, physics)
-        steps, at_rest = _simulate(p, cid, bodies, physics)
+        steps, at_rest = _simulate(p, cid, bodies, physics, np.array([s.radius_m for s in shapes]))
         poses = np.zeros((len(shapes), 4, 4))
         for k, (body, s) in enumerate(zip(bodies, shapes)):
             position, quat = p.getBasePositionAndOrientation(body, physicsClientId=cid)
@@ -333,23 +359,32 @@ def _build_world(p, cid, shapes, room, quats, centres, physics) -> list[int]:
     return bodies
 
 
-def _simulate(p, cid, bodies: list[int], physics: PhysicsSettings) -> tuple[int, bool]:
-    """Step until every body has been slower than both thresholds for
-    ``rest_steps`` steps in a row (a body at the top of a bounce is still
-    for one step only), or ``max_steps``."""
+def _simulate(p, cid, bodies: list[int], physics: PhysicsSettings, radii: np.ndarray) -> tuple[int, bool]:
+    """Step until every body has stayed within ``physics.rest_tol_m`` of its
+    pose at the start of a window of ``rest_window_steps`` steps
+    (:class:`PhysicsSettings`), or ``max_steps``. A body at the top of a
+    bounce, or rolling, leaves the tolerance within the window; one that moves
+    by a NaN (a blown-up simulation) is never at rest."""
+    every, window, tol = physics.rest_check_steps, physics.rest_window_steps, physics.rest_tol_m
+    anchor_c = anchor_q = None
     quiet = 0
-    lin2, ang2 = physics.linear_tol_mps ** 2, physics.angular_tol_rps ** 2
     for step in range(1, physics.max_steps + 1):
         p.stepSimulation(physicsClientId=cid)
-        still = True
-        for body in bodies:
-            v, w = p.getBaseVelocity(body, physicsClientId=cid)
-            speed2, spin2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2], w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-            if not (speed2 <= lin2 and spin2 <= ang2):  # so that a NaN (a blown-up simulation) is never still
-                still = False
-                break
-        quiet = quiet + 1 if still else 0
-        if quiet >= physics.rest_steps:
+        if step % every and step != physics.max_steps:
+            continue
+        states = [p.getBasePositionAndOrientation(b, physicsClientId=cid) for b in bodies]
+        c = np.array([s[0] for s in states])
+        q = np.array([s[1] for s in states])
+        if anchor_c is None:
+            anchor_c, anchor_q, quiet = c, q, 0
+            continue
+        cos_half = np.minimum(np.abs(np.einsum("bi,bi->b", q, anchor_q)), 1.0)
+        moved = np.linalg.norm(c - anchor_c, axis=1) + radii * 2.0 * np.arccos(cos_half)
+        if not (moved <= tol).all():  # a NaN is never at rest
+            anchor_c, anchor_q, quiet = c, q, 0
+            continue
+        quiet += every
+        if quiet >= window:
             return step, True
     return physics.max_steps, False
 
@@ -404,9 +439,10 @@ def _upright(shapes: list[CollisionShape], room: Room, rng: np.random.Generator,
             if all(_separation(moved, other) >= min_gap_m for other in placed):
                 break
         else:
-            raise SpecError(None, "room.spawn_size_m",
-                            f"no free place for object {k} ({s.name}) after {UPRIGHT_TRIES} tries with min_gap_m = "
-                            f"{min_gap_m} in a spawn square of {room.spawn_size_m} m: fewer objects or a larger square")
+            raise PlacementFailed(None, "room.spawn_size_m",
+                                  f"no free place for object {k} ({s.name}) after {UPRIGHT_TRIES} tries with "
+                                  f"min_gap_m = {min_gap_m} in a spawn square of {room.spawn_size_m} m: fewer "
+                                  "objects or a larger square")
         placed.append(moved)
         poses[k] = np.eye(4)
         poses[k, :3, :3] = R

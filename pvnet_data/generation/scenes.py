@@ -8,7 +8,11 @@ been made since 2020 (BlenderProc), with pvnet-data's exact labels.
 Scene ``s`` is set up from its own generator (:func:`pvnet_data.generation.
 sampling.scene_rng`): which objects, where they come to rest
 (:func:`pvnet_data.generation.physics.settle`), their materials, the room's
-texture and the lights. Sample ``i`` is view ``i % views`` of scene ``i //
+texture and the lights. A placement that does not come to rest, or whose pile
+rises through the ceiling, is drawn again from :func:`placement_rng` (the
+scene's seed and the attempt), counted in the params (``placement_attempts``);
+what can be known to fail stops the command before anything is written
+(:mod:`pvnet_data.generation.scenes_checks`). Sample ``i`` is view ``i % views`` of scene ``i //
 views``, drawn from its own generator: a point of interest at a random
 target's centre, a camera on a shell around it (distance, elevation, azimuth,
 roll), inside the room and no nearer than ``cameras.min_distance_m`` to any
@@ -37,8 +41,9 @@ from pvnet_data.assets.models import ObjectModel, load_distractors, mesh_files, 
 from pvnet_data.errors import SpecError
 from pvnet_data.generation.annotations import add_keypoint_flags, instance_annotation, model_keypoints
 from pvnet_data.generation.jobs import PartPlan
-from pvnet_data.generation.physics import Room, collision_shape, settle
-from pvnet_data.generation.sampling import sample_directions, sample_rng, scene_rng
+from pvnet_data.generation.physics import PHYSICS_VERSION, PlacementFailed, Room, collision_shape, settle
+from pvnet_data.generation.sampling import SCENE_KEY, sample_directions, sample_rng, scene_rng
+from pvnet_data.generation.scenes_checks import CAMERA_MARGIN_M, check_scenes
 from pvnet_data.generation.scene import Scene, SceneObject, draw_material, primitive_mesh, room_surfaces, scene_lights
 from pvnet_data.generation.tiles import render_object, spec_renderer
 from pvnet_data.geometry import look_at_R_cam_from_obj, make_T, rotation_about_axis
@@ -56,7 +61,19 @@ SCENE_DISTRACTOR_ID_BASE = 2_000_000
 #: Side of the room's texture image, in pixels.
 TEXTURE_PX = 512
 #: Cameras keep this far inside the walls, the floor and the ceiling.
-WALL_MARGIN_M = 0.02
+WALL_MARGIN_M = CAMERA_MARGIN_M
+#: Placements of a scene's objects drawn (the first from the scene's generator,
+#: then from :func:`placement_rng`) before a scene that never comes to rest, or
+#: whose pile rises through the ceiling, stops the command.
+PLACEMENT_ATTEMPTS = 8
+CEILING = "the pile rises through the ceiling"
+
+
+def placement_rng(seed: int, scene: int, attempt: int) -> np.random.Generator:
+    """The generator of placement ``attempt`` (>= 1) of scene ``scene``: from the
+    root seed, the scene and the attempt alone, so that a redrawn scene is the
+    same in every worker and apart from every other scene's draws."""
+    return np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(SCENE_KEY, scene, attempt)))
 
 
 def scene_textures(spec) -> Backgrounds:
@@ -71,11 +88,14 @@ def scene_textures(spec) -> Backgrounds:
 
 def scenes_assets(spec) -> dict:
     """What the scenes of a spec depend on beyond the spec (for its hash): the
-    texture folder and the distractor meshes; empty without scenes."""
+    version of the simulation and of the placement (scenes made by another one
+    are other scenes: never mixed in a resume), the texture folder and the
+    distractor meshes; empty without scenes, so that the hash of a spec
+    without scenes is what it always was."""
     sc = spec.scenes
     if sc is None:
         return {}
-    assets = {}
+    assets = {"scene_physics": str(PHYSICS_VERSION)}
     if sc.room.textures_dir is not None:
         assets["scene_textures"] = scene_textures(spec).digest()
     if sc.distractors.dir is not None:
@@ -139,24 +159,12 @@ class SceneContext:
             mesh, kind = primitive_mesh(rng, sc.distractors.primitive_size_m)
             chosen.append((mesh, None, kind, None, False))
         shapes = [self._shape(mesh, name, kept) for mesh, _, name, _, kept in chosen]
-        try:
-            settled = settle(shapes, Room(sc.room.size_m, sc.spawn_side_m), rng, sc.placement, min_gap_m=sc.min_gap_m)
-        except SpecError as exc:
-            field = {"room.size_m": "scenes.room.size_m", "room.spawn_size_m": "scenes.spawn_size_m"}.get(
-                exc.field, f"scenes.{exc.field}" if exc.field else "scenes")
-            raise SpecError(spec.source, field, f"{exc.message} (scene {s}: {len(chosen)} objects; fewer "
-                                                "scenes.instances or distractors, or a larger room)") from None
-        if not settled.at_rest:  # a pile that does not come to rest is no scene to label
-            raise SpecError(spec.source, "scenes.instances", f"scene {s}: the {len(chosen)} objects were still moving "
-                                                             f"after {settled.steps} physics steps; fewer "
-                                                             "scenes.instances or distractors, or a larger room")
-        objects, hulls, targets = [], [], []
+        settled, hulls, attempts = self._place(s, rng, chosen, shapes)
+        objects, targets = [], []
         for (mesh, obj_id, name, model, _), T in zip(chosen, settled.T_world_from_obj):
             if model is not None:
                 targets.append((len(objects), model))
             objects.append(SceneObject(mesh, T, draw_material(rng, sc.materials), obj_id, name))
-            hull = model.hull_vertices if model is not None else np.asarray(mesh.convex_hull.vertices)
-            hulls.append(hull @ T[:3, :3].T + T[:3, 3])
         texture, texture_name = self.textures.sample(rng, TEXTURE_PX, TEXTURE_PX)
         centres = np.array([objects[j].T_world_from_obj[:3, :3] @ m.info.center_3d + objects[j].T_world_from_obj[:3, 3]
                             for j, m in targets])
@@ -166,12 +174,58 @@ class SceneContext:
         scene = Scene((spec.seed, s), tuple(objects), surfaces, lights, ambient, sc.lights.shadows,
                       float(np.hypot(sc.room.size_m * np.sqrt(2), sc.room.height_m)))
         params = {"scene": s, "texture": texture_name, "physics_steps": settled.steps, "at_rest": settled.at_rest,
+                  "placement_attempts": attempts,
                   "ambient": float(ambient[0]), "lights": [light.params() for light in lights],
                   "objects": [{"name": o.name, "obj_id": o.obj_id, "T_world_from_obj": o.T_world_from_obj.tolist(),
                                "color_scale": list(o.material.color_scale), "roughness": o.material.roughness,
                                "metallic": o.material.metallic} for o in objects]}
         self._setup = SetUp(s, scene, targets, hulls, params)
         return self._setup
+
+    def _place(self, s: int, rng, chosen: list, shapes: list):
+        """Where scene ``s``'s objects come to rest: ``(settled, hulls, attempts)``,
+        ``hulls`` each object's hull vertices in the world frame. The first
+        placement is drawn from the scene's generator; one still moving after
+        the simulation's time, one whose pile rises through the ceiling, or an
+        upright one with no free place is drawn again from
+        :func:`placement_rng` (``placement_attempts`` in the params, summed by
+        ``inspect``), and after :data:`PLACEMENT_ATTEMPTS` the command stops."""
+        sc, spec = self.sc, self.spec
+        room = Room(sc.room.size_m, sc.spawn_side_m)
+        why: dict[str, int] = {}
+        for attempt in range(PLACEMENT_ATTEMPTS):
+            draw = rng if attempt == 0 else placement_rng(spec.seed, s, attempt)
+            try:
+                settled = settle(shapes, room, draw, sc.placement, min_gap_m=sc.min_gap_m)
+            except PlacementFailed as exc:  # upright: no free place this time
+                why[exc.message] = why.get(exc.message, 0) + 1
+                continue
+            except SpecError as exc:  # the objects themselves cannot fit: no placement helps
+                field = {"room.size_m": "scenes.room.size_m", "room.spawn_size_m": "scenes.spawn_size_m"}.get(
+                    exc.field, f"scenes.{exc.field}" if exc.field else "scenes")
+                raise SpecError(spec.source, field, f"{exc.message} (scene {s}: {len(chosen)} objects; fewer "
+                                                    "scenes.instances or distractors, or a larger room)") from None
+            hulls = []
+            for (mesh, _, _, model, _), T in zip(chosen, settled.T_world_from_obj):
+                hull = model.hull_vertices if model is not None else np.asarray(mesh.convex_hull.vertices)
+                hulls.append(hull @ T[:3, :3].T + T[:3, 3])
+            top = max(float(h[:, 2].max()) for h in hulls)
+            reason = (f"still moving after {settled.steps} physics steps" if not settled.at_rest else
+                      CEILING if top > sc.room.height_m else None)
+            if reason is not None:
+                why[reason] = why.get(reason, 0) + 1
+            else:
+                if attempt:
+                    log.info("scenes: scene %d placed at attempt %d (%s)", s, attempt + 1,
+                             ", ".join(f"{k}: {n}" for k, n in why.items()))
+                return settled, hulls, attempt + 1
+        reasons = ", ".join(f"{k}: {n}" for k, n in why.items())
+        field = "scenes.room.height_m" if CEILING in why else (
+            "scenes.spawn_size_m" if sc.placement == "upright" else "scenes.placement")
+        raise SpecError(spec.source, field, f"scene {s}: none of {PLACEMENT_ATTEMPTS} placements of its "
+                                            f"{len(chosen)} objects could be used ({reasons}); fewer "
+                                            "scenes.instances or distractors, a larger or taller room, or "
+                                            "placement: upright")
 
     def _draw_view(self, rng, setup: SetUp):
         """A camera (module docstring): ``(R_cam_from_world, t, params)``, or
@@ -257,6 +311,7 @@ def scenes_plan(spec) -> PartPlan | None:
     sc = spec.scenes
     if sc is None or sc.count <= 0:
         return None
+    check_scenes(spec)  # what can be known to fail, before anything is written
     meta = {"scenes": sc.count, "views": sc.views, "placement": sc.placement, "exact_masks": False}
     return PartPlan("scenes", "scene", sc.count * sc.views, spec.output.shard_size, scene_context, meta,
                     exact_counts=False)

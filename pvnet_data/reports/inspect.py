@@ -70,6 +70,7 @@ def summarize(path: str | Path, verify: bool = True) -> tuple[str, list[str]]:
         per_obj: dict[int, int] = {}
         sizes = set()
         visib, redraws = [], 0
+        placements: dict[int, int] = {}  # scene: its placements drawn (every view of a scene has the same)
         for reader in readers.get(part, []):
             try:
                 table = reader.instance_table()
@@ -82,7 +83,9 @@ def summarize(path: str | Path, verify: bool = True) -> tuple[str, list[str]]:
                 per_obj[int(oid)] = per_obj.get(int(oid), 0) + 1
             visib.extend(table["visib_fract"].tolist())
             if entry.kind == "scene":  # views drawn again: out of the room, too near an object, no target seen
-                redraws += sum(int(p.get("view_redraws", 0)) for p in reader.params())
+                for p in reader.params():
+                    redraws += int(p.get("view_redraws", 0))
+                    placements[int(p.get("scene", -1))] = int(p.get("placement_attempts", 1))
         state = "complete" if entry.complete else f"INCOMPLETE ({len(files)} of {entry.num_shards} shards made)"
         if damaged:
             state = f"DAMAGED: {len(damaged)} of {len(files)} shards cannot be read ({', '.join(damaged)})"
@@ -90,6 +93,9 @@ def summarize(path: str | Path, verify: bool = True) -> tuple[str, list[str]]:
             state += f", {entry.skipped} of {entry.planned} planned samples skipped"
         if entry.kind == "scene":
             state += f", {redraws} views drawn again (out of the room, too near an object or no target seen)"
+            again = sum(n - 1 for n in placements.values())
+            state += (f", {again} placements drawn again in {sum(n > 1 for n in placements.values())} of "
+                      f"{len(placements)} scenes (still moving, or a pile through the ceiling)")
         size_txt = ", ".join(f"{w}x{h}" for h, w in sorted(sizes))
         lines.append(f"part {part}: kind {entry.kind}, {made} samples in {len(files)} shards "
                      f"of {entry.shard_size}, {_size(nbytes)} ({_size(nbytes / max(made, 1))} a sample), {state}")

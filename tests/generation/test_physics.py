@@ -21,7 +21,7 @@ from scipy.spatial import ConvexHull
 
 from pvnet_data.assets.synthetic import demo_mesh
 from pvnet_data.errors import MissingDependencyError, ModelError, SpecError
-from pvnet_data.generation.physics import PhysicsSettings, Room, collision_shape, settle
+from pvnet_data.generation.physics import PhysicsSettings, PlacementFailed, Room, collision_shape, settle
 
 TESTS = Path(__file__).resolve().parent
 
@@ -188,6 +188,114 @@ def test_the_same_seed_gives_the_same_bits_in_any_process(pybullet):
     assert np.array_equal(drop_scene(6, np.random.default_rng(11)).T_world_from_obj, first.T_world_from_obj)
 
 
+def bumpy_meshes() -> tuple[trimesh.Trimesh, trimesh.Trimesh]:
+    """Issue 28's reproducer: a nearly round convex object with bumps (a
+    sphere's vertices moved radially by 3 %), as scanned objects are, and a
+    copy squashed by (1, 0.75, 0.6)."""
+    m = trimesh.creation.icosphere(subdivisions=4, radius=0.045)
+    v = m.vertices * (1 + np.random.default_rng(0).normal(0, 0.03, len(m.vertices)))[:, None]
+    return trimesh.Trimesh(v, m.faces, process=False), trimesh.Trimesh(v * [1, 0.75, 0.6], m.faces, process=False)
+
+
+def issue_scene_rng() -> np.random.Generator:
+    """The generator that dropped scene 88 of the issue's run (seed 3), at the
+    state the scenes part hands to settle (after the instance counts of the two
+    objects, 2 and 1, and the primitives' count, 0)."""
+    rng = np.random.default_rng(np.random.SeedSequence(3, spawn_key=(6, 88)))
+    assert [int(rng.integers(1, 3)), int(rng.integers(1, 3)), int(rng.integers(0, 1))] == [2, 1, 0]
+    return rng
+
+
+@pytest.mark.physics
+def test_a_bumpy_hull_rocking_in_place_is_at_rest(pybullet, monkeypatch):
+    """Issue 28: this scene was 'still moving after 4800 physics steps' and
+    ended the run. Its first object lies on the floor in a limit cycle of
+    Bullet's contacts: speeds up to 0.056 rad/s every 0.6 s, above the old
+    test's 0.05 rad/s at every step, for ever, while it moves by hundredths of a
+    millimetre. The rest test over a window takes it as at rest, soon."""
+    from pvnet_data.generation import physics
+
+    a, b = bumpy_meshes()
+    seen = {}
+    simulate = physics._simulate
+
+    def then_watch(p, cid, bodies, settings, radii):
+        """After the rest test: two more simulated seconds, the fastest turn
+        and the farthest move of any point of any object seen in them."""
+        steps, at_rest = simulate(p, cid, bodies, settings, radii)
+        start = [p.getBasePositionAndOrientation(body, physicsClientId=cid) for body in bodies]
+        peak = moved = 0.0
+        for _ in range(480):
+            p.stepSimulation(physicsClientId=cid)
+            for body, (c0, q0), r in zip(bodies, start, radii):
+                peak = max(peak, float(np.linalg.norm(p.getBaseVelocity(body, physicsClientId=cid)[1])))
+                c, q = p.getBasePositionAndOrientation(body, physicsClientId=cid)
+                turn = 2 * np.arccos(min(1.0, abs(float(np.dot(q, q0)))))
+                moved = max(moved, float(np.linalg.norm(np.subtract(c, c0))) + r * turn)
+        seen.update(peak=peak, moved=moved)
+        return steps, at_rest
+
+    monkeypatch.setattr(physics, "_simulate", then_watch)
+    scene = settle([a, a, b], Room(2.0, 1.0), issue_scene_rng())
+    assert scene.at_rest and scene.steps < 1000, scene.steps
+    assert seen["peak"] > 0.05, "the scene no longer rocks: it tests nothing of the old failure"
+    assert seen["moved"] < 1e-4, f"moved {seen['moved'] * 1e3:.3f} mm after it counted as at rest"
+
+
+@pytest.mark.physics
+@pytest.mark.slow
+def test_bumpy_objects_come_to_rest_in_every_scene(pybullet):
+    """Issue 28's reproducer at the physics level: 150 scenes of 1 or 2
+    instances of each bumpy object (scene 88 failed among the first 300 before)."""
+    a, b = (collision_shape(m, n) for m, n in zip(bumpy_meshes(), "ab"))
+    for s in range(40, 190):
+        rng = np.random.default_rng(np.random.SeedSequence(3, spawn_key=(6, s)))
+        shapes = [a] * int(rng.integers(1, 3)) + [b] * int(rng.integers(1, 3))
+        rng.integers(0, 1)
+        scene = settle(shapes, Room(2.0, 1.0), rng)
+        assert scene.at_rest and scene.steps < 1500, (s, scene.steps)
+
+
+class ScriptedBodies:
+    """Stands in for pybullet in :func:`physics._simulate`: one body whose
+    pose at step k is ``pose(k)``."""
+
+    def __init__(self, pose):
+        self.pose, self.k = pose, 0
+
+    def stepSimulation(self, physicsClientId):
+        self.k += 1
+
+    def getBasePositionAndOrientation(self, body, physicsClientId):
+        return self.pose(self.k)
+
+
+def test_the_rest_test_is_about_motion_over_a_window():
+    from pvnet_data.generation.physics import _simulate
+
+    settings = PhysicsSettings(max_steps=2400)
+    dt, r = settings.time_step_s, 0.045
+
+    def rolling(speed):  # a ball of radius r rolling along x
+        def pose(k):
+            x = speed * k * dt
+            half = x / r / 2
+            return (x, 0.0, r), (0.0, np.sin(half), 0.0, np.cos(half))
+        return pose
+
+    jitter = np.random.default_rng(0).normal(0, 2e-5, (2401, 3))
+    sim = lambda pose: _simulate(ScriptedBodies(pose), 0, [0], settings, np.array([r]))  # noqa: E731
+    assert sim(rolling(0.003)) == (2400, False)  # 3 mm/s for ever: never at rest
+    assert sim(rolling(0.0)) == (settings.rest_window_steps + settings.rest_check_steps, True)
+    steps, at_rest = sim(lambda k: (tuple(jitter[k]), (0.0, 0.0, 0.0, 1.0)))  # 0.02 mm of noise
+    assert at_rest and steps <= settings.rest_window_steps + settings.rest_check_steps
+    # Dropped from 0.5 m: it lands at step 77 (0.32 s), and is at rest a window later, not while it falls.
+    landed = int(np.ceil(np.sqrt(0.5 / 4.905) / dt))
+    steps, at_rest = sim(lambda k: ((0.0, 0.0, max(0.5 - 4.905 * (k * dt) ** 2, 0.0)), (0.0, 0.0, 0.0, 1.0)))
+    assert at_rest and landed + settings.rest_window_steps <= steps <= landed + settings.rest_window_steps + 2 * 4
+    assert sim(lambda k: ((np.nan, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))) == (2400, False)
+
+
 @pytest.mark.physics
 def test_a_drop_cut_short_says_so(pybullet):
     scene = settle(scene_meshes()[:3], Room(), 0, physics=PhysicsSettings(max_steps=5))
@@ -280,7 +388,7 @@ def test_objects_that_cannot_fit_are_refused_naming_the_setting():
     with pytest.raises(SpecError, match=r"room\.spawn_size_m: 60 upright footprints cover 5\.4 m\^2"):
         settle(boxes, Room(size_m=1.0, spawn_size_m=0.5), 0, mode="upright", upright_from="model")
     # Footprints that add up to less than the square but cannot be placed 1 cm apart in it.
-    with pytest.raises(SpecError, match=r"no free place for object \d \(shapes\[0\]\) after 200 tries"):
+    with pytest.raises(PlacementFailed, match=r"no free place for object \d \(shapes\[0\]\) after 200 tries"):
         settle([trimesh.creation.box((0.2, 0.2, 0.1))] * 4, Room(size_m=1.0, spawn_size_m=0.41), 0,
                mode="upright", upright_from="model")
     with pytest.raises(SpecError, match=r"room\.size_m: shapes\[0\] \(\d+ mm across\) does not fit in a room of 0\.2"):

@@ -204,3 +204,116 @@ def test_a_bop_export_of_scenes_imports_back_to_the_source(scenes, tmp_path):
         differ = np.count_nonzero((b["mask"] > 0) != (s["mask"] > 0))
         assert differ <= 0.02 * max(1, np.count_nonzero(s["mask"] > 0)), (i, differ)
         np.testing.assert_allclose(b["depth"], s["depth"], atol=1e-4)  # BOP stores 0.1 mm steps
+        # The camera in the scene's frame comes back (scene_camera.json's mm, our metres).
+        np.testing.assert_allclose(b["params"]["cam_R_w2c"], s["params"]["cam_R_w2c"], atol=1e-12)
+        np.testing.assert_allclose(b["params"]["cam_t_w2c"], s["params"]["cam_t_w2c"], atol=1e-12)
+
+
+# --- placements that do not come to rest (issue 28) ---------------------------------
+
+def bumpy_objects(tmp):
+    """Issue 28's reproducer as objects of a spec: a bumpy, nearly round convex
+    object and a squashed copy (tests/generation/test_physics.py)."""
+    from test_physics import bumpy_meshes
+
+    objects = []
+    for k, (mesh, name) in enumerate(zip(bumpy_meshes(), ("bumpy", "squashed"))):
+        mesh.export(tmp / f"{name}.ply")
+        objects.append({"id": k + 1, "name": name, "mesh": str(tmp / f"{name}.ply"), "units": "m"})
+    return objects
+
+
+def bumpy_spec(tmp, name, count):
+    """Tiny dropped scenes of the bumpy objects, one view each, as in the issue
+    (seed 3, 1 or 2 instances of each, no primitives, the default room)."""
+    spec = tiny_spec_dict(tmp / name, **{"renders.count": 0, "output.shard_size": 25, "seed": 3})
+    spec["objects"] = bumpy_objects(tmp)
+    spec["camera"] = {"width": 64, "height": 48, "K": [[57.2, 0, 32.1], [0, 57.4, 24.2], [0, 0, 1]]}
+    spec["scenes"] = {"count": count, "views": 1, "instances": [1, 2], "distractors": {"primitives": [0, 0]},
+                      "lights": {"shadows": False}}
+    path = tmp / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    return load_spec(path)
+
+
+def test_many_bumpy_scenes_all_come_to_rest_the_same_whatever_the_workers(tmp_path):
+    """200 dropped scenes of the reproducer that stopped the issue's run at
+    scene 88 ('the 3 objects were still moving after 4800 physics steps'):
+    the run finishes, every scene at rest, the same bytes with 1 and 2 workers."""
+    from pvnet_data.renderers import RendererFactory
+    from pvnet_data.reports.inspect import inspect_dataset
+
+    roots = []
+    for workers in (1, 2):
+        spec = bumpy_spec(tmp_path, f"w{workers}", 200)
+        roots.append(render_dataset(spec, RendererFactory.for_spec(spec, "osmesa", 1), workers=workers,
+                                    progress=False))
+    read = lambda r: json.loads((r / "dataset.json").read_text())["parts"]["scenes"]  # noqa: E731
+    one, two = read(roots[0]), read(roots[1])
+    assert [s["sha256"] for s in one["shards"]] == [s["sha256"] for s in two["shards"]] and len(one["shards"]) == 8
+    ds = open_dataset(roots[0])
+    params = [ds[i]["params"] for i in range(len(ds))]
+    assert len(params) >= 190, "views skipped: the scenes test little"
+    assert all(p["at_rest"] and p["physics_steps"] < 4800 for p in params)
+    assert all(p["placement_attempts"] >= 1 for p in params)
+    assert {p["scene"] for p in params} >= {88}
+    assert "placements drawn again in" in inspect_dataset(roots[0])
+
+
+def _context(tmp_path, **scenes):
+    from pvnet_data.generation.scenes import scene_context
+    from pvnet_data.renderers import RendererFactory
+
+    spec = scene_spec(tmp_path, **scenes)
+    return scene_context(spec, RendererFactory.for_spec(spec, "osmesa", 1))
+
+
+def test_a_scene_that_does_not_come_to_rest_is_placed_again_from_its_own_seed(tmp_path, monkeypatch):
+    """A placement still moving at the end is drawn again from a generator of
+    the scene's seed and the attempt alone: the same in every context, counted
+    in the params; the run goes on."""
+    from pvnet_data.generation import scenes as part
+    from pvnet_data.generation.physics import SettledScene
+
+    first = _context(tmp_path).setup(0)
+    assert first.params["placement_attempts"] == 1
+    real, calls = part.settle, []
+
+    def moving_once(shapes, room, rng, *args, **kwargs):
+        calls.append(rng)
+        settled = real(shapes, room, rng, *args, **kwargs)
+        return SettledScene(settled.T_world_from_obj, 4800, False) if len(calls) == 1 else settled
+
+    monkeypatch.setattr(part, "settle", moving_once)
+    again = _context(tmp_path).setup(0)
+    assert again.params["placement_attempts"] == 2 and again.params["at_rest"]
+    poses = lambda su: [o["T_world_from_obj"] for o in su.params["objects"]]  # noqa: E731
+    assert poses(again) != poses(first)
+    calls.clear()
+    assert poses(_context(tmp_path).setup(0)) == poses(again)  # deterministic
+    # The rest of the scene is drawn as it was, from the scene's generator: materials, texture, lights
+    # (placed about the targets, wherever they came to rest).
+    keep = lambda su: ([(o["color_scale"], o["roughness"]) for o in su.params["objects"]],  # noqa: E731
+                       su.params["texture"], [(light["color"], light["intensity"]) for light in su.params["lights"]])
+    assert keep(again) == keep(first)
+
+
+def test_a_scene_that_never_comes_to_rest_stops_the_command_naming_the_setting(tmp_path, monkeypatch):
+    from pvnet_data.generation import scenes as part
+    from pvnet_data.generation.physics import SettledScene
+
+    real = part.settle
+    monkeypatch.setattr(part, "settle", lambda *a, **k: SettledScene(real(*a, **k).T_world_from_obj, 4800, False))
+    with pytest.raises(SpecError, match=r"scenes\.placement: scene 0: none of 8 placements of its \d+ objects could "
+                                        r"be used \(still moving after 4800 physics steps: 8\)"):
+        _context(tmp_path).setup(0)
+
+    def through_the_ceiling(*a, **k):
+        settled = real(*a, **k)
+        T = settled.T_world_from_obj.copy()
+        T[:, 2, 3] += 5.0
+        return SettledScene(T, settled.steps, True)
+
+    monkeypatch.setattr(part, "settle", through_the_ceiling)
+    with pytest.raises(SpecError, match=r"scenes\.room\.height_m: .*the pile rises through the ceiling: 8"):
+        _context(tmp_path).setup(0)
