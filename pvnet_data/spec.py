@@ -12,8 +12,6 @@ output folder is relative to the working directory, as on the command line.
 
 from __future__ import annotations
 
-import hashlib
-import json
 from pathlib import Path
 from typing import Annotated, Any, Literal, Optional
 
@@ -26,6 +24,7 @@ from pvnet_data.errors import SpecError, validation_field, validation_message
 from pvnet_data.overrides import apply_overrides, override_of
 from pvnet_data.spec_bop import expand_bop_objects
 from pvnet_data.spec_cycles import CyclesSpec
+from pvnet_data.spec_hashing import LATER_OPTIONS, canonical_json, spec_hash  # noqa: F401  (the spec's API)
 from pvnet_data.spec_scenes import MaterialSpec, ScenesSpec
 from pvnet_data.spec_types import _Frozen, _range
 
@@ -325,16 +324,6 @@ class DatasetSpec(_Frozen):
         return self.model_dump(mode="json", by_alias=True)
 
 
-#: (section, option, default) of options added after data sets were made:
-#: :func:`spec_hash` leaves them out where they hold their default, so that the
-#: spec hashes of data sets made before an option existed stay what they were
-#: (a spec without one means its default).
-LATER_OPTIONS = (("renders", "shading", "pbr"), ("renders", "renderer", "pyrender"), ("composites", "pool", None),
-                 (None, "scenes", None), ("renders", "materials", MaterialSpec().model_dump(mode="json")),
-                 ("composites", "materials", None), (None, "cycles", CyclesSpec().model_dump(mode="json")),
-                 ("renders.lighting", "environment", 0.0), ("composites.lighting", "environment", 0.0))
-
-
 def parse_spec(data: Any, file: Path | None = None) -> DatasetSpec:
     """Validate spec data (already loaded from YAML) into a :class:`DatasetSpec`."""
     if not isinstance(data, dict):
@@ -426,25 +415,3 @@ def field_range(model: type[BaseModel], name: str) -> tuple[float | None, float 
         lo = getattr(m, "ge", lo)
         hi = getattr(m, "le", hi)
     return lo, hi
-
-
-def canonical_json(data: Any) -> str:
-    return json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
-
-
-def spec_hash(spec: DatasetSpec, asset_digests: dict[str, str]) -> str:
-    """Hash of everything that decides the samples: the spec (without the output
-    folder, which only says where they go, and the training settings, which do
-    not touch the data) and the digests of its assets; options of
-    :data:`LATER_OPTIONS` at their defaults count as absent."""
-    content = spec.to_dict()
-    for section, key, default in LATER_OPTIONS:
-        where = content
-        for name in section.split(".") if section else ():
-            where = where.get(name) if isinstance(where, dict) else None
-        if isinstance(where, dict) and key in where and where[key] == default:
-            del where[key]
-    content["output"] = {k: v for k, v in content["output"].items() if k != "dir"}
-    content.pop("train", None)
-    blob = canonical_json({"spec": content, "assets": asset_digests})
-    return hashlib.sha256(blob.encode()).hexdigest()[:16]

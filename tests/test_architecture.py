@@ -207,7 +207,7 @@ def test_no_module_is_too_long():
 # docs/architecture.md's "What may import what", as data: change the two together.
 # The standard library (sys.stdlib_module_names) is allowed everywhere.
 
-BASE = ("errors", "spec", "spec_types", "spec_scenes", "spec_cycles", "spec_bop", "overrides", "progress", "geometry", "placed", "keypoints",
+BASE = ("errors", "spec", "spec_hashing", "spec_types", "spec_scenes", "spec_cycles", "spec_bop", "overrides", "progress", "geometry", "placed", "keypoints",
         "metrics")
 
 

@@ -136,32 +136,18 @@ def test_cli_reports_spec_errors_without_traceback(write_spec):
     assert not (path.parent / "out").exists()
 
 
-def test_the_saved_spec_is_whole_and_later_options_keep_old_hashes(write_spec):
-    """The saved spec holds every field, defaults too; the hash of a spec whose
-    later options (renderer, shading, pool, scenes, materials, cycles, lighting.environment) hold their defaults is the hash of
-    the spec as it was saved before they existed: computed here from that older
-    dict by hand, the rule's other side."""
-    import hashlib
-    import json
-
+def test_the_saved_spec_is_whole(write_spec):
+    """The saved spec holds every field, defaults too (that older data sets keep
+    their hash is tests/test_spec_hashing.py's, against hashes stored at a release)."""
     spec = load_spec(write_spec(**{"composites.count": 2}))
     saved = spec.to_dict()
     assert saved["renders"]["renderer"] == "pyrender" and saved["renders"]["shading"] == "pbr"
     assert saved["composites"]["pool"] is None and saved["composites"]["viewpoints"] is None
-    assert saved["scenes"] is None
-    older = json.loads(json.dumps(saved))
-    del older["renders"]["renderer"], older["renders"]["shading"], older["composites"]["pool"], older["scenes"]
-    del older["renders"]["materials"], older["composites"]["materials"]
-    del older["cycles"], older["renders"]["lighting"]["environment"]
-    older["output"].pop("dir")
-    older.pop("train")
-    blob = json.dumps({"spec": older, "assets": {"a": "1"}}, sort_keys=True, separators=(",", ":"))
-    assert spec_hash(spec, {"a": "1"}) == hashlib.sha256(blob.encode()).hexdigest()[:16]
+    assert saved["scenes"] is None and saved["cycles"]["samples"] == 64
     phong = load_spec(write_spec("phong.yaml", **{"composites.count": 2, "renders.shading": "phong"}))
     assert spec_hash(phong, {"a": "1"}) != spec_hash(spec, {"a": "1"})
-    for change in ({"cycles.samples": 16}, {"renders.lighting.environment": 1.0}):  # off their defaults: hashed
-        other = load_spec(write_spec("later.yaml", **{"composites.count": 2, **change}))
-        assert spec_hash(other, {"a": "1"}) != spec_hash(spec, {"a": "1"}), change
+    other = load_spec(write_spec("later.yaml", **{"composites.count": 2, "renders.lighting.environment": 1.0}))
+    assert spec_hash(other, {"a": "1"}) != spec_hash(spec, {"a": "1"})
 
 
 def test_composites_fall_back_to_the_renders_viewpoints_and_lighting(write_spec):
