@@ -337,6 +337,7 @@ def _export(args) -> int:
     from pvnet_data.renderers import RendererFactory, default_gl
 
     progress = not args.quiet
+    _check_2d_options(args)
     if args.xyz and args.format not in ("bop", "bop-webdataset"):
         from pvnet_data.errors import PvnetDataError
 
@@ -354,6 +355,8 @@ def _export(args) -> int:
         out = export_bop_webdataset(args.dataset, args.out, factory, split=args.split, maxcount=args.maxcount,
                                     seed=args.seed, convention=args.pixel_convention, xyz=args.xyz, workers=workers,
                                     overwrite=args.overwrite, progress=progress)
+    elif args.format in ("coco", "yolo"):
+        return _export_2d(args, progress)
     elif args.format == "clean-pvnet":
         out = export_clean_pvnet(args.dataset, args.out, obj_id=args.object, data_root=args.data_root,
                                  overwrite=args.overwrite, progress=progress)
@@ -361,6 +364,39 @@ def _export(args) -> int:
         out = export_linemod(args.dataset, args.out, obj_id=args.object, cls=args.cls, split=args.split,
                              overwrite=args.overwrite, progress=progress)
     print(f"wrote {out} ({args.format})")
+    return 0
+
+
+#: The options of --format coco and yolo alone, with the formats that take them.
+_OPTIONS_2D = {"bbox": ("--bbox", ("coco", "yolo")), "segmentation": ("--segmentation", ("coco",)),
+               "task": ("--task", ("yolo",)), "min_visib": ("--min-visib", ("coco", "yolo"))}
+
+
+def _check_2d_options(args) -> None:
+    from pvnet_data.errors import PvnetDataError
+
+    for key, (option, formats) in _OPTIONS_2D.items():
+        if getattr(args, key) is not None and args.format not in formats:
+            raise PvnetDataError(f"{option}: taken by --format {' and '.join(formats)} only, not {args.format}")
+    if args.format == "yolo" and args.task == "segment" and args.bbox is not None:
+        raise PvnetDataError("--bbox: --format yolo --task segment writes polygons, whose boxes Ultralytics takes "
+                             "from the polygons (the visible pixels); leave --bbox out, or use --task detect")
+
+
+def _export_2d(args, progress: bool) -> int:
+    min_visib = 0.1 if args.min_visib is None else args.min_visib
+    if args.format == "coco":
+        from pvnet_data.formats.coco import export_coco
+
+        done = export_coco(args.dataset, args.out, bbox=args.bbox or "amodal",
+                           segmentation=args.segmentation or "rle", min_visib=min_visib, overwrite=args.overwrite,
+                           progress=progress)
+    else:
+        from pvnet_data.formats.yolo import export_yolo
+
+        done = export_yolo(args.dataset, args.out, task=args.task or "detect", bbox=args.bbox or "amodal",
+                           min_visib=min_visib, overwrite=args.overwrite, progress=progress)
+    print(f"wrote {Path(args.out).resolve()} ({args.format}): {done.summary()}")
     return 0
 
 
@@ -594,10 +630,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     ex = sub.add_parser("export", help="our data sets out: BOP, clean-pvnet's custom layout, or LINEMOD's")
     ex.add_argument("dataset", help="data set folder or part")
-    ex.add_argument("--format", choices=["bop", "bop-webdataset", "clean-pvnet", "linemod"], required=True,
+    ex.add_argument("--format", choices=["bop", "bop-webdataset", "clean-pvnet", "linemod", "coco", "yolo"],
+                    required=True,
                     help="bop: a BOP data set; bop-webdataset: BOP's streaming tar shards (bop_toolkit's "
                          "bop_webdataset.py); clean-pvnet: its custom layout; linemod: LINEMOD as clean-pvnet ships "
-                         "it (required)")
+                         "it; coco: one annotations.json and images/ for 2D detectors (pycocotools, Detectron2, "
+                         "mmdet); yolo: Ultralytics' images/, labels/ and data.yaml (required)")
     ex.add_argument("--out", required=True,
                     help="folder to write (required); never the data set nor inside it")
     ex.add_argument("--split", default="train",
@@ -633,6 +671,18 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--overwrite", action="store_true",
                     help="replace an earlier export of pvnet-data in --out whole (default: refuse it); a folder "
                          "holding anything pvnet-data did not write is never replaced")
+    ex.add_argument("--bbox", choices=["amodal", "modal"], default=None,
+                    help="coco, yolo --task detect: amodal (the whole silhouette's box, clipped to the image; "
+                         "default, as bop_toolkit's calc_gt_coco.py) or modal (the visible pixels' box)")
+    ex.add_argument("--segmentation", choices=["rle", "polygon"], default=None,
+                    help="coco: the visible mask as compressed RLE (default; Detectron2: INPUT.MASK_FORMAT bitmask) "
+                         "or polygons (holes joined in by cuts)")
+    ex.add_argument("--task", choices=["detect", "segment"], default=None,
+                    help="yolo: detect (class and box per line; default) or segment (class and polygon)")
+    ex.add_argument("--min-visib", type=float, default=None,
+                    help="coco, yolo: leave out instances whose visible fraction is below this, counted in the "
+                         "summary (default: 0.1, calc_gt_coco.py's ignore threshold); instances with no visible "
+                         "pixel are always left out")
     ex.add_argument("--quiet", action="store_true", help="no progress bar (default: show one)")
     ex.set_defaults(func=_export)
 

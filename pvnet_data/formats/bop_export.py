@@ -25,6 +25,7 @@ import numpy as np
 from pvnet_data.assets.models import model_from_dataset, model_ply_bytes, scale_symmetries
 from pvnet_data.errors import PvnetDataError
 from pvnet_data.formats.bop import BOP_DEPTH_SCALE, OBJECTS_FILE
+from pvnet_data.formats.coco import SceneCoco
 from pvnet_data.formats.common import ImageWriter, k_to_file, staged_output
 from pvnet_data.generation.tiles import render_object
 from pvnet_data.geometry import bop_bbox, object_coordinates
@@ -288,6 +289,7 @@ class _Scene:
         if xyz_folder is not None:
             xyz_folder.mkdir(parents=True, exist_ok=True)
         self.gt, self.camera, self.info = {}, {}, {}
+        self.coco = SceneCoco()  # scene_gt_coco.json, as bop_toolkit's calc_gt_coco.py makes it
 
     def add(self, image: BopImage, writer: ImageWriter) -> None:
         """Write ``image``'s files and keep its entries."""
@@ -302,11 +304,13 @@ class _Scene:
         for g, record in enumerate(image.xyz or ()):
             (self.xyz_folder / f"{im:06d}_{g:06d}-xyz.pkl").write_bytes(pickle.dumps(record, protocol=4))
         self.camera[key], self.gt[key], self.info[key] = image.camera, image.gt, image.info
+        self.coco.add(image, f"rgb/{im:06d}.png")
 
     def close(self) -> None:
         write_json_atomic(self.folder / "scene_gt.json", self.gt)
         write_json_atomic(self.folder / "scene_camera.json", self.camera)
         write_json_atomic(self.folder / "scene_gt_info.json", self.info)
+        self.coco.write(self.folder)
 
 
 def camera_json(K_file: np.ndarray, width: int, height: int) -> dict:
