@@ -74,7 +74,9 @@ class Worker:
         self.objects: dict[int, list] = {}  # obj_id -> [(blender object, material nodes)]
         self.placed: list = []  # the placed scene's Blender objects, lights, meshes, materials, images
         self.placed_key = None
+        self.kept = None  # the scene whose views Cycles' persistent data now holds (see _render)
         self.env_image = None
+        self.lamps: list = []  # the object renders' point lamps, in the order they were made
         self._collections()
         self._camera()
         self._worlds()
@@ -106,6 +108,11 @@ class Worker:
         self.ambient_node = plain.node_tree.nodes["Background"]
         env = bpy.data.worlds.new("environment")
         env.use_nodes = True
+        # The photo's importance map, made anew for every render (every render has its photo): Cycles'
+        # automatic size took 6.5 s of a 64 x 48 render (measured: 4096 wide, it seems); 512 texels round the
+        # world are finer than a 640-pixel photo spread over 360 degrees, and take 0.15 s.
+        env.cycles.sampling_method = "MANUAL"
+        env.cycles.sample_map_resolution = 512
         nt = env.node_tree
         out = B.output_only(nt, "World Output")
         self.env_ambient = nt.nodes.new("ShaderNodeBackground")
@@ -154,7 +161,7 @@ class Worker:
         s.render.threads_mode = "FIXED" if threads > 0 else "AUTO"
         if threads > 0:
             s.render.threads = threads
-        s.render.use_persistent_data = True  # views of one scene keep its BVH and images
+        s.render.use_persistent_data = False  # kept only between the views of one scene: see _render
         s.render.film_transparent = True
         s.render.use_file_extension = False
         s.view_settings.view_transform = "Standard"
@@ -225,10 +232,9 @@ class Worker:
         return ob
 
     def _object_lights(self, lights: list) -> None:
-        coll = self.coll["object_lights"]
-        while len(coll.objects) < len(lights):
-            self._lamp(f"lamp{len(coll.objects)}", "POINT", coll)
-        for k, ob in enumerate(sorted(coll.objects, key=lambda o: o.name)):
+        while len(self.lamps) < len(lights):
+            self.lamps.append(self._lamp(f"lamp{len(self.lamps)}", "POINT", self.coll["object_lights"]))
+        for k, ob in enumerate(self.lamps):  # the first len(lights) lamps, in the order they were linked
             ob.hide_render = k >= len(lights)
             if k < len(lights):
                 lamp = lights[k]
@@ -258,9 +264,21 @@ class Worker:
         self.env_texture.image = self.env_image
 
     # ---- rendering -------------------------------------------------------------------------------
-    def _render(self, seed: int) -> dict:
+    def _render(self, seed: int, keep=None) -> dict:
+        """Render with Cycles and read the film back. Cycles' noise depends on the order of the objects and
+        lights in its arrays (it picks the light a sample goes to by its place in them), and with persistent
+        data Cycles keeps those arrays from render to render, dropping what left and appending what came: the
+        order, and so the noise, would depend on what this process drew before. So Cycles builds its scene
+        afresh from Blender's, in Blender's order, for every render but a further view of the scene ``keep``
+        (a scene key) rendered just before, where only the camera and the seed change."""
+        r = self.scene.render
+        if keep is None or keep != self.kept:
+            r.use_persistent_data = False  # frees what Cycles kept (Blender's RNA update: RE_FreePersistentData)
+        self.kept = None
+        r.use_persistent_data = keep is not None
         self.scene.cycles.seed = int(seed)
         self.bpy.ops.render.render(write_still=True)
+        self.kept = keep
         inp = self.oiio.ImageInput.open(self.exr)
         spec = inp.spec()
         pixels = np.asarray(inp.read_image(0, 0, 0, spec.nchannels, "float")).reshape(
@@ -304,6 +322,7 @@ class Worker:
 
     def set_scene(self, h: dict, a: dict) -> None:
         self._remove_placed()
+        self.kept = None  # a scene sent again, even under the same key, is built afresh
         coll = self.coll["placed"]
         for j, obj in enumerate(h["objects"]):
             sub = {k[len(f"o{j}_"):]: v for k, v in a.items() if k.startswith(f"o{j}_")}
@@ -360,7 +379,7 @@ class Worker:
         self._show("placed")
         self._world(self.placed_ambient)
         B.set_camera(self.scene, self.cam, h["camera"])
-        return self._render(h["seed"])
+        return self._render(h["seed"], self.placed_key)
 
 
 def main() -> int:

@@ -163,19 +163,97 @@ def test_a_scene_by_cycles_keeps_the_exact_labels(tmp_path):
         ctx.renderer.close()
 
 
-def _spec_file(tmp_path: Path, name: str, count: int) -> Path:
+def _history_spec(tmp_path):
+    from pvnet_data.spec import parse_spec
+
+    return parse_spec(tiny_spec_dict(tmp_path / "out", **{"renders.count": 0, "renders.renderer": "cycles",
+                                                          "camera": {"width": 72, "height": 54,
+                                                                     "K": [[64.0, 0, 36.2], [0, 64.3, 27.1],
+                                                                           [0, 0, 1]]}},
+                                     scenes={"count": 2, "views": 3, "instances": [2, 2],
+                                             "distractors": {"dir": None, "primitives": [1, 1]},
+                                             "cameras": {"distance_m": [0.4, 0.6]}},
+                                     cycles={"samples": 2, "max_bounces": 2, "threads": 1}))
+
+
+def test_a_render_does_not_depend_on_what_blender_drew_before(tmp_path):
+    """Each colour is a function of its request alone: an object render and a
+    scene's view come out the same in a fresh Blender process and in one that
+    drew other things first (object renders with more lamps and another
+    environment, another scene, other views). Cycles' persistent data kept its
+    arrays of objects and lights in the order of what it drew before, which
+    changed the noise of most pixels (the issue: 1 vs 2 workers, resumed runs)."""
+    pytest.importorskip("pybullet")
+    from pvnet_data.generation.sampling import Lighting, PointLight
+    from pvnet_data.generation.scenes import scene_context
+    from pvnet_data.renderers import RendererFactory
+
+    spec = _history_spec(tmp_path)
+    mesh = trimesh.load(DEMO_MESH, force="mesh")
+    K = np.asarray(spec.camera.K)
+    R, t = _view([0.3, -0.6, 0.5], 0.35, mesh.bounds.mean(axis=0))
+    rng = np.random.default_rng(3)
+    photo = lambda: rng.integers(0, 256, (54, 72, 3), dtype=np.uint8)  # noqa: E731
+    light = lambda *p: PointLight(np.array(p, float), np.ones(3), 2.0)  # noqa: E731
+    asked = Lighting((light(0.2, -0.3, 0.0), light(-0.3, 0.1, 0.1)), np.full(3, 0.2), photo(), 1.0)
+    other = Lighting((light(0.1, 0.3, 0.0), light(0.3, 0.1, 0.2), light(-0.2, -0.2, 0.1)), np.full(3, 0.1),
+                     photo(), 2.0)
+
+    def fresh():
+        return scene_context(spec, RendererFactory.for_spec(spec, "osmesa", 1))
+
+    first = fresh()  # a fresh Blender: the object render, then (after it) nothing else
+    try:
+        alone = first.renderer.render(1, R, t, K, 72, 54, asked).rgb
+    finally:
+        first.renderer.close()
+    first = fresh()  # a fresh Blender: view 1 of scene 1 (sample 4) first
+    try:
+        view = first.make_sample(4).rgb
+    finally:
+        first.renderer.close()
+    busy = fresh()
+    try:
+        busy.renderer.render(1, R @ _view([0.1, 0.2, 0.9], 1.0)[0], t, K, 72, 54, other)
+        busy.make_sample(0)  # another scene
+        again = busy.renderer.render(1, R, t, K, 72, 54, asked).rgb
+        after = [busy.make_sample(4).rgb]
+        busy.make_sample(3)  # another view of the same scene
+        after.append(busy.make_sample(4).rgb)
+        busy.renderer.render(1, R, t, K, 72, 54, other)  # an object render between two views of one scene
+        after.append(busy.make_sample(4).rgb)
+    finally:
+        busy.renderer.close()
+    assert alone.max() > 0 and view.max() > 0
+    assert np.array_equal(again, alone), f"{np.count_nonzero(again != alone)} values differ"
+    for k, rgb in enumerate(after):
+        assert np.array_equal(rgb, view), (k, np.count_nonzero((rgb != view).any(axis=-1)))
+
+
+def _three_parts_spec(tmp_path: Path, name: str) -> Path:
+    """Renders (lit by their background photo too), composites and scenes, in shards of 2: a scene's
+    views fall into two shards, so a resumed run may start in the middle of a scene."""
     path = tmp_path / f"{name}.yaml"
-    data = tiny_spec_dict(tmp_path / name, **{"renders.count": count, "renders.renderer": "cycles",
+    data = tiny_spec_dict(tmp_path / name, **{"renders.count": 4, "renders.renderer": "cycles",
+                                               "renders.lighting.environment": 1.0,
                                                "camera": {"width": 64, "height": 48,
                                                           "K": [[57.2, 0, 32.1], [0, 57.4, 24.2], [0, 0, 1]]},
                                                "output.shard_size": 2},
+                          composites={"count": 4, "instances": [1, 2], "scale": [0.9, 1.1], "min_visib_fract": 0.0,
+                                      "viewpoints": {"distance_m": [0.3, 0.5]}},
+                          scenes={"count": 2, "views": 3, "instances": [2, 2],
+                                  "distractors": {"dir": None, "primitives": [1, 1]},
+                                  "cameras": {"distance_m": [0.4, 0.6]}},
                           cycles={"samples": 2, "max_bounces": 2})
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
 
 
+PARTS = ("renders", "composites", "scenes")
+
+
 def _shards(root: Path) -> dict:
-    return {p.name: file_sha256(p) for p in sorted((root / "renders").glob("shard-*.h5"))}
+    return {f"{part}/{p.name}": file_sha256(p) for part in PARTS for p in sorted((root / part).glob("shard-*.h5"))}
 
 
 def _render(spec: Path, *args):
@@ -184,25 +262,33 @@ def _render(spec: Path, *args):
 
 
 @pytest.mark.slow
-def test_same_bytes_with_one_and_two_workers_and_after_a_killed_worker(tmp_path):
-    one = _render(_spec_file(tmp_path, "one", 6), "--workers", "1")
-    assert one.returncode == 0, one.stderr
-    two = _render(_spec_file(tmp_path, "two", 6), "--workers", "2")
-    assert two.returncode == 0, two.stderr
-    assert _shards(tmp_path / "one") == _shards(tmp_path / "two") and len(_shards(tmp_path / "one")) == 3
+def test_same_bytes_with_one_and_two_workers_twice_and_after_an_interrupted_run(tmp_path):
+    """The issue's test: a spec of renders, composites and scenes gives the same shard bytes with 1 and 2
+    workers, and in a second run with 1 worker, interrupted (Ctrl-C, SIGINT) in its scenes and resumed with
+    2. Two workers share out the shards by timing, so every such run draws its own order."""
+    pytest.importorskip("pybullet")
+    runs = {}
+    for name, workers in (("one", "1"), ("two", "2")):
+        run = _render(_three_parts_spec(tmp_path, name), "--workers", workers)
+        assert run.returncode == 0, run.stderr
+        runs[name] = _shards(tmp_path / name)
+    assert sorted(runs["one"]) == sorted(f"{p}/shard-0000{k}.h5" for p in PARTS for k in range(2 + (p == "scenes")))
+    assert runs["two"] == runs["one"]
 
-    # A run whose Blender worker is killed after the first shard: the rerun resumes to the same bytes.
-    spec = _spec_file(tmp_path, "killed", 6)
+    spec = _three_parts_spec(tmp_path, "interrupted")
     proc = subprocess.Popen([PVNET_DATA, "render", str(spec), "--gl", "osmesa", "--quiet", "--workers", "1"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     end = time.time() + 300
-    while not list((tmp_path / "killed" / "renders").glob("shard-*.h5")):
+    while not list((tmp_path / "interrupted" / "scenes").glob("shard-*.h5")):
         assert proc.poll() is None and time.time() < end, proc.communicate()
-        time.sleep(0.05)
-    os.killpg(proc.pid, signal.SIGKILL)  # the command, its worker and Blender, as a lost machine would
-    proc.wait()
-    assert 0 < len(_shards(tmp_path / "killed")) < 3
-    again = _render(spec, "--workers", "1")
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C: the whole foreground group
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode != 0 and "interrupted" in err, err
+    kept = _shards(tmp_path / "interrupted")
+    assert 0 < sum(k.startswith("scenes/") for k in kept) < 3, kept
+    again = _render(spec, "--workers", "2")
     assert again.returncode == 0, again.stderr
-    assert _shards(tmp_path / "killed") == _shards(tmp_path / "one")
-    assert open_dataset(tmp_path / "killed").manifest.parts["renders"].complete
+    assert _shards(tmp_path / "interrupted") == runs["one"]
+    assert open_dataset(tmp_path / "interrupted").manifest.parts["scenes"].complete
+
