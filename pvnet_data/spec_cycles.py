@@ -10,9 +10,9 @@ of 1.5 pixels (colour only: labels never come from the film).
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import Field
+from pydantic import BeforeValidator, Field
 
 from pvnet_data.spec_types import _Frozen
 
@@ -20,6 +20,11 @@ __all__ = ["CYCLES_DEVICES", "CyclesSpec"]
 
 #: Where Cycles path-traces: the CPU, or every CUDA or OptiX GPU Blender finds.
 CYCLES_DEVICES = ("CPU", "CUDA", "OPTIX")
+
+
+def _upper(value):
+    """``cuda``, ``optix``, ``cpu`` as ``train --device`` takes them: any case."""
+    return value.upper() if isinstance(value, str) else value
 
 
 class CyclesSpec(_Frozen):
@@ -37,7 +42,8 @@ class CyclesSpec(_Frozen):
     transparent_max_bounces: int = Field(8, ge=0, le=1024)
     #: CPU threads of each worker's Blender; 0: the machine's cores shared among the workers.
     threads: int = Field(0, ge=0, le=1024)
-    device: Literal[CYCLES_DEVICES] = "CPU"
+    #: Checked before a job writes anything: Blender must find such a device (renderers.cycles_env.check_blender).
+    device: Annotated[Literal[CYCLES_DEVICES], BeforeValidator(_upper)] = "CPU"
     #: Width in pixels of the film's Blackman-Harris filter (antialiasing of the colour).
     filter_width: float = Field(1.5, ge=0.01, le=10.0)
     #: Radius of the point and spot lamps, metres: soft shadows (0: hard).

@@ -120,9 +120,11 @@ class RendererFactory:
         ``threads: 0`` made the machine's cores shared among ``workers``."""
         options = None
         if spec.renders.renderer == "cycles":
-            from .cycles_env import blender_python
+            from .cycles_env import check_blender
 
-            blender_python()  # no Blender: the install command now, before any worker starts
+            # Before any worker starts or anything is written: Blender's Python imports bpy 5.0.1 and finds
+            # cycles.device (one short run, once per process); else one line with the fix.
+            check_blender(spec.cycles.device, spec.source)
             settings = spec.cycles.model_dump()
             if settings["threads"] == 0:
                 settings["threads"] = max(1, (os.cpu_count() or 1) // max(1, workers))

@@ -292,3 +292,18 @@ def test_same_bytes_with_one_and_two_workers_twice_and_after_an_interrupted_run(
     assert _shards(tmp_path / "interrupted") == runs["one"]
     assert open_dataset(tmp_path / "interrupted").manifest.parts["scenes"].complete
 
+
+def test_a_cycles_device_blender_cannot_find_stops_before_writing(tmp_path):
+    """cycles.device: cuda (any case) where Blender finds no CUDA device: one line naming the field, and
+    nothing written."""
+    if Path("/dev/nvidia0").exists():
+        pytest.skip("this machine has a CUDA device")
+    spec = tmp_path / "gpu.yaml"
+    spec.write_text(yaml.safe_dump(tiny_spec_dict(tmp_path / "out", **{"renders.renderer": "cycles"},
+                                                  cycles={"device": "cuda"})))
+    run = _render(spec)
+    assert run.returncode == 2, run.stderr
+    assert run.stderr.strip() == (f"pvnet-data render: error: {spec}: cycles.device: CUDA: Blender finds no CUDA "
+                                  "device here (it sees: CPU); use cycles.device: CPU, or run on a machine with an "
+                                  "NVIDIA GPU and its driver"), run.stderr
+    assert not (tmp_path / "out").exists()
