@@ -321,7 +321,8 @@ def _import(args) -> int:
                               scenes=tuple(args.scenes or ()), objects=tuple(args.objects or ()),
                               classes=tuple(args.classes or ()), shard_size=args.shard_size,
                               image_format=args.image_format, keypoints=args.keypoints,
-                              pixel_convention=args.pixel_convention)
+                              pixel_convention=args.pixel_convention,
+                              models=str(Path(args.models).resolve()) if args.models else None)
     root = import_dataset(settings, RendererFactory(args.gl or default_gl(), llvmpipe_threads=1), workers=workers,
                           progress=not args.quiet, overwrite=args.overwrite)
     manifest = read_manifest(root)
@@ -588,9 +589,11 @@ def build_parser() -> argparse.ArgumentParser:
                          "else is never replaced")
     pr.set_defaults(func=_predict)
 
-    im = sub.add_parser("import", help="real data in: BOP, LINEMOD (clean-pvnet) or clean-pvnet's custom layout")
-    im.add_argument("layout", choices=["bop", "linemod", "custom"],
-                    help="bop; linemod (class folders with JPEGImages/; a folder with model.ply and rgb/ is read "
+    im = sub.add_parser("import", help="real data in: BOP, BOP-webdataset, LINEMOD (clean-pvnet) or clean-pvnet's "
+                                       "custom layout")
+    im.add_argument("layout", choices=["bop", "bop-webdataset", "linemod", "custom"],
+                    help="bop; bop-webdataset (a folder of shard-NNNNNN.tar: ours, train_pbr_web, MegaPose); "
+                         "linemod (class folders with JPEGImages/; a folder with model.ply and rgb/ is read "
                          "as custom); custom (clean-pvnet's custom layout)")
     im.add_argument("source", help="the data set folder")
     im.add_argument("--split", default="auto",
@@ -605,6 +608,10 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--objects", nargs="+", type=int,
                     help="bop: object ids to import (default: all); custom: the object's id (default: 1)")
     im.add_argument("--classes", nargs="+", help="linemod: class folders to import (default: all)")
+    im.add_argument("--models",
+                    help="bop-webdataset: the folder holding BOP's models/ (obj_XXXXXX.ply in mm, models_info.json); "
+                         "default: models/ beside the shards, else in the folder above them; the MegaPose shards "
+                         "have none")
     im.add_argument("--keypoints", type=_int_in(bounds=(KeypointSpec, "count")), default=8,
                     help="FPS keypoints per model, 1 to 64, the centre added after them (default: 8)")
     im.add_argument("--shard-size", type=_int_in(bounds=(OutputSpec, "shard_size")), default=256,

@@ -44,7 +44,7 @@ log = logging.getLogger(__name__)
 class ImportSettings:
     """What ``pvnet-data import`` was asked for (picklable: workers get it)."""
 
-    layout: str  # bop, linemod, custom
+    layout: str  # bop, bop-webdataset, linemod, custom
     source: Path
     out: Path
     split: str = "auto"  # a split name, or SPLIT_AUTO: the one the source has (resolved_settings)
@@ -55,12 +55,13 @@ class ImportSettings:
     image_format: str = "auto"  # png, jpg, or auto (resolve_image_format)
     keypoints: int = 8
     pixel_convention: str = "corner"  # bop: where its K puts pixel centres (PIXEL_CONVENTIONS)
+    models: str | None = None  # bop-webdataset: the folder holding models/ (default: beside the shards, or above)
 
     def to_dict(self) -> dict:
         return {"layout": self.layout, "source": str(self.source), "split": self.split, "scenes": list(self.scenes),
                 "objects": list(self.objects), "classes": list(self.classes), "shard_size": self.shard_size,
                 "image_format": self.image_format, "keypoints": self.keypoints,
-                "pixel_convention": self.pixel_convention}
+                "pixel_convention": self.pixel_convention, **({"models": self.models} if self.models else {})}
 
 
 #: ``--split auto`` (the import's default): the one split the source has; an

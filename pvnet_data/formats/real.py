@@ -13,6 +13,8 @@ from pathlib import Path
 
 from pvnet_data.errors import DatasetError
 from pvnet_data.formats.bop import OBJECTS_FILE, BopContext, bop_items, bop_models, bop_rgb_suffixes, bop_split
+from pvnet_data.formats.bop_webdataset_import import (WDS_LAYOUT, WebdatasetContext, webdataset_items,
+                                                      webdataset_models, webdataset_rgb_suffixes)
 from pvnet_data.formats.common import SPLIT_AUTO, ImportSettings, read_json, resolve_image_format
 from pvnet_data.formats.linemod import (LinemodContext, linemod_items, linemod_models, linemod_rgb_suffixes,
                                         linemod_split)
@@ -27,8 +29,19 @@ __all__ = ["ImportSettings", "resolved_settings", "import_context", "import_job"
 
 def import_context(settings, renderer_factory):
     """Worker-side context of an import: the layout's own."""
+    if settings.layout == WDS_LAYOUT:
+        return WebdatasetContext(settings, renderer_factory)
     return BopContext(settings, renderer_factory) if settings.layout == "bop" else \
         LinemodContext(settings, renderer_factory)
+
+
+def _layout(settings: ImportSettings):
+    """The layout's ``(models, items, rgb suffixes, split)`` functions."""
+    if settings.layout == WDS_LAYOUT:
+        return webdataset_models, webdataset_items, webdataset_rgb_suffixes, lambda s: "train"
+    if settings.layout == "bop":
+        return bop_models, bop_items, bop_rgb_suffixes, bop_split
+    return linemod_models, linemod_items, linemod_rgb_suffixes, linemod_split
 
 
 def _source_digest(settings: ImportSettings, items) -> str:
@@ -36,7 +49,10 @@ def _source_digest(settings: ImportSettings, items) -> str:
                                   sort_keys=True).encode())
     h.update(repr(items).encode())
     root = Path(settings.source)
-    return listing_digest(h, root, sorted(root.rglob("*.json"))[:2000], end="").hexdigest()[:16]
+    files = sorted(root.rglob("*.json"))[:2000]
+    if settings.layout == WDS_LAYOUT:  # the shards themselves, by name and size
+        files += sorted(root.glob("shard-*.tar"))
+    return listing_digest(h, root, files, end="").hexdigest()[:16]
 
 
 def resolved_settings(settings: ImportSettings) -> ImportSettings:
@@ -50,21 +66,20 @@ def resolved_settings(settings: ImportSettings) -> ImportSettings:
     format it chose."""
     if not Path(settings.source).is_dir():
         raise DatasetError(settings.source, "no such folder")
+    _, _, rgb_suffixes, split = _layout(settings)
     if settings.split == SPLIT_AUTO:
-        settings = replace(settings, split=bop_split(settings) if settings.layout == "bop" else linemod_split(settings))
+        settings = replace(settings, split=split(settings))
     if settings.image_format != "auto":
         return settings
-    suffixes = bop_rgb_suffixes(settings) if settings.layout == "bop" else linemod_rgb_suffixes(settings)
+    suffixes = rgb_suffixes(settings)
     return replace(settings, image_format=resolve_image_format("auto", suffixes))
 
 
 def import_job(settings: ImportSettings) -> Job:
     """The job of ``pvnet-data import``: one part named after the split."""
     settings = resolved_settings(settings)  # refuses a missing source folder
-    if settings.layout == "bop":
-        models, items = bop_models(settings), bop_items(settings)
-    else:
-        models, items = linemod_models(settings), linemod_items(settings)
+    layout_models, layout_items, _, _ = _layout(settings)
+    models, items = layout_models(settings), layout_items(settings)
     plan = PartPlan(settings.split, "real", len(items), settings.shard_size, import_context,
                     {"layout": settings.layout})
     return Job(root=Path(settings.out), digest=_source_digest(settings, items),
