@@ -12,6 +12,11 @@ from pvnet_data.store.dataset import open_dataset
 __all__ = ["inspect_dataset", "summarize"]
 
 
+def _n(count: int, noun: str) -> str:
+    """``1 shard``, ``3 shards``."""
+    return f"{count} {noun}{'' if count == 1 else 's'}"
+
+
 def _size(nbytes: float) -> str:
     for unit in ("B", "KiB", "MiB", "GiB", "TiB"):
         if nbytes < 1024 or unit == "TiB":
@@ -41,7 +46,7 @@ def _provenance(m) -> str:
                 f"seed {p['truncation']['seed']}")
     if "import" in p:
         return f"imported   {src['path']} ({src['layout']} layout, split {src['split']})"
-    return f"spec file  {p.get('spec_file')}  seed {m.spec['seed']}"
+    return f"spec file  {p.get('spec_file')}  seed {(m.spec or {}).get('seed')}"
 
 
 def summarize(path: str | Path, verify: bool = True) -> tuple[str, list[str]]:
@@ -86,18 +91,18 @@ def summarize(path: str | Path, verify: bool = True) -> tuple[str, list[str]]:
                 for p in reader.params():
                     redraws += int(p.get("view_redraws", 0))
                     placements[int(p.get("scene", -1))] = int(p.get("placement_attempts", 1))
-        state = "complete" if entry.complete else f"INCOMPLETE ({len(files)} of {entry.num_shards} shards made)"
+        state = "complete" if entry.complete else f"INCOMPLETE ({len(files)} of {_n(entry.num_shards, 'shard')} made)"
         if damaged:
-            state = f"DAMAGED: {len(damaged)} of {len(files)} shards cannot be read ({', '.join(damaged)})"
+            state = f"DAMAGED: {len(damaged)} of {_n(len(files), 'shard')} cannot be read ({', '.join(damaged)})"
         if entry.skipped:
-            state += f", {entry.skipped} of {entry.planned} planned samples skipped"
+            state += f", {entry.skipped} of {_n(entry.planned, 'planned sample')} skipped"
         if entry.kind == "scene":
-            state += f", {redraws} views drawn again (out of the room, too near an object or no target seen)"
+            state += f", {_n(redraws, 'view')} drawn again (out of the room, too near an object or no target seen)"
             again = sum(n - 1 for n in placements.values())
-            state += (f", {again} placements drawn again in {sum(n > 1 for n in placements.values())} of "
-                      f"{len(placements)} scenes (still moving, or a pile through the ceiling)")
+            state += (f", {_n(again, 'placement')} drawn again in {sum(n > 1 for n in placements.values())} of "
+                      f"{_n(len(placements), 'scene')} (still moving, or a pile through the ceiling)")
         size_txt = ", ".join(f"{w}x{h}" for h, w in sorted(sizes))
-        lines.append(f"part {part}: kind {entry.kind}, {made} samples in {len(files)} shards "
+        lines.append(f"part {part}: kind {entry.kind}, {_n(made, 'sample')} in {_n(len(files), 'shard')} "
                      f"of {entry.shard_size}, {_size(nbytes)} ({_size(nbytes / max(made, 1))} a sample), {state}")
         made_with = {k: v for k, v in entry.meta.items() if k != "per_object"}
         if made_with:  # how the part was made: a composite's source, occlusion and pool, a truncation's range...

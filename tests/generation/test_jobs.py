@@ -162,3 +162,12 @@ def test_what_a_killed_run_left_before_its_first_shard_is_taken_over(mesh, refer
     assert _shards(root) == _shards(reference)
     with pytest.raises(DatasetError, match="made from other inputs or settings"):
         _run(FakeSettings(mesh, seed=4), root)  # it holds samples now: refused as before
+
+
+def test_inspect_counts_in_words(mesh, tmp_path):
+    from pvnet_data.reports.inspect import inspect_dataset
+
+    root = _run(FakeSettings(mesh, total=1, shard_size=4), tmp_path / "one")
+    assert "1 sample in 1 shard of 4" in inspect_dataset(root)
+    root = _run(FakeSettings(mesh, total=5, shard_size=4), tmp_path / "five")
+    assert "5 samples in 2 shards of 4" in inspect_dataset(root)
