@@ -29,7 +29,7 @@ import json
 import logging
 import tarfile
 import zipfile
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from pathlib import Path
 
 import cv2
@@ -168,16 +168,27 @@ def _worker_init(path: str, renderer_factory, convention: str, xyz: bool) -> Non
                    models=load_models(ds, renderer), convention=convention, xyz=xyz)
 
 
+def _image_bytes(image, rgb) -> bytes:
+    return b"".join(_tar_bytes(name, data) for name, data in image_members(image, rgb))
+
+
 def _worker_chunk(rows: list, target: str) -> int:
     """Images ``rows`` (``(part, sample, scene_id, im_id)``) as tar member
-    bytes into the file ``target``; returns how many."""
+    bytes into the file ``target``, in order; returns how many. An image's
+    members are encoded (depth PNG, RLE, JSON) by a thread while the next one
+    is read and rendered (OpenCV's encoder runs without the GIL)."""
     w = _WORKER
-    with open(target, "wb") as f:
+    with open(target, "wb") as f, ThreadPoolExecutor(1, thread_name_prefix="pvnet-data-tar") as pool:
+        pending = None
         for part, i, scene_id, _ in rows:
             sub = w["parts"][part]
             image = bop_image(sub[i], scene_id, w["renderer"], w["models"], w["convention"], w["xyz"])
-            for name, data in image_members(image, sub.encoded_rgb(i)):
-                f.write(_tar_bytes(name, data))
+            rgb = sub.encoded_rgb(i)
+            if pending is not None:
+                f.write(pending.result())
+            pending = pool.submit(_image_bytes, image, rgb)
+        if pending is not None:
+            f.write(pending.result())
     return len(rows)
 
 
