@@ -154,3 +154,16 @@ def test_the_organisers_layout_models_above_and_no_key_to_shard(wds, tmp_path):
     shutil.copytree(wds / "models", models / "models")
     shutil.rmtree(bop / "models")
     assert len(open_dataset(_import(bop / "train_pbr_web", tmp_path / "b", models=str(models)))) == 9
+
+
+def test_an_interrupted_import_resumes(wds, tmp_path):
+    out = _import(wds, tmp_path / "a", shard_size=4)
+    shards = sorted((out / "train").glob("shard-*.h5"))
+    first = {p.name: p.read_bytes() for p in shards}
+    assert len(shards) == 3
+    kept = shards[0].stat().st_mtime_ns
+    shards[1].unlink()  # as if the run had stopped there
+    _import(wds, out, shard_size=4)
+    assert shards[0].stat().st_mtime_ns == kept  # kept, not made again
+    assert {p.name: p.read_bytes() for p in sorted((out / "train").glob("shard-*.h5"))} == first
+    assert len(open_dataset(out)) == 9
