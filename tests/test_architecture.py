@@ -238,7 +238,7 @@ _ROWS = (
         ("numpy", "scipy", "trimesh", "cv2")),
     Row("generation", ("base", "store", "assets", "generation"), ("pvnet_data",),
         ("numpy", "scipy", "trimesh", "cv2", "h5py"), ("ray", "pybullet", "networkx")),
-    Row("formats", ("base", "store", "assets", "generation", "formats"), (), ("numpy", "cv2")),
+    Row("formats", ("base", "store", "assets", "generation", "formats"), (), ("numpy", "cv2"), ("pycocotools",)),
     Row("reports", ("base", "reports"),
         ("pvnet_data.store.dataset", "pvnet_data.store.outputs", "pvnet_data.store.files"),
         ("numpy", "cv2"), ("matplotlib", "PIL")),

@@ -19,12 +19,12 @@ chosen as for COCO (:func:`~pvnet_data.formats.coco.select_instances`).
 
 from __future__ import annotations
 
+import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from pvnet_data.errors import PvnetDataError
 from pvnet_data.formats.coco import Selection, categories, check_options, coco_box, select_instances, write_image
@@ -69,12 +69,13 @@ def _label(cls: int, inst: dict, visible: np.ndarray, task: str, bbox: str, sele
 
 
 def _data_yaml(names: dict[int, str]) -> str:
-    classes = {k: name for k, name in enumerate(names.values())}
-    head = ("# Ultralytics data set (pvnet-data export --format yolo). No `path`: Ultralytics takes this file's\n"
-            "# folder. val is the same images as train: point it at another export to validate on other data.\n")
-    body = yaml.safe_dump({"train": "images", "val": "images", "nc": len(classes), "names": classes,
-                           "obj_ids": list(names)}, sort_keys=False, allow_unicode=True)
-    return head + body
+    """Ultralytics' ``data.yaml``, its strings written as JSON's (valid YAML)."""
+    lines = ["# Ultralytics data set (pvnet-data export --format yolo). No `path`: Ultralytics takes this file's",
+             "# folder. val is the same images as train: point it at another export to validate on other data.",
+             "train: images", "val: images", f"nc: {len(names)}", "names:"]
+    lines += [f"  {k}: {json.dumps(name, ensure_ascii=False)}" for k, name in enumerate(names.values())]
+    lines += ["obj_ids: [" + ", ".join(str(i) for i in names) + "]  # the object id of each class"]
+    return "\n".join(lines) + "\n"
 
 
 def export_yolo(path, out, task: str = "detect", bbox: str = "amodal", min_visib: float = 0.1,

@@ -243,3 +243,25 @@ def test_instances_without_visible_pixels_or_below_min_visib_are_left_out_and_co
     none = select_instances([], chosen)
     assert keep == [2] and none == []
     assert (chosen.written, chosen.below, chosen.empty, chosen.images, chosen.without) == (1, 1, 1, 2, 1)
+
+
+def cut_composites(make_dataset):
+    """Composites of instances cut from renders, scaled: each with its own K."""
+    source = make_dataset("cutsrc", **{"renders.count": 6}) / "renders"
+    return make_dataset("cut", **composite_changes(source=str(source), count=6, source_min_visib_fract=0.5,
+                                                   occlusion="random")) / "composites"
+
+
+@pytest.mark.gl
+def test_cut_composites_with_their_own_K_are_exported_as_they_are(make_dataset, tmp_path):
+    from pvnet_data import export_bop
+    from pvnet_data.renderers import RendererFactory
+
+    cut = cut_composites(make_dataset)
+    ds = open_dataset(cut)
+    table, image_K = ds.instance_table(), np.stack([ds[i]["K"] for i in range(len(ds))])
+    assert not np.allclose(table["K"], image_K[table["sample"]])  # BOP could not hold them
+    with pytest.raises(PvnetDataError, match="its own intrinsics"):
+        export_bop(cut, tmp_path / "b", RendererFactory("osmesa", 1), progress=False)
+    done = export_coco(cut, tmp_path / "c", progress=False)
+    assert done.written == len(_load(tmp_path / "c").anns) > 0

@@ -121,3 +121,11 @@ def test_ultralytics_own_checks_accept_it(composites, tmp_path, task):
     data = check_det_dataset(str(tmp_path / "y" / "data.yaml"))
     labels = YOLODataset(img_path=data["train"], data=data, task=task, augment=False).get_labels()
     assert len(labels) == done.images and sum(len(lb["cls"]) for lb in labels) == done.written
+
+
+@pytest.mark.gl
+def test_cut_composites_with_their_own_K_are_exported_as_they_are(make_dataset, tmp_path):
+    from test_coco import cut_composites
+
+    done = export_yolo(cut_composites(make_dataset), tmp_path / "y", progress=False)
+    assert done.written == sum(len(f.read_text().splitlines()) for f in (tmp_path / "y" / "labels").iterdir()) > 0
