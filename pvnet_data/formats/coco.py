@@ -201,12 +201,16 @@ def write_image(ds, i: int, folder: Path, sample_id: str) -> str:
 
 def coco_box(inst: dict, visible: np.ndarray, bbox: str) -> list[int]:
     """The instance's COCO box: the visible pixels' (modal), or the whole
-    silhouette's (amodal, from its BOP ``bbox_obj``), clipped to the image."""
+    silhouette's (amodal, from its BOP ``bbox_obj``), clipped to the image and
+    grown to hold every visible pixel (an imported mask may reach past the
+    rendered silhouette)."""
+    vx, vy, vw, vh = pixel_extent(visible)
     if bbox == "modal" or int(inst["bbox_obj"][2]) < 0:
-        return pixel_extent(visible)
+        return [vx, vy, vw, vh]
     x, y, w, h = bop_bbox_extent(inst["bbox_obj"])
     H, W = visible.shape
-    x0, y0, x1, y1 = max(x, 0), max(y, 0), min(x + w, W), min(y + h, H)
+    x0, y0 = min(max(x, 0), vx), min(max(y, 0), vy)
+    x1, y1 = max(min(x + w, W), vx + vw), max(min(y + h, H), vy + vh)
     return [x0, y0, x1 - x0, y1 - y0]
 
 

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from pvnet_data import PvnetDataError, open_dataset
-from pvnet_data.formats.coco import SceneCoco, Selection, categories, export_coco, rle_counts, select_instances
+from pvnet_data.formats.coco import (SceneCoco, Selection, categories, coco_box, export_coco, rle_counts,
+                                     select_instances)
 from pvnet_data_app import cli
 
 from conftest import composite_changes
@@ -265,3 +266,14 @@ def test_cut_composites_with_their_own_K_are_exported_as_they_are(make_dataset, 
         export_bop(cut, tmp_path / "b", RendererFactory("osmesa", 1), progress=False)
     done = export_coco(cut, tmp_path / "c", progress=False)
     assert done.written == len(_load(tmp_path / "c").anns) > 0
+
+
+def test_amodal_box_is_clipped_and_holds_every_visible_pixel():
+    visible = np.zeros((10, 20), bool)
+    visible[2:5, 15:20] = True  # columns 15 to 19, rows 2 to 4
+    inside = {"bbox_obj": [12, 1, 30, 5]}  # BOP's box: columns 12 to 42, rows 1 to 6
+    assert coco_box(inside, visible, "amodal") == [12, 1, 8, 6]  # clipped at the image's right edge
+    assert coco_box(inside, visible, "modal") == [15, 2, 5, 3]
+    narrower = {"bbox_obj": [16, 3, 1, 0]}  # an imported mask reaching past the rendered silhouette
+    assert coco_box(narrower, visible, "amodal") == [15, 2, 5, 3]
+    assert coco_box({"bbox_obj": [-1, -1, -1, -1]}, visible, "amodal") == [15, 2, 5, 3]
