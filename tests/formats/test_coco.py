@@ -277,3 +277,11 @@ def test_amodal_box_is_clipped_and_holds_every_visible_pixel():
     narrower = {"bbox_obj": [16, 3, 1, 0]}  # an imported mask reaching past the rendered silhouette
     assert coco_box(narrower, visible, "amodal") == [15, 2, 5, 3]
     assert coco_box({"bbox_obj": [-1, -1, -1, -1]}, visible, "amodal") == [15, 2, 5, 3]
+
+
+def test_every_image_is_listed_also_with_no_instance_left(composites, tmp_path):
+    done = export_coco(composites, tmp_path / "c", min_visib=1.0, progress=False)
+    coco = _load(tmp_path / "c")
+    assert len(coco.imgs) == len(open_dataset(composites)) == done.images
+    empty = [i for i in coco.imgs if not coco.imgToAnns[i]]
+    assert len(empty) == done.without > 0

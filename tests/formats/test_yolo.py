@@ -129,3 +129,10 @@ def test_cut_composites_with_their_own_K_are_exported_as_they_are(make_dataset, 
 
     done = export_yolo(cut_composites(make_dataset), tmp_path / "y", progress=False)
     assert done.written == sum(len(f.read_text().splitlines()) for f in (tmp_path / "y" / "labels").iterdir()) > 0
+
+
+def test_an_image_with_no_instance_left_gets_an_empty_label_file(composites, tmp_path):
+    done = export_yolo(composites, tmp_path / "y", min_visib=1.0, progress=False)
+    files = sorted((tmp_path / "y" / "labels").iterdir())
+    assert len(files) == len(list((tmp_path / "y" / "images").iterdir())) == done.images
+    assert sum(f.read_text() == "" for f in files) == done.without > 0
