@@ -97,18 +97,20 @@ class SceneCoco:
 
     def add_instance(self, obj_id: int, visible: np.ndarray, whole: np.ndarray, visib_fract: float) -> None:
         """An instance of the last image: its object, its visible and whole
-        masks (H, W) inside the image and its ``visib_fract``. Skipped, as the script skips it, when either is empty
-        (the whole mask only for amodal boxes)."""
+        masks (H, W) inside the image and its ``visib_fract``. Skipped, as
+        the script skips it, when either mask is empty (the whole one only for
+        amodal boxes)."""
         area = int(np.count_nonzero(visible))
         if area == 0:
             return
+        rle = rle_counts(visible)
         for kind, mask in (("amodal", whole), ("modal", visible)):
             box = pixel_extent(np.asarray(mask) != 0)
             if box[2] <= 0:
                 continue
             anns = self.annotations[kind]
             anns.append({"id": len(anns) + 1, "image_id": self._im_id, "category_id": int(obj_id), "iscrowd": 0,
-                         "area": area, "bbox": box, "segmentation": rle_counts(visible),
+                         "area": area, "bbox": box, "segmentation": rle,
                          "width": int(visible.shape[1]), "height": int(visible.shape[0]),
                          "ignore": bool(visib_fract < BOP_IGNORE_BELOW)})
 
