@@ -4,7 +4,8 @@
 # photo as the world's environment light, a fixed K (fx = fy = 700, centred).
 # What differs from pvnet-rendering is listed in docs/cycles.md. Needs Blender:
 # `pvnet-data install-cycles` once, then `pvnet-data render recipes/pvnet_rendering.yaml`
-# (about 3 s an image on 2 CPU cores; --set cycles.device=OPTIX on an NVIDIA GPU).
+# (about 2 s an image on 2 idle CPU cores, docs/cycles.md; --set cycles.device=OPTIX on an NVIDIA GPU).
+# The object is about 20 % darker than pyrender draws it: metallic 1 under the photo's light (docs/cycles.md).
 schema: 1
 name: pvnet_rendering
 seed: 0

@@ -197,6 +197,9 @@ def install(env: Path | None = None, wheel: str | None = None, quiet: bool = Fal
     try:
         env.parent.mkdir(parents=True, exist_ok=True)
         stage = Path(tempfile.mkdtemp(prefix=f".{env.name}.partial-", dir=env.parent))
+        umask = os.umask(0)
+        os.umask(umask)
+        stage.chmod(0o777 & ~umask)  # mkdtemp's 0700 is no environment's
     except OSError as exc:
         raise PvnetDataError(f"install-cycles: cannot write in {env.parent} ({exc.strerror})") from None
     staged = _python_of(stage)
@@ -217,7 +220,7 @@ def install(env: Path | None = None, wheel: str | None = None, quiet: bool = Fal
             print(f"install-cycles: making Blender's environment ({BPY_REQUIREMENT}, {NUMPY_REQUIREMENT}; about 1 GB) "
                   f"in {env}", file=sys.stderr)
         step(f"making a virtual environment with {base_python or sys.executable}",
-             [base_python or sys.executable, "-m", "venv", str(stage)])
+             [base_python or sys.executable, "-m", "venv", "--prompt", env.name, str(stage)])
         step(f"installing {wheel or BPY_REQUIREMENT} and {NUMPY_REQUIREMENT}",
              [str(staged), "-m", "pip", "install", "-q", "--disable-pip-version-check", NUMPY_REQUIREMENT,
               wheel or BPY_REQUIREMENT])

@@ -20,7 +20,11 @@ pyrender's single-sampled colour does) and the part pastes it as usual.
 **Determinism.** Each render's seed is ``cycles.seed`` plus a digest of what
 it draws (object, pose, K, size), so it is the same on any worker; Cycles on a
 CPU with a fixed seed gives the same bytes (denoising off). Threads do not
-change the result.
+change the result. The seed is not enough: Cycles' noise also depends on the
+order of its objects and lights, so the worker builds Cycles' scene afresh for
+every render but a further view of the scene it drew just before
+(:meth:`renderers.cycles_worker.Worker._render`): what a sample looks like
+does not depend on what its Blender process drew before.
 
 **Units.** pyrender's point and spot lights are in candela, Blender's in
 watts: power = 4 pi intensity (the same radiance for a diffuse surface);
