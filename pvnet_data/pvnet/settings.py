@@ -16,7 +16,7 @@ from pvnet_data.errors import PvnetDataError, SpecError, validation_field, valid
 from pvnet_data.overrides import apply_overrides, override_of
 from pvnet_data.spec import DatasetSpec, TrainSpec, load_spec
 
-__all__ = ["OPTIONS", "run_settings", "validate_train_spec", "option_error"]
+__all__ = ["OPTIONS", "run_settings", "validate_train_spec", "option_error", "spec_parts"]
 
 #: The command-line options of the train settings given one by one (the
 #: ``options`` of :func:`run_settings` and :func:`pvnet_data.pvnet.train.resume`):
@@ -33,7 +33,13 @@ def validate_train_spec(data: dict, blame) -> TrainSpec:
         return TrainSpec.model_validate(data)
     except ValidationError as exc:
         err = exc.errors()[0]
-        raise blame(validation_field(err["loc"]), validation_message(err)) from None
+        raise blame(validation_field(err["loc"]), _train_words(validation_message(err))) from None
+
+
+def _train_words(message: str) -> str:
+    """A message about a train setting, sending the reader to the page that
+    lists them (docs/training.md), not to the spec's (docs/spec.md)."""
+    return message.replace("docs/spec.md lists the fields", "docs/training.md lists the train settings")
 
 
 def option_error(field: str, message: str, options: dict) -> PvnetDataError | None:
@@ -58,19 +64,34 @@ def _load_spec_file(spec_file, overrides) -> DatasetSpec:
         else:
             item = override_of(exc.field, overrides)
             if item is None:
+                if exc.field.split(".")[0].split("[")[0] == "train":
+                    raise SpecError(exc.file, exc.field, _train_words(exc.message)) from None
                 raise
         key = item.partition("=")[0].strip()
-        message = exc.message
+        message = _train_words(exc.message) if key.startswith("train.") else exc.message
         if message.startswith("unknown key") and key.split(".")[0] in TrainSpec.model_fields:
             message += f"; with a spec file, train settings are in its train: section (--set train.{item})"
         raise PvnetDataError(f"--set {item}: {message}") from None
+
+
+def spec_parts(ds_spec: DatasetSpec) -> list[str]:
+    """The parts ``pvnet-data render`` makes for a spec, in its order (the
+    plans of :func:`pvnet_data.generation.render_job.spec_plans`, without
+    loading what they need): ``renders`` unless ``renders.count`` is 0,
+    ``composites`` and ``scenes`` when the spec has those sections with a
+    count."""
+    made = [("renders", ds_spec.renders.count > 0 and bool(ds_spec.objects)),
+            ("composites", ds_spec.composites is not None and ds_spec.composites.count > 0),
+            ("scenes", ds_spec.scenes is not None and ds_spec.scenes.count > 0)]
+    return [name for name, yes in made if yes]
 
 
 def _spec_data(spec_file, overrides) -> tuple[dict, list[Path], list[Path]]:
     """A dataset spec's train: section and its data sets: names without a slash
     are parts of the spec's output.dir (``composites`` left out when the spec
     makes none), other paths, and ``backbone_weights``, are relative to the
-    spec file."""
+    spec file. Without ``train.data`` in the spec (or a ``--set`` of it), the
+    data are the parts the spec makes (:func:`spec_parts`)."""
     ds_spec = _load_spec_file(spec_file, overrides)
     root = Path(ds_spec.output.dir)
 
@@ -80,7 +101,13 @@ def _spec_data(spec_file, overrides) -> tuple[dict, list[Path], list[Path]]:
     def where(name):
         return root / name if part(name) else ds_spec.resolve(Path(name))
 
-    names = [n for n in ds_spec.train.data if not (n == "composites" and ds_spec.composites is None)]
+    if "data" in ds_spec.train.model_fields_set:
+        names = [n for n in ds_spec.train.data if not (n == "composites" and ds_spec.composites is None)]
+    else:
+        names = spec_parts(ds_spec)
+        if not names:
+            raise PvnetDataError(f"{spec_file}: train.data: the spec makes nothing to train on (renders.count is 0 "
+                                 "and it has no composites: or scenes: section); give train.data")
     for field, given in (("train.data", names), ("train.val", ds_spec.train.val)):
         for name in given:
             if not where(name).exists():
@@ -120,8 +147,9 @@ def _train_overrides(base: dict, overrides) -> tuple[dict, dict[str, str]]:
     try:
         wrapped = apply_overrides({"train": base}, items)
     except SpecError as exc:
-        item = override_of(exc.field, items)
-        raise PvnetDataError(f"--set {keys.get(item, exc.field)}: {exc.message}") from None
+        # apply_overrides names the override itself (``--set train.epochs=[1``) or the field it set
+        item = exc.field[len("--set "):] if exc.field.startswith("--set ") else override_of(exc.field, items)
+        raise PvnetDataError(f"--set {keys.get(item, item or exc.field)}: {exc.message}") from None
     return wrapped["train"], keys
 
 
@@ -133,10 +161,11 @@ def run_settings(spec_file=None, overrides=(), data=None, val=None,
         spec_file: a dataset spec file whose train: section and output to use;
             ``data`` and ``val`` are not used with one.
         overrides: ``key=value`` overrides: of the spec file's fields (e.g.
-            ``train.epochs=10``) with one, else of train settings (``lr=0.01``,
-            applied after ``options``).
+            ``train.epochs=10``) with one, else of train settings (``lr=0.01``).
+        options: train settings given one by one (None values are not given);
+            they override both the spec file and ``overrides`` (``--epochs 1``
+            wins over ``--set train.epochs=10``).
         data, val: data sets (or parts) to train and validate on, without a spec file.
-        options: train settings given one by one (None values are not given).
 
     Returns:
         ``(train_spec, data_paths, val_paths)``.
@@ -166,11 +195,15 @@ def run_settings(spec_file=None, overrides=(), data=None, val=None,
         data_paths, val_paths = [Path(p) for p in (data or [])], [Path(p) for p in (val or [])]
         if not data_paths:
             raise PvnetDataError("give a spec file or --data DATASET... (the data sets to train on)")
-        base, keys = _train_overrides(dict(options), overrides)
+        base, keys = _train_overrides({}, overrides)
+        base.update(options)  # as with a spec file: an option overrides a --set of the same setting
 
-        def blame(field, message):  # overrides apply after the options
+        def blame(field, message):
+            error = option_error(field, message, options)
+            if error is not None:
+                return error
             item = override_of(f"train.{field}", list(keys))
             if item is not None:
                 return PvnetDataError(f"--set {keys[item]}: {message}")
-            return option_error(field, message, options) or PvnetDataError(f"train.{field}: {message}")
+            return PvnetDataError(f"train.{field}: {message}")
     return validate_train_spec(base, blame), data_paths, val_paths

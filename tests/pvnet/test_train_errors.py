@@ -85,7 +85,7 @@ def image(tmp_path):
     (["--set", "epochs=0"], "--set epochs=0: ", "got 0"),
     (["--set", "train.epochs=10", "--set", "train.epochs=-2"], "--set train.epochs=-2: ", "got -2"),
     (["--set", "train.augment.rotate_p=2"], "--set train.augment.rotate_p=2: ", "got 2"),
-    (["--set", "train.nosuch=1"], "--set train.nosuch=1: ", "unknown key"),
+    (["--set", "train.nosuch=1"], "--set train.nosuch=1: ", "unknown key (check its spelling; docs/training.md lists"),
     (["--set", "renders.count=3"], "--set renders.count=3: ", "only train settings"),
     (["--set", "noequals"], "--set noequals: ", "expected KEY=VALUE"),
     (["--set", "train.epochs=[1"], "--set train.epochs=[1: ", "not valid YAML"),
@@ -144,6 +144,72 @@ def test_set_applies_to_the_spec_files_train_section(tmp_path):
     assert settings.epochs == 5 and data[0] == tmp_path / "out2" / "renders"
     settings, _, _ = run_settings(None, ["train.lr=0.01", "epochs=7"], data=[tmp_path / "out" / "renders"])
     assert (settings.lr, settings.epochs) == (0.01, 7)
+
+
+def test_an_unknown_train_key_sends_the_reader_to_docs_training(capfd, tmp_path, write_spec):
+    """train: fields are listed in docs/training.md, not in docs/spec.md (which
+    the spec's own unknown keys still name)."""
+    (tmp_path / "out" / "renders").mkdir(parents=True)
+    bad = write_spec("bad.yaml", **{"train.nosuch": 1})
+    message = refused(capfd, "train", bad, "--out", tmp_path / "run")
+    assert message == (f"{bad}: train.nosuch: unknown key (check its spelling; docs/training.md lists the train "
+                       "settings)")
+    spec = write_spec()
+    message = refused(capfd, "train", spec, "--out", tmp_path / "run", "--set", "train.augment.nosuch=1")
+    assert message.startswith("--set train.augment.nosuch=1: unknown key") and "docs/training.md" in message
+    message = refused(capfd, "train", spec, "--out", tmp_path / "run", "--set", "nosuch=1")  # a spec key
+    assert "docs/spec.md lists the fields" in message and "docs/training.md" not in message
+    assert not (tmp_path / "run").exists()
+
+
+def test_an_option_overrides_a_set_of_the_same_setting(tmp_path, write_spec):
+    """As train --help says ("Options override both"): --epochs 1 wins over
+    --set train.epochs=10, with a spec file or without one."""
+    from pvnet_data.pvnet.settings import run_settings
+
+    (tmp_path / "out" / "renders").mkdir(parents=True)
+    data = [tmp_path / "out" / "renders"]
+    spec = write_spec(**{"train.epochs": 7})
+    for spec_file, kwargs in ((None, {"data": data}), (spec, {})):
+        settings, _, _ = run_settings(spec_file, ["train.epochs=10", "train.lr=0.01"], options={"epochs": 1}, **kwargs)
+        assert (settings.epochs, settings.lr) == (1, 0.01), spec_file
+        settings, _, _ = run_settings(spec_file, ["train.epochs=10"], **kwargs)
+        assert settings.epochs == 10
+    settings, _, _ = run_settings(None, ["epochs=0"], data=data, options={"epochs": 3})  # the --set is overridden
+    assert settings.epochs == 3
+    with pytest.raises(Exception, match="^--epochs: .*got 0"):  # the option's own value is still checked
+        run_settings(None, ["train.epochs=10"], data=data, options={"epochs": 0})
+
+
+@pytest.mark.parametrize("changes, parts", [
+    ({}, ["renders"]),
+    ({"composites": {"count": 2}}, ["renders", "composites"]),
+    ({"renders.count": 0, "scenes": {"count": 2, "views": 2}}, ["scenes"]),
+    ({"scenes": {"count": 1, "views": 2}, "composites": {"count": 2}}, ["renders", "composites", "scenes"]),
+])
+def test_train_data_defaults_to_the_parts_the_spec_makes(tmp_path, write_spec, changes, parts):
+    """A scenes-only spec trains on its scenes: train.data's default is what
+    `pvnet-data render SPEC` makes (its plans), not renders and composites."""
+    from pvnet_data.generation.render_job import spec_plans
+    from pvnet_data.pvnet.settings import run_settings, spec_parts
+    from pvnet_data.spec import load_spec
+
+    spec = write_spec(**changes)
+    assert spec_parts(load_spec(spec)) == [p.name for p in spec_plans(load_spec(spec))] == parts
+    for part in ("renders", "composites", "scenes"):
+        (tmp_path / "out" / part).mkdir(parents=True)
+    _, data, _ = run_settings(spec)
+    assert data == [tmp_path / "out" / p for p in parts]
+    _, data, _ = run_settings(spec, ["train.data=[renders]"])  # given: taken as it is
+    assert data == [tmp_path / "out" / "renders"]
+
+
+@pytest.mark.torch
+def test_a_scenes_only_spec_is_not_sent_to_render_renders(capfd, tmp_path, write_spec):
+    spec = write_spec(**{"renders.count": 0, "scenes": {"count": 2, "views": 2}})
+    message = refused(capfd, "train", spec, "--out", tmp_path / "run")
+    assert message.startswith(f"{spec}: train.data: {tmp_path / 'out' / 'scenes'} does not exist; make it first with "
+                              f"`pvnet-data render {spec}`"), message
 
 
 # ---------------------------------------------------------------------------------------------- model files
