@@ -186,7 +186,8 @@ def _evaluate(args) -> int:
     model = Path(args.model)
     out = Path(args.out) if args.out else (model.parent if model.is_file() else model) / "eval"
     result = evaluate(args.model, [Path(p) for p in args.data], out, pnp=args.pnp, device=device, limit=args.limit,
-                      progress=not args.quiet, overwrite=args.overwrite)
+                      progress=not args.quiet, overwrite=args.overwrite,
+                      allow_other_objects=args.allow_other_objects)
     print(format_table(result))
     print(f"wrote {out}/results.json, results.csv, curves.png and result pictures")
     return 0
@@ -236,6 +237,7 @@ def _predict(args) -> int:
         from pvnet_data.pvnet.checkpoint import load_model
         from pvnet_data.pvnet.device import resolve_device
         from pvnet_data.pvnet.evaluate import draw_poses
+        from pvnet_data.pvnet.objects import training_boxes
         from pvnet_data.pvnet.predict import predict_poses
     except ImportError as exc:
         raise PvnetDataError(f"predict needs torch ({exc}); install it with `pip install -e '.[train]'` "
@@ -263,21 +265,18 @@ def _predict(args) -> int:
     model_path = Path(args.model)
     settings = (model_path if model_path.is_dir() else model_path.parent) / "settings.json"
     if settings.is_file():
-        from pvnet_data import open_dataset
-
         try:
             data_sets = json.loads(settings.read_text())["data"]
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise PvnetDataError(f"{settings}: not the settings of a pvnet-data run ({type(exc).__name__}: {exc})") \
                 from None
         try:
-            for d in data_sets:
-                for oid, info in open_dataset(d).objects.items():
-                    corners.setdefault(oid, info["corners_3d"])
+            corners, notes = training_boxes(classes, data_sets)
         except PvnetDataError as exc:  # the poses need no data set; only the pictures' 3D boxes do
-            corners = {}
-            print(f"pvnet-data predict: note: no pose pictures: the objects' 3D boxes come from the data sets "
-                  f"in {settings}, and {exc}", file=sys.stderr)
+            corners, notes = {}, [f"no pose pictures: the objects' 3D boxes come from the data sets in {settings}, "
+                                  f"and {exc}"]
+        for note in notes:
+            print(f"pvnet-data predict: note: {note}", file=sys.stderr)
     out = Path(args.out)
     model_file = model_path if model_path.is_file() else model_path / "model.pt"
     results = []
@@ -568,6 +567,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--overwrite", action="store_true",
                    help="replace an earlier evaluation in --out (default: refuse it, so evaluating a run again "
                         "into its RUN/eval needs --overwrite); a folder holding anything else is never replaced")
+    e.add_argument("--allow-other-objects", action="store_true",
+                   help="evaluate, with a warning, where an object id of the model names another object in a data "
+                        "set (another mesh, told by its digest, diameter and surface: docs/training.md; default: "
+                        "refuse it)")
     e.add_argument("--quiet", action="store_true", help="no progress bar (default: shown)")
     e.set_defaults(func=_evaluate)
 

@@ -11,6 +11,7 @@ import torch
 from pvnet_data.errors import DatasetError
 from pvnet_data.geometry import project_points
 from pvnet_data.pvnet.augment import augment, augment_stored
+from pvnet_data.pvnet.objects import object_mesh
 from pvnet_data.pvnet.symmetry import canonical_pose, symmetry_transforms
 from pvnet_data.pvnet.targets import class_labels, vector_targets
 
@@ -19,12 +20,16 @@ __all__ = ["ClassTable", "class_table", "PVNetData", "split_items"]
 
 @dataclass(frozen=True)
 class ClassTable:
-    """The objects a model knows: class index i is ``obj_ids[i]``."""
+    """The objects a model knows: class index i is ``obj_ids[i]``; ``digests``:
+    each object's mesh digest (:func:`pvnet_data.pvnet.objects.mesh_digest`,
+    None for an object without a model file), None in a model saved before
+    they were recorded."""
 
     obj_ids: tuple[int, ...]
     keypoints_3d: tuple  # per class, (K+1, 3)
     diameters: tuple
     names: tuple
+    digests: tuple | None = None
 
     @property
     def num_classes(self) -> int:
@@ -38,17 +43,24 @@ class ClassTable:
         return self.obj_ids.index(obj_id)
 
     def to_json(self) -> dict:
-        return {"obj_ids": list(self.obj_ids), "keypoints_3d": [np.asarray(k).tolist() for k in self.keypoints_3d],
-                "diameters": list(self.diameters), "names": list(self.names)}
+        d = {"obj_ids": list(self.obj_ids), "keypoints_3d": [np.asarray(k).tolist() for k in self.keypoints_3d],
+             "diameters": list(self.diameters), "names": list(self.names)}
+        if self.digests is not None:
+            d["mesh_digests"] = list(self.digests)
+        return d
 
     @classmethod
     def from_json(cls, d) -> "ClassTable":
+        digests = d.get("mesh_digests")
+        if digests is not None and len(digests) != len(d["obj_ids"]):
+            raise ValueError(f"{len(digests)} mesh digests for {len(d['obj_ids'])} objects")
         return cls(tuple(d["obj_ids"]), tuple(np.asarray(k) for k in d["keypoints_3d"]), tuple(d["diameters"]),
-                   tuple(d["names"]))
+                   tuple(d["names"]), None if digests is None else tuple(digests))
 
 
 def class_table(datasets) -> ClassTable:
-    """Every object of the data sets, sorted by id; their keypoints must agree."""
+    """Every object of the data sets, sorted by id, with the digest of its mesh
+    (from the first data set that has it); their keypoints must agree."""
     objs: dict[int, dict] = {}
     for ds in datasets:
         for obj_id, info in ds.objects.items():
@@ -61,8 +73,10 @@ def class_table(datasets) -> ClassTable:
     if len(counts) != 1:
         raise DatasetError(datasets[0].root, f"objects have different keypoint counts {sorted(counts)}")
     ids = tuple(sorted(objs))
+    meshes = {i: object_mesh(objs[i]) for i in ids}
     return ClassTable(ids, tuple(objs[i]["keypoints_3d"] for i in ids), tuple(objs[i]["diameter"] for i in ids),
-                      tuple(objs[i]["name"] for i in ids))
+                      tuple(objs[i]["name"] for i in ids),
+                      tuple(None if meshes[i] is None else meshes[i].digest for i in ids))
 
 
 class PVNetData(torch.utils.data.Dataset):

@@ -50,24 +50,32 @@ def predict_poses_batch(model, classes, images: list[np.ndarray], Ks: list[np.nd
     for all of them, then voting per image on the device. Returns one list of
     instances per image."""
     seeds = list(range(len(images))) if seeds is None else seeds
-    x = torch.from_numpy(np.stack(images)).to(device)
-    seg, vertex = model(normalize(x))
+    seg, vertex = _forward(model, images, device)
     return [poses_from_outputs(seg[b], vertex[b], classes, K, pnp, seed, min_pixels)
             for b, (K, seed) in enumerate(zip(Ks, seeds))]
 
 
+@torch.no_grad()
+def _forward(model, images: list[np.ndarray], device):
+    """The network's ``(seg, vertex)`` for images of one size, in one pass."""
+    return model(normalize(torch.from_numpy(np.stack(images)).to(device)))
+
+
 def predict_in_batches(model, classes, samples, device="cpu", pnp: str = "uncertainty", batch_size: int = 8):
     """Predictions for a stream of ``(seed, sample)`` pairs (samples with ``rgb``
-    and ``K``), ``batch_size`` consecutive images of one size to a forward pass
-    (:func:`predict_poses_batch`); yields ``(seed, sample, instances found)`` in order."""
+    and ``K``), ``batch_size`` consecutive images of one size to a forward pass,
+    then voting and PnP per image as :func:`predict_poses_batch` does; yields
+    ``(seed, sample, instances found)`` in order, each image as soon as its
+    poses are found (so that a progress bar over the results counts finished
+    images, not images read)."""
     pending: list = []
 
     def flush():
-        found = predict_poses_batch(model, classes, [s["rgb"] for _, s in pending], [s["K"] for _, s in pending],
-                                    device, pnp, seeds=[seed for seed, _ in pending])
-        out = [(seed, s, f) for (seed, s), f in zip(pending, found)]
+        batch = list(pending)
         pending.clear()
-        return out
+        seg, vertex = _forward(model, [s["rgb"] for _, s in batch], device)  # outputs without gradients
+        for b, (seed, s) in enumerate(batch):
+            yield seed, s, poses_from_outputs(seg[b], vertex[b], classes, s["K"], pnp, seed)
 
     for seed, sample in samples:
         if pending and (len(pending) == batch_size or pending[0][1]["rgb"].shape != sample["rgb"].shape):

@@ -88,3 +88,38 @@ def test_metrics_on_hand_made_cases():
     assert metrics.auc([0.0, 0.0]) == pytest.approx(1.0, abs=1e-3)
     assert metrics.auc([0.05]) == pytest.approx(0.5, abs=2e-3)
     assert metrics.mask_iou(np.eye(4, dtype=bool), np.ones((4, 4), bool)) == 0.25
+
+
+# Voted keypoints of a torus model on a cylinder's image (what a model gives for an object it never learnt):
+# no pose fits them, and Levenberg-Marquardt ran off to t = 3e12 m, the "pose" behind an ADD of 4e33 mm.
+NO_FIT_KP3 = [[0.05394, 0.01073, 0.0], [0.01073, 0.05394, 0.0], [-0.05394, 0.01073, 0.0], [-0.01073, -0.05394, 0.0],
+              [0.03889, -0.03889, 0.0], [-0.03056, 0.04573, 0.0], [-0.04573, -0.03056, 0.0],
+              [0.02423, 0.02423, 0.01386], [0.0, 0.0, 0.0]]
+NO_FIT_MEAN = [[-1.5, -52.7], [-118.0, -137.1], [129.8, 76.0], [73.0, 126.9], [-0.4, 89.0], [21.4, 227.2],
+               [-22.8, 23.9], [-107.0, 206.9], [125.5, 57.8]]
+NO_FIT_COV = [[[2677567.8, 3343739.0], [3343739.0, 4201730.5]], [[560672.2, 546795.6], [546795.6, 565779.1]],
+              [[1495254.5, 1215683.8], [1215683.6, 1046171.4]], [[171236.2, -551619.0], [-551618.9, 1979409.6]],
+              [[95821.1, -20684.9], [-20684.9, 5918.3]], [[1999220.4, -3891980.0], [-3891980.0, 7656463.0]],
+              [[493217.0, 100561.0], [100561.0, 22289.2]], [[277532.4, -425626.1], [-425626.1, 998395.8]],
+              [[35118.0, 10558.4], [10558.4, 3277.4]]]
+NO_FIT_K = [[143.1, 0.0, 80.3], [0.0, 143.4, 60.6], [0.0, 0.0, 1.0]]
+
+
+def test_keypoints_that_fit_no_pose_give_no_pose_not_one_at_infinity():
+    with pytest.raises(ValueError, match="ran off to .* m, where the object spans .* px: the keypoints fit no pose"):
+        uncertainty_pnp(NO_FIT_KP3, NO_FIT_MEAN, NO_FIT_COV, NO_FIT_K)
+
+
+def test_a_pose_out_of_view_is_no_pose():
+    from pvnet_data.pvnet.pnp import checked_pose
+
+    X = np.random.default_rng(2).normal(size=(9, 3)) * 0.04
+    R = np.eye(3)
+    R0, t0 = checked_pose(R, np.array([0.0, 0.0, 0.6]), X, K)  # in view: given back as it is
+    assert np.array_equal(t0, [0.0, 0.0, 0.6]) and R0 is R
+    with pytest.raises(ValueError, match="behind the camera"):
+        checked_pose(R, np.array([0.0, 0.0, -0.6]), X, K)
+    with pytest.raises(ValueError, match="not finite"):
+        checked_pose(R, np.array([0.0, np.nan, 0.6]), X, K)
+    with pytest.raises(ValueError, match="ran off to 1e\\+30 m"):
+        checked_pose(R, np.array([0.0, 0.0, 1e30]), X, K)
