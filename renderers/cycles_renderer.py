@@ -324,6 +324,8 @@ class CyclesRenderer:
             self._answers.close()
             self._log.close()
             self._proc = None
+        self._sent.clear()  # a Blender started after this has none of them
+        self._scene_key = None
 
 
 def hash_key(key) -> float:
