@@ -294,7 +294,8 @@ def _predict(args) -> int:
                 if not cv2.imwrite(str(picture), img[..., ::-1]):
                     raise PvnetDataError(f"{out / picture.name}: cannot write this picture")
         write_json_atomic(tmp / "poses.json", results)
-    print(f"wrote {out}/poses.json ({sum(len(r['instances']) for r in results)} poses in {len(results)} images)")
+    poses = sum(len(r["instances"]) for r in results)
+    print(f"wrote {out}/poses.json ({_counted(poses, 'pose')} in {_counted(len(results), 'image')})")
     return 0
 
 
