@@ -197,8 +197,8 @@ class SceneContext:
             draw = rng if attempt == 0 else placement_rng(spec.seed, s, attempt)
             try:
                 settled = settle(shapes, room, draw, sc.placement, min_gap_m=sc.min_gap_m)
-            except PlacementFailed as exc:  # upright: no free place this time
-                why[exc.message] = why.get(exc.message, 0) + 1
+            except PlacementFailed:  # upright: no free place this time
+                why["no free place upright"] = why.get("no free place upright", 0) + 1
                 continue
             except SpecError as exc:  # the objects themselves cannot fit: no placement helps
                 field = {"room.size_m": "scenes.room.size_m", "room.spawn_size_m": "scenes.spawn_size_m"}.get(
@@ -222,10 +222,11 @@ class SceneContext:
         reasons = ", ".join(f"{k}: {n}" for k, n in why.items())
         field = "scenes.room.height_m" if CEILING in why else (
             "scenes.spawn_size_m" if sc.placement == "upright" else "scenes.placement")
+        advice = ("a larger scenes.spawn_size_m" if sc.placement == "upright" else
+                  "a larger or taller room, or placement: upright")
         raise SpecError(spec.source, field, f"scene {s}: none of {PLACEMENT_ATTEMPTS} placements of its "
                                             f"{len(chosen)} objects could be used ({reasons}); fewer "
-                                            "scenes.instances or distractors, a larger or taller room, or "
-                                            "placement: upright")
+                                            f"scenes.instances or distractors, or {advice}")
 
     def _draw_view(self, rng, setup: SetUp):
         """A camera (module docstring): ``(R_cam_from_world, t, params)``, or

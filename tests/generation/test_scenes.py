@@ -317,3 +317,26 @@ def test_a_scene_that_never_comes_to_rest_stops_the_command_naming_the_setting(t
     monkeypatch.setattr(part, "settle", through_the_ceiling)
     with pytest.raises(SpecError, match=r"scenes\.room\.height_m: .*the pile rises through the ceiling: 8"):
         _context(tmp_path).setup(0)
+
+
+def test_upright_with_no_free_place_this_time_is_placed_again(tmp_path, monkeypatch):
+    from pvnet_data.generation import scenes as part
+    from pvnet_data.generation.physics import PlacementFailed
+
+    real, calls = part.settle, []
+
+    def crowded_once(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise PlacementFailed(None, "room.spawn_size_m", "no free place for object 3")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(part, "settle", crowded_once)
+    setup = _context(tmp_path, placement="upright").setup(0)
+    assert setup.params["placement_attempts"] == 2 and len(calls) == 2
+    monkeypatch.setattr(part, "settle", lambda *a, **k: (_ for _ in ()).throw(
+        PlacementFailed(None, "room.spawn_size_m", "no free place")))
+    with pytest.raises(SpecError, match=r"scenes\.spawn_size_m: scene 0: none of 8 placements .*\(no free place "
+                                        r"upright: 8\); fewer scenes\.instances or distractors, or a larger "
+                                        r"scenes\.spawn_size_m"):
+        _context(tmp_path, placement="upright").setup(0)
