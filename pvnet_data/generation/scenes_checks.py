@@ -16,6 +16,9 @@ were made:
   :data:`~pvnet_data.generation.physics.MAX_COVER` floors;
 * ``placement: upright``: their upright footprints covering more than the
   spawn square;
+* cameras that are always too near: the farthest camera from a target's
+  centre plus that centre's distance to its nearest hull vertex less than
+  ``cameras.min_distance_m``, so that some vertex of the target is nearer;
 * cameras that cannot be inside the room: no distance and elevation in
   ``scenes.cameras``' ranges puts one inside the walls, above the floor and
   under the ceiling even from the most favourable point of interest (the
@@ -47,6 +50,7 @@ def check_scenes(spec) -> None:
     models = spec_models(spec)
     if not models:
         return
+    _check_camera_distance(spec, models)
     most = int(sc.instances[1])
     n = most * len(models)
     at_most = (f"at the largest count scenes.instances allows ({most} of each of the {len(models)} objects, "
@@ -94,3 +98,18 @@ def _check_cameras(spec) -> None:
                         f"{room.size_m:g} x {room.size_m:g} x {room.height_m:g} m ({CAMERA_MARGIN_M * 100:g} cm inside "
                         "its walls, floor and ceiling), even from the floor's centre: every view would be skipped; "
                         "nearer cameras (scenes.cameras.distance_m) or a larger scenes.room")
+
+
+def _check_camera_distance(spec, models) -> None:
+    """Whether some camera can keep ``cameras.min_distance_m`` from every
+    object: a camera ``d`` from a target's centre has a vertex of the target
+    within ``d`` plus the centre's distance to its nearest vertex."""
+    cams = spec.scenes.cameras
+    reach = max(float(cams.distance_m[1]) + float(np.linalg.norm(m.hull_vertices - m.info.center_3d, axis=1).min())
+                for m in models)
+    if reach < cams.min_distance_m:
+        raise SpecError(spec.source, "scenes.cameras.min_distance_m",
+                        f"every camera would be nearer than {cams.min_distance_m:g} m to its target (at most "
+                        f"{cams.distance_m[1]:g} m from the target's centre, {reach:.3g} m from its nearest vertex): "
+                        "every view would be skipped; a smaller scenes.cameras.min_distance_m or farther "
+                        "scenes.cameras.distance_m")

@@ -83,6 +83,14 @@ def test_cameras_that_cannot_be_inside_the_room_stop_before_writing(tmp_path):
     check_scenes(scene_spec(tmp_path, room={"size_m": 0.5, "height_m": 2.0}, cameras={"distance_m": [1.0, 1.5]})[0])
 
 
+def test_cameras_that_are_always_too_near_stop_before_writing(tmp_path):
+    # Cameras at most 0.1 m from a target's centre, none nearer than 0.3 m to any object: never.
+    spec, path = scene_spec(tmp_path, cameras={"distance_m": [0.05, 0.1]})
+    refuses_before_writing(spec, path, "scenes.cameras.min_distance_m",
+                           r"every camera would be nearer than 0\.3 m to its target.*every view would be skipped")
+    check_scenes(scene_spec(tmp_path, cameras={"distance_m": [0.05, 0.1], "min_distance_m": 0.0})[0])
+
+
 def test_the_recipe_passes_the_checks():
     check_scenes(load_spec(REPO / "recipes" / "scenes.yaml"))
 
