@@ -751,17 +751,48 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _import_uninterrupted(*modules: str) -> None:
+    """Import ``modules`` with Ctrl-C held back until they are loaded. trimesh
+    imports its optional dependencies (SciPy among them) inside ``except
+    BaseException``, so a Ctrl-C that lands while they load is swallowed there
+    and the command runs on as if nothing was pressed (seen: a render
+    interrupted in its first two seconds finished). Held back, it is raised
+    the moment the imports end, as a KeyboardInterrupt of the command's own.
+    (Blocking the signal would not do: another thread, OpenBLAS's, takes it.)"""
+    import importlib
+    import signal
+
+    pressed = []
+    try:
+        previous = signal.signal(signal.SIGINT, lambda *_: pressed.append(True))
+    except ValueError:  # not the main thread (main called from a thread): import as it comes
+        previous = None
+    try:
+        for name in modules:
+            importlib.import_module(name)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+    if pressed:
+        raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     from pvnet_data.errors import PvnetDataError
 
     # OpenCV's own log lines ("[ WARN:0@2.2] global loadsave.cpp ...") never reach the user: every
     # failure they report is one of ours, named (set before cv2 loads, so workers inherit it).
     os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)  # loads the spec module for the options' ranges
+    except KeyboardInterrupt:
+        print("pvnet-data: interrupted", file=sys.stderr)
+        return 130
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
     # PyOpenGL says at INFO that its optional accelerator is not installed: nothing a user must act on.
     logging.getLogger("OpenGL").setLevel(logging.WARNING)
     try:
+        _import_uninterrupted("trimesh")
         return int(args.func(args) or 0)
     except PvnetDataError as exc:
         print(f"pvnet-data {args.command}: error: {exc}", file=sys.stderr)

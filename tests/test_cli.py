@@ -147,3 +147,30 @@ def test_render_says_what_it_did_in_words_a_shell_takes(write_spec, tmp_path):
     assert {s["params"]["background"] for s in open_dataset(out)} == {"good.jpg"}
     r = run("render", spec, "--workers", "1", "--quiet")
     assert r.returncode == 0 and r.stdout.startswith(f"already complete, nothing to make: {out} (12 renders)")
+
+
+def test_ctrl_c_during_imports_that_swallow_it_still_interrupts(tmp_path, monkeypatch):
+    """trimesh imports its optional dependencies inside `except BaseException`:
+    a Ctrl-C landing there was swallowed and the command ran on. The command's
+    imports hold Ctrl-C back and raise it when they end."""
+    import signal
+
+    (tmp_path / "swallows.py").write_text(
+        "import os, signal, time\n"
+        "try:\n"
+        "    os.kill(os.getpid(), signal.SIGINT)\n"
+        "    time.sleep(0.2)\n"
+        "except BaseException:\n"
+        "    pass\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.syspath_prepend(str(REPO))
+    import cli
+
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    with pytest.raises(KeyboardInterrupt):
+        cli._import_uninterrupted("swallows")
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
+    sys.modules.pop("swallows")
+    import importlib
+
+    importlib.import_module("swallows")  # a plain import loses it: what the command met before

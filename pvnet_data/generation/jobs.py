@@ -294,9 +294,13 @@ def _run(job: Job, runner, progress: bool, overwrite: bool, renderer_factory) ->
         with DatasetLock(job.root):
             try:
                 return _run_locked(job, runner, progress, overwrite, renderer_factory)
-            except BaseException:
-                if fresh and _made_nothing(job.root):
-                    _remove_unmade(job.root)
+            except BaseException as exc:
+                if not (fresh and _made_nothing(job.root)):
+                    raise
+                _remove_unmade(job.root)
+                if isinstance(exc, DatasetError) and exc.message.startswith("interrupted"):
+                    raise DatasetError(job.root, "interrupted before its first shard was made; nothing is "
+                                                 "left") from None
                 raise
     finally:
         if not existed:

@@ -51,5 +51,16 @@ def start_worker_server(preload: tuple[str, ...] = ()) -> None:
     _preload_more.extend(m for m in preload if m not in _preload_more)
     if worker_context().get_start_method() == "forkserver":
         import multiprocessing.forkserver
+        import signal
+        import threading
 
-        multiprocessing.forkserver.ensure_running()
+        # The server is started ignoring Ctrl-C (an ignored signal stays ignored in the program it
+        # runs): a Ctrl-C while it imports would otherwise kill it with a traceback of its own, and
+        # Ctrl-C is the command's to handle (its workers ignore it too, and are stopped by it).
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+        try:
+            multiprocessing.forkserver.ensure_running()
+        finally:
+            if main:
+                signal.signal(signal.SIGINT, previous)
