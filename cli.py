@@ -72,17 +72,26 @@ def _render(args) -> int:
 
     workers = _workers(args)
     from pvnet_data import read_manifest, render_dataset
+    from pvnet_data.errors import SpecError
+    from pvnet_data.overrides import override_of
     from pvnet_data.spec import load_spec
     from pvnet_data.renderers import RendererFactory, default_gl
 
     spec = load_spec(args.spec, args.set)
     before = _made_shards(Path(spec.output.dir))
-    factory = RendererFactory.for_spec(spec, args.gl or default_gl(), llvmpipe_threads=1, workers=workers)
-    root = render_dataset(spec, factory, workers=workers, progress=not args.quiet, overwrite=args.overwrite,
-                          executor=args.executor, ray_address=args.ray_address)
+    try:
+        factory = RendererFactory.for_spec(spec, args.gl or default_gl(), llvmpipe_threads=1, workers=workers)
+        root = render_dataset(spec, factory, workers=workers, progress=not args.quiet, overwrite=args.overwrite,
+                              executor=args.executor, ray_address=args.ray_address)
+    except SpecError as exc:  # a check after loading (the scenes' room, cycles.device): name the --set that set it
+        item = override_of(exc.field, args.set) if exc.field and exc.file == spec.source else None
+        if item is None:
+            raise
+        raise SpecError(None, f"--set {item}", f"{exc.message} (it sets {exc.field} of {spec.source})") from None
     parts = read_manifest(root).parts
-    made = ", ".join(_counted(part.count, f"view of {name}", f"views of {name}") if part.kind == "scene"
-                     else f"{part.count} {name}" for name, part in parts.items())
+    made = ", ".join((_counted(part.count, f"view of {name}", f"views of {name}") if part.kind == "scene"
+                      else f"{part.count} {name}") + (f" ({part.skipped} skipped)" if part.skipped else "")
+                     for name, part in parts.items())
     verb = "already complete, nothing to make:" if before and _made_shards(root) == before else "wrote"
     print(f"{verb} {root} ({made}); inspect it with `pvnet-data inspect {shlex.quote(str(root))}`")
     return 0

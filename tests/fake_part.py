@@ -39,6 +39,7 @@ class FakeSettings:
     crash_at: int | None = None
     die_at: int | None = None
     died_marker: str | None = None
+    skip_below: int = 0  #: samples below this index are skipped (make_sample gives None), as a scene view can be
 
 
 def fake_model(settings: FakeSettings):
@@ -54,6 +55,8 @@ class FakeContext:
         st = self.settings
         if index == st.crash_at:
             raise RuntimeError("the fake part fails here")
+        if index < st.skip_below:
+            return None
         if index == st.die_at and st.died_marker and not Path(st.died_marker).exists():
             Path(st.died_marker).write_text("died once")
             os.kill(os.getpid(), signal.SIGKILL)
@@ -80,8 +83,11 @@ def fake_context(settings, renderer_factory):
 
 
 def fake_job(settings: FakeSettings, root: Path) -> Job:
-    plan = PartPlan("renders", "render", settings.total, settings.shard_size, fake_context, {"fake": True})
-    return Job(root=Path(root), digest=f"fake{settings.seed:04d}{settings.total:04d}", name="fake", provenance={},
+    plan = PartPlan("renders", "render", settings.total, settings.shard_size, fake_context, {"fake": True},
+                    exact_counts=not settings.skip_below, max_skipped=0.5 if settings.skip_below else None,
+                    skip_hint="check the fake part")
+    return Job(root=Path(root), digest=f"fake{settings.seed:04d}{settings.total:04d}{settings.skip_below:04d}",
+               name="fake", provenance={},
                objects=[(fake_model(settings), {"num_keypoints": 4})], plans=[plan], image_format="png")
 
 

@@ -174,3 +174,14 @@ def test_ctrl_c_during_imports_that_swallow_it_still_interrupts(tmp_path, monkey
     import importlib
 
     importlib.import_module("swallows")  # a plain import loses it: what the command met before
+
+
+def test_a_check_after_loading_names_the_set_item_that_caused_it(tmp_path):
+    """The scenes' checks run once the spec is loaded; an error about a field
+    that --set gave names the --set item, as a validation error does."""
+    r = run("render", REPO / "recipes" / "scenes.yaml", "--set", f"output.dir={tmp_path / 'out'}",
+            "--set", "scenes.room={size_m: 0.5, height_m: 0.5}", "--set", "scenes.cameras.distance_m=[1.0, 1.5]",
+            "--quiet")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "error: --set scenes.cameras.distance_m=[1.0, 1.5]: no camera 1 m or more" in r.stderr, r.stderr
+    assert "(it sets scenes.cameras.distance_m of " in r.stderr and not (tmp_path / "out").exists()

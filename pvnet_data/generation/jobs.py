@@ -52,6 +52,11 @@ class PartPlan:
     make_context: Callable  # (payload, renderer_factory) -> object with make_sample(index) -> Sample | None
     meta: dict = field(default_factory=dict)
     exact_counts: bool = True
+    #: With ``exact_counts`` False: the part is not called complete when more
+    #: than this share of its planned samples was skipped (None: any share),
+    #: with ``skip_hint`` saying what to check.
+    max_skipped: float | None = None
+    skip_hint: str = ""
 
     @property
     def num_shards(self) -> int:
@@ -322,8 +327,22 @@ def _run_locked(job: Job, runner, progress: bool, overwrite: bool, renderer_fact
         finally:
             part.bar.close()
         _check_labels(job.root, plan, part.done)
+        _check_skipped(job.root, plan, part.done)
         part.update(final=True)
     return job.root
+
+
+def _check_skipped(root: Path, plan: PartPlan, done: dict[int, ShardRecord]) -> None:
+    """Refuse to call a part complete when most of its planned samples were
+    skipped (a spec whose cameras rarely find a view): its shards are kept, and
+    the error counts them and says what to check."""
+    if plan.max_skipped is None:
+        return
+    skipped = sum(rec.skipped or 0 for rec in done.values())
+    if skipped > plan.max_skipped * plan.total:
+        raise DatasetError(root / plan.name, f"{skipped} of {plan.total} planned samples were skipped (the warnings "
+                                             "above say why), so the part is not marked complete; "
+                                             f"{plan.skip_hint or 'check the spec'}")
 
 
 def _check_labels(root: Path, plan: PartPlan, done: dict[int, ShardRecord]) -> None:

@@ -315,4 +315,8 @@ def scenes_plan(spec) -> PartPlan | None:
     check_scenes(spec)  # what can be known to fail, before anything is written
     meta = {"scenes": sc.count, "views": sc.views, "placement": sc.placement, "exact_masks": False}
     return PartPlan("scenes", "scene", sc.count * sc.views, spec.output.shard_size, scene_context, meta,
-                    exact_counts=False)
+                    exact_counts=False, max_skipped=0.5,
+                    skip_hint="a view is skipped when no camera in scenes.cameras.max_redraws + 1 draws stays "
+                              "inside the room, clear of every object, and sees a target: check scenes.cameras "
+                              "(distance_m, elevation_deg, min_distance_m) against scenes.room and the objects' "
+                              "sizes")

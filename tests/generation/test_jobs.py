@@ -171,3 +171,17 @@ def test_inspect_counts_in_words(mesh, tmp_path):
     assert "1 sample in 1 shard of 4" in inspect_dataset(root)
     root = _run(FakeSettings(mesh, total=5, shard_size=4), tmp_path / "five")
     assert "5 samples in 2 shards of 4" in inspect_dataset(root)
+
+
+def test_a_part_with_most_samples_skipped_is_not_called_complete(mesh, tmp_path):
+    """Parts that may skip samples (scene views without a view) say how many
+    were skipped and, past the part's limit, stop without marking it complete."""
+    root = tmp_path / "most"
+    with pytest.raises(DatasetError, match=r"renders: 6 of 10 planned samples were skipped .* so the part is not "
+                                           r"marked complete; check the fake part"):
+        _run(FakeSettings(mesh, skip_below=6), root)
+    part = read_manifest(root).parts["renders"]
+    assert not part.complete and part.skipped == 6 and part.count == 4  # the shards are kept
+    few = _run(FakeSettings(mesh, skip_below=3), tmp_path / "few")
+    part = read_manifest(few).parts["renders"]
+    assert part.complete and part.skipped == 3 and part.count == 7
