@@ -42,11 +42,21 @@ def _image(data: bytes):
     return inout.load_im(io.BytesIO(data))
 
 
+def _inverted_at_origin(x: np.ndarray, y: np.ndarray) -> bool:
+    """bop_toolkit's converter reads mask PNGs as 0/255 and its
+    ``binary_mask_to_rle`` tests the first pixel against 1, so an instance
+    covering pixel (0, 0) comes out inverted: the masks (N, H, W) differ in
+    exactly those instances, and there ``y`` is ``~x``."""
+    differs = np.any(x != y, axis=(1, 2))
+    return bool(differs.any()) and np.array_equal(differs, x[:, 0, 0]) and np.array_equal(x[differs], ~y[differs])
+
+
 def compare(ours: Path, theirs: Path) -> dict:
     from bop_toolkit_lib.dataset import bop_imagewise
     from bop_toolkit_lib.dataset.convert_imagewise_to_webdataset import make_key_to_shard_map
 
-    counts = {"keys": 0, "json_equal": 0, "masks_equal": 0, "depth_equal": 0, "rgb_equal": 0,
+    counts = {"keys": 0, "json_equal": 0, "masks_equal": 0, "converter_inverted_at_pixel_00": 0, "depth_equal": 0,
+              "rgb_equal": 0,
               "rgb_max_abs_diff": 0, "mismatches": []}
     ks = json.loads((ours / "key_to_shard.json").read_text())
     counts["key_to_shard_equal"] = ks == make_key_to_shard_map(ours)
@@ -62,10 +72,13 @@ def compare(ours: Path, theirs: Path) -> dict:
         for name in ("mask.json", "mask_visib.json"):
             x = bop_imagewise.io_load_masks(io.BytesIO(ma[name]))
             y = bop_imagewise.io_load_masks(io.BytesIO(mb[name]))
-            if x.shape != y.shape or not np.array_equal(x.astype(bool), y.astype(bool)):
-                counts["mismatches"].append(f"{key}.{name}: {int(np.sum(x.astype(bool) != y.astype(bool)))} px")
-            else:
+            x, y = x.astype(bool), y.astype(bool)
+            if x.shape == y.shape and np.array_equal(x, y):
                 counts["masks_equal"] += 1
+            elif x.shape == y.shape and _inverted_at_origin(x, y):
+                counts["converter_inverted_at_pixel_00"] += 1
+            else:
+                counts["mismatches"].append(f"{key}.{name}: {int(np.sum(x != y)) if x.shape == y.shape else x.shape}")
         if np.array_equal(_image(ma["depth.png"]), _image(mb["depth.png"])):
             counts["depth_equal"] += 1
         else:
