@@ -171,3 +171,15 @@ def test_bad_input_is_refused_before_anything_is_written(make_dataset, mixed, tm
     with pytest.raises(OSError, match="no space"):
         export_bop_webdataset(mixed, out, FACTORY, maxcount=4, progress=False)
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("obj_id", [0, 1000000])
+def test_an_object_id_bop_cannot_write_is_refused(obj_id, tmp_path):
+    from types import SimpleNamespace
+
+    from pvnet_data.formats.bop_export import check_bop_exportable
+
+    ds = SimpleNamespace(root=tmp_path, objects={obj_id: {"name": "x"}}, shards=lambda: [])
+    with pytest.raises(PvnetDataError, match=rf"object id {obj_id} cannot be written in BOP's format, whose ids "
+                                             r"are 1 to 999999"):
+        check_bop_exportable(ds)
