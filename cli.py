@@ -533,8 +533,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="override a setting, VALUE as YAML (repeatable). With a spec file, any spec field: "
                          "--set train.epochs=10, --set output.dir=out/try (paths as in the file: relative to it, "
                          "output.dir to the working folder); without one, a train setting: --set train.lr=0.01 "
-                         "or --set lr=0.01. An option of the same setting wins: --set train.epochs=10 --epochs 1 "
-                         "trains 1 epoch (default: none)")
+                         "or --set lr=0.01; an option of the same setting wins over --set (--epochs 1 with "
+                         "--set train.epochs=10 trains 1 epoch) (default: none)")
     tr.add_argument("--epochs", type=int, metavar="N",
                     help="epochs to train (default: the spec's train.epochs, else 200)")
     tr.add_argument("--batch-size", type=int, metavar="N",
