@@ -237,23 +237,24 @@ def bumpy_spec(tmp, name, count):
 
 
 def test_many_bumpy_scenes_all_come_to_rest_the_same_whatever_the_workers(tmp_path):
-    """200 dropped scenes of the reproducer that stopped the issue's run at
+    """100 dropped scenes of the reproducer that stopped the issue's run at
     scene 88 ('the 3 objects were still moving after 4800 physics steps'):
-    the run finishes, every scene at rest, the same bytes with 1 and 2 workers."""
+    the run finishes, every scene at rest, the same bytes with 1 and 2 workers.
+    (benchmarks/scenes_settle.py runs 1,000.)"""
     from pvnet_data.renderers import RendererFactory
     from pvnet_data.reports.inspect import inspect_dataset
 
     roots = []
     for workers in (1, 2):
-        spec = bumpy_spec(tmp_path, f"w{workers}", 200)
+        spec = bumpy_spec(tmp_path, f"w{workers}", 100)
         roots.append(render_dataset(spec, RendererFactory.for_spec(spec, "osmesa", 1), workers=workers,
                                     progress=False))
     read = lambda r: json.loads((r / "dataset.json").read_text())["parts"]["scenes"]  # noqa: E731
     one, two = read(roots[0]), read(roots[1])
-    assert [s["sha256"] for s in one["shards"]] == [s["sha256"] for s in two["shards"]] and len(one["shards"]) == 8
+    assert [s["sha256"] for s in one["shards"]] == [s["sha256"] for s in two["shards"]] and len(one["shards"]) == 4
     ds = open_dataset(roots[0])
     params = [ds[i]["params"] for i in range(len(ds))]
-    assert len(params) >= 190, "views skipped: the scenes test little"
+    assert len(params) >= 95, "views skipped: the scenes test little"
     assert all(p["at_rest"] and p["physics_steps"] < 4800 for p in params)
     assert all(p["placement_attempts"] >= 1 for p in params)
     assert {p["scene"] for p in params} >= {88}
