@@ -20,7 +20,6 @@ from pvnet_data.assets.models import symmetries_in_metres
 from pvnet_data.errors import DatasetError
 from pvnet_data.formats.common import (SPLIT_AUTO, ImportSettings, RealContext, auto_split, json_field, k_from_file,
                                        load_checked, read_color_image, read_image, read_json, split_hint)
-from pvnet_data.generation.annotations import instance_annotation
 
 __all__ = ["BOP_DEPTH_SCALE", "OBJECTS_FILE", "bop_splits", "bop_split", "bop_models", "bop_objects_side_file",
            "bop_items", "bop_rgb_suffixes", "BopContext"]
@@ -198,19 +197,11 @@ class BopContext(RealContext):
             visible = read_image(mpath, color=False) > 0
             if visible.shape != (H, W):
                 raise DatasetError(mpath, f"mask is {visible.shape[1]}x{visible.shape[0]}, the image {W}x{H}")
-            overlap += int(np.count_nonzero(visible & (mask != 0)))
-            visible &= mask == 0  # a pixel two masks claim stays with the earlier instance (scene_gt order)
-            mask[visible] = len(instances) + 1
             gi = info_all.get(key, [])[g] if info_all is not None and len(info_all.get(key, [])) > g else None
-            if gi is not None:
-                px_all = int(json_field(d / "scene_gt_info.json", gi, f"{key}[{g}]", "px_count_all"))
-                box = [int(v) for v in json_field(d / "scene_gt_info.json", gi, f"{key}[{g}]", "bbox_obj")]
-            else:
-                sil = self.whole(obj_id, R, t, K)
-                px_all, box = (sil.count, sil.bbox()) if sil is not None else (0, [-1, -1, -1, -1])
-            px_all = max(px_all, int(visible.sum()))
-            instances.append(instance_annotation(obj_id, R, t, K, self.models[obj_id].info.keypoints_3d, visible,
-                                                 px_all, box))
+            whole = None if gi is None else (
+                int(json_field(d / "scene_gt_info.json", gi, f"{key}[{g}]", "px_count_all")),
+                json_field(d / "scene_gt_info.json", gi, f"{key}[{g}]", "bbox_obj"))
+            overlap += self.add_instance(mask, instances, obj_id, R, t, K, visible, whole)
         params = {"source": f"{self.split.name}/{scene}/{im:06d}", "mask_visib_overlap_px": overlap,
                   "unknown_objects": unknown}
         if "cam_R_w2c" in cam or "cam_t_w2c" in cam:  # the camera in the scene's frame (BOP's mm; ours in metres)

@@ -34,7 +34,6 @@ from pvnet_data.errors import DatasetError
 from pvnet_data.formats.bop import bop_models
 from pvnet_data.formats.bop_webdataset import rle_to_mask
 from pvnet_data.formats.common import ImportSettings, RealContext, k_from_file, plain_rgb_format
-from pvnet_data.generation.annotations import instance_annotation
 from pvnet_data.store.images import decode_image_file
 
 __all__ = ["WDS_LAYOUT", "webdataset_models_root", "webdataset_models", "webdataset_items",
@@ -218,18 +217,10 @@ class WebdatasetContext(RealContext):
                 visible = rle_to_mask(visib[str(g)], (H, W), f"key {key}: {key}.mask_visib.json instance {g}")
             except ValueError as exc:
                 raise DatasetError(path, str(exc)) from None
-            overlap += int(np.count_nonzero(visible & (mask != 0)))
-            visible &= mask == 0  # a pixel two masks claim stays with the earlier instance (gt order)
-            mask[visible] = len(instances) + 1
-            if infos is not None and g < len(infos):
-                px_all = int(_field(path, key, "gt_info.json", infos[g], "px_count_all"))
-                box = [int(v) for v in _field(path, key, "gt_info.json", infos[g], "bbox_obj")]
-            else:
-                sil = self.whole(obj_id, R, t, K)
-                px_all, box = (sil.count, sil.bbox()) if sil is not None else (0, [-1, -1, -1, -1])
-            px_all = max(px_all, int(visible.sum()))
-            instances.append(instance_annotation(obj_id, R, t, K, self.models[obj_id].info.keypoints_3d, visible,
-                                                 px_all, box))
+            whole = None if infos is None or g >= len(infos) else (
+                int(_field(path, key, "gt_info.json", infos[g], "px_count_all")),
+                _field(path, key, "gt_info.json", infos[g], "bbox_obj"))
+            overlap += self.add_instance(mask, instances, obj_id, R, t, K, visible, whole)
         params = {"source": f"{path.name}/{where}", "mask_visib_overlap_px": overlap, "unknown_objects": unknown}
         if "cam_R_w2c" in cam and "cam_t_w2c" in cam:  # the camera in the scene's frame (BOP's mm; ours in metres)
             params["cam_R_w2c"] = _field(path, key, "camera.json", cam, "cam_R_w2c", (3, 3)).tolist()

@@ -19,7 +19,7 @@ import numpy as np
 
 from pvnet_data.assets.models import load_model
 from pvnet_data.errors import DatasetError
-from pvnet_data.generation.annotations import add_keypoint_flags, model_keypoints
+from pvnet_data.generation.annotations import add_keypoint_flags, instance_annotation, model_keypoints
 from pvnet_data.generation.tiles import whole_silhouette
 from pvnet_data.placed import Placed
 from pvnet_data.store.images import decode_image_file, read_image_file
@@ -234,6 +234,24 @@ class RealContext:
             for oid, model in self.models.items():
                 self.renderer.add_object(oid, model.mesh)
         return whole_silhouette(self.renderer, self.models[obj_id], R, t, K)
+
+    def add_instance(self, mask: np.ndarray, instances: list, obj_id: int, R, t, K, visible: np.ndarray,
+                     whole: tuple | None = None) -> int:
+        """Add one annotated instance of a BOP image to its instance ``mask``
+        and ``instances``; returns the pixels its ``visible`` mask shares with
+        the earlier instances' (a pixel two masks claim stays with the earlier,
+        in gt order). ``whole``: ``(px_count_all, bbox_obj)`` as the layout
+        gives them, else measured on the object's own silhouette."""
+        overlap = int(np.count_nonzero(visible & (mask != 0)))
+        visible &= mask == 0
+        mask[visible] = len(instances) + 1
+        if whole is None:
+            sil = self.whole(obj_id, R, t, K)
+            whole = (sil.count, sil.bbox()) if sil is not None else (0, [-1, -1, -1, -1])
+        px_all = max(int(whole[0]), int(visible.sum()))
+        instances.append(instance_annotation(obj_id, R, t, K, self.models[obj_id].info.keypoints_3d, visible,
+                                             px_all, [int(v) for v in whole[1]]))
+        return overlap
 
     def sample(self, index: int, rgb, encoded, depth, mask, K, instances, params) -> Sample:
         """An imported image as a finished sample: full-frame ``mask`` and
