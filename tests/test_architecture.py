@@ -207,8 +207,7 @@ def test_no_module_is_too_long():
 # docs/architecture.md's "What may import what", as data: change the two together.
 # The standard library (sys.stdlib_module_names) is allowed everywhere.
 
-BASE = ("errors", "spec", "spec_hashing", "spec_types", "spec_scenes", "spec_cycles", "spec_bop", "overrides", "progress", "geometry", "placed", "keypoints",
-        "metrics")
+BASE = ("errors", "spec", "progress", "geometry", "placed", "keypoints", "metrics")
 
 
 @dataclass(frozen=True)
@@ -246,7 +245,8 @@ _ROWS = (
         ("numpy", "scipy", "cv2", "pydantic", "torch"), ("matplotlib",)),
     Row("api"),  # pvnet_data/__init__.py: names the public API's modules, imported by name on first use
     Row("renderers", ("renderers",), ("pvnet_data.generation.renderer", "pvnet_data.generation.scene", "pvnet_data.geometry", "pvnet_data.errors",
-                                      "pvnet_data.spec", "pvnet_data.spec_cycles", "pvnet_data.store.files"),
+                                      "pvnet_data.spec", "pvnet_data.spec.renders", "pvnet_data.spec.cycles",
+                                      "pvnet_data.store.files"),
         # The Blender worker runs as a script in Blender's environment: its siblings by their own names.
         ("numpy", "pyrender", "OpenGL", "cycles_protocol", "cycles_bpy"), ("bpy", "mathutils", "OpenImageIO")),
 )

@@ -79,7 +79,7 @@ def test_a_blender_python_that_is_no_program_names_the_variable(tmp_path):
 
 
 def test_cycles_device_is_read_in_any_case():
-    from pvnet_data.spec_cycles import CyclesSpec
+    from pvnet_data.spec.cycles import CyclesSpec
 
     assert CyclesSpec(device="cuda").device == "CUDA" and CyclesSpec(device="optix").device == "OPTIX"
     with pytest.raises(ValueError, match="'CPU', 'CUDA' or 'OPTIX'"):

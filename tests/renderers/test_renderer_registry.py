@@ -57,7 +57,7 @@ def _strings(tree) -> list[str]:
             and id(n) not in docs]
 
 
-SPEC_FILES = ("spec.py", "spec_hashing.py")  # the spec's own fields and values name the backends
+SPEC_FILES = ("spec/renders.py", "spec/hashing.py")  # the spec's own fields and values name the backends
 
 
 def test_the_library_names_no_backend():
@@ -67,10 +67,10 @@ def test_the_library_names_no_backend():
     offenders = []
     for path in sorted((REPO / "pvnet_data").rglob("*.py")):
         for text in _strings(ast.parse(path.read_text())):
-            if "pvnet_data.renderers" in text or (any(b in text for b in BACKENDS) and path.name not in SPEC_FILES):
+            if "pvnet_data.renderers" in text or (any(b in text for b in BACKENDS) and path.relative_to(REPO / "pvnet_data").as_posix() not in SPEC_FILES):
                 offenders.append(f"{path.relative_to(REPO)}: {text[:60]!r}")
-    # spec.py holds the names a spec may give (RENDERERS), which the registry matches, and
-    # spec_hashing.py what of the spec counts under which of them (cycles: only under renderer: cycles).
+    # spec/renders.py holds the names a spec may give (RENDERERS), which the registry matches, and
+    # spec/hashing.py what of the spec counts under which of them (cycles: only under renderer: cycles).
     assert not offenders, offenders
 
 

@@ -10,8 +10,8 @@ import hashlib
 import json
 from typing import Any
 
-from pvnet_data.spec_cycles import CyclesSpec
-from pvnet_data.spec_scenes import MaterialSpec
+from pvnet_data.spec.cycles import CyclesSpec
+from pvnet_data.spec.scenes import MaterialSpec
 
 __all__ = ["LATER_OPTIONS", "NOT_HASHED_CYCLES", "canonical_json", "spec_hash"]
 

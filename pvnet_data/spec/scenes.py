@@ -19,7 +19,7 @@ from typing import Literal, Optional
 
 from pydantic import Field, model_validator
 
-from pvnet_data.spec_types import _Frozen, _range
+from pvnet_data.spec.types import _Frozen, _range
 
 __all__ = ["MaterialSpec", "SceneRoomSpec", "SceneLightsSpec", "SceneCameraSpec", "SceneDistractorSpec",
            "ScenesSpec"]

@@ -14,7 +14,7 @@ from typing import Annotated, Literal
 
 from pydantic import BeforeValidator, Field
 
-from pvnet_data.spec_types import _Frozen
+from pvnet_data.spec.types import _Frozen
 
 __all__ = ["CYCLES_DEVICES", "CyclesSpec"]
 
