@@ -73,7 +73,7 @@ def _render(args) -> int:
     workers = _workers(args)
     from pvnet_data import read_manifest, render_dataset
     from pvnet_data.errors import SpecError
-    from pvnet_data.overrides import override_of
+    from pvnet_data.spec.overrides import override_of
     from pvnet_data.spec import load_spec
     from pvnet_data.renderers import RendererFactory, default_gl
 

@@ -181,7 +181,7 @@ class Poses:
 
 
 def cycles_settings(args, samples: int) -> dict:
-    from pvnet_data.spec_cycles import CyclesSpec
+    from pvnet_data.spec.cycles import CyclesSpec
 
     return CyclesSpec(samples=samples, threads=args.threads).model_dump()
 

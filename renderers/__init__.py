@@ -67,7 +67,7 @@ def _pyrender(gl: str, shading: str, options: dict | None = None):
 def _cycles(gl: str, shading: str, options: dict | None = None):
     """Cycles colour (a Blender process) over pyrender's exact labels;
     ``options``: the spec's ``cycles:`` settings (:mod:`renderers.cycles_renderer`)."""
-    from pvnet_data.spec_cycles import CyclesSpec
+    from pvnet_data.spec.cycles import CyclesSpec
 
     from .cycles_env import blender_python
     from .cycles_renderer import CyclesRenderer

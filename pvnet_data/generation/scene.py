@@ -155,7 +155,7 @@ def primitive_mesh(rng: np.random.Generator, size_range) -> tuple[trimesh.Trimes
 
 
 def draw_material(rng: np.random.Generator, spec) -> SceneMaterial:
-    """An instance's material drawn from a :class:`pvnet_data.spec_scenes.MaterialSpec`."""
+    """An instance's material drawn from a :class:`pvnet_data.spec.scenes.MaterialSpec`."""
     j = spec.color_jitter
     scale = tuple(float(v) for v in rng.uniform(1.0 - j, 1.0 + j, size=3)) if j > 0 else (1.0, 1.0, 1.0)
     roughness = float(rng.uniform(*spec.roughness)) if spec.roughness is not None else None
@@ -164,7 +164,7 @@ def draw_material(rng: np.random.Generator, spec) -> SceneMaterial:
 
 
 def scene_lights(rng: np.random.Generator, spec, poi: np.ndarray) -> tuple[tuple[SceneLight, ...], np.ndarray]:
-    """The lights of a scene from a :class:`pvnet_data.spec_scenes.SceneLightsSpec`:
+    """The lights of a scene from a :class:`pvnet_data.spec.scenes.SceneLightsSpec`:
     the ceiling's (a directional light straight down), and spot lights on a shell
     around ``poi`` aimed at it, each giving it an irradiance drawn from
     ``spot_intensity``; and the ambient light."""

@@ -13,7 +13,7 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from pvnet_data.errors import PvnetDataError, SpecError, validation_field, validation_message
-from pvnet_data.overrides import apply_overrides, override_of
+from pvnet_data.spec.overrides import apply_overrides, override_of
 from pvnet_data.spec import DatasetSpec, TrainSpec, load_spec
 
 __all__ = ["OPTIONS", "run_settings", "validate_train_spec", "option_error", "spec_parts"]
