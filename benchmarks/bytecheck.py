@@ -34,7 +34,14 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 DEMO = REPO / "recipes" / "demo.yaml"
+SCENES = REPO / "recipes" / "scenes.yaml"
 SMALL = ["--set", "renders.count=24", "--set", "composites.count=12", "--set", "output.shard_size=8"]
+#: Physically placed scenes (pyrender) and the same scenes and renders by Cycles,
+#: small: 3 scenes x 3 views at 160 x 120 (K scaled to fit).
+SMALL_SCENES = ["--set", "scenes.count=3", "--set", "scenes.views=3", "--set", "camera.width=160", "--set",
+                "camera.height=120", "--set", "camera.K=[[143.1, 0, 81.3], [0, 143.4, 60.5], [0, 0, 1]]",
+                "--set", "output.shard_size=4"]
+SMALL_CYCLES = ["--set", "renders.renderer=cycles", "--set", "cycles.samples=4", "--set", "renders.count=4"]
 
 
 def _steps(work: Path) -> list[list[str]]:
@@ -51,6 +58,10 @@ def _steps(work: Path) -> list[list[str]]:
         ["export", str(main), "--format", "clean-pvnet", "--out", str(work / "custom")],
         ["export", str(main / "renders"), "--format", "linemod", "--class", "duck", "--out", str(work / "linemod")],
         ["import", "bop", str(work / "bop"), "--split", "train", "--out", str(work / "imported"), "--workers", "1"],
+        ["render", str(SCENES), *SMALL_SCENES, "--set", f"output.dir={work / 'scenes'}", "--workers", "2"],
+        ["render", str(SCENES), *SMALL_SCENES, *SMALL_CYCLES, "--set", f"output.dir={work / 'scenes_cycles'}",
+         "--workers", "2"],
+        ["export", str(work / "scenes"), "--format", "bop", "--out", str(work / "scenes_bop")],
     ]
 
 
@@ -78,8 +89,20 @@ WORK = Path(tempfile.gettempdir()) / "pvnet-data-bytecheck"
 
 
 def make(out: Path, python: str) -> None:
-    if (out / "listing.json").exists() or WORK.exists():
-        raise SystemExit(f"{out / 'listing.json'} or {WORK} exists: give a new OUT (and remove {WORK})")
+    """Make the set in WORK, one make at a time on a machine (a lock beside WORK)."""
+    import fcntl
+
+    with open(f"{WORK}.lock", "w") as lock:
+        print(f"waiting for {WORK}.lock ...", flush=True)
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if WORK.exists():  # left by a make that was killed: the lock is ours, so nobody else's
+            shutil.rmtree(WORK)
+        _make(out, python)
+
+
+def _make(out: Path, python: str) -> None:
+    if (out / "listing.json").exists():
+        raise SystemExit(f"{out / 'listing.json'} exists: give a new OUT")
     work = WORK
     work.mkdir(parents=True)
     for step in _steps(work):
