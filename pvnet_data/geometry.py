@@ -15,6 +15,11 @@ from __future__ import annotations
 
 import numpy as np
 
+__all__ = ["T_GL_FROM_CV", "make_T", "invert_T", "transform_points", "project_points", "camera_pose_gl_in_obj",
+           "rotation_about_axis", "cross3", "rotation_between", "look_at_R_cam_from_obj", "bbox_corners", "BBOX_EDGES",
+           "shift_K", "pixel_extent", "bop_bbox", "bop_bbox_extent", "object_coordinates",
+           "raycast_object_coordinates"]
+
 #: Flips OpenCV camera axes (x right, y down, z forward) to OpenGL ones
 #: (x right, y up, z backward); it is its own inverse.
 T_GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+__all__ = ["SURFACE_SEED", "sample_surface", "farthest_point_sampling", "surface_keypoints"]
+
 #: Fixed seed of the surface sampling: keypoints are a property of the model,
 #: not of a data set's seed, so every data set of a model shares them.
 SURFACE_SEED = 20190616

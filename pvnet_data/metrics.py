@@ -12,6 +12,9 @@ from scipy.spatial import cKDTree
 
 from pvnet_data.geometry import project_points, transform_points
 
+__all__ = ["add", "adds", "add_or_adds", "proj2d", "rotation_error_deg", "translation_error", "accuracy",
+           "add_accuracy", "cm_degree_accuracy", "accuracy_curve", "auc", "mask_iou"]
+
 
 def add(R_est, t_est, R_gt, t_gt, points) -> float:
     """ADD: mean distance between the model points under the two poses (metres).

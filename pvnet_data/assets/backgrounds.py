@@ -16,6 +16,8 @@ from pvnet_data.errors import DatasetError, SpecError
 from pvnet_data.store.files import listing_digest
 from pvnet_data.store.images import read_image_file
 
+__all__ = ["IMAGE_SUFFIXES", "CACHE_BYTES", "Backgrounds", "spec_backgrounds"]
+
 log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 #: How many bytes of decoded photos each :class:`Backgrounds` keeps (per process).

@@ -14,6 +14,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+__all__ = ["demo_mesh", "demo_texture", "write_demo_object", "procedural_background"]
+
 
 def _demo_radius(directions: np.ndarray) -> np.ndarray:
     """Radius (metres) of the demo object along unit ``directions`` (N, 3).

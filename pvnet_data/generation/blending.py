@@ -11,6 +11,8 @@ import numpy as np
 
 from pvnet_data.placed import Placed, overlap
 
+__all__ = ["PAD", "motion_kernel", "paste"]
+
 #: Pixels of context kept around a pasted object, for blur kernels to spread into.
 PAD = 8
 

@@ -14,6 +14,8 @@ from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.files import atomic_path
 from pvnet_data.store.outputs import claim_output_file
 
+__all__ = ["PALETTE", "draw_sample", "zoom_window", "contact_sheet", "PREVIEW_SOFTWARE", "is_preview", "write_preview"]
+
 #: Per-instance colours (RGB), cycled.
 PALETTE = [(255, 64, 64), (64, 160, 255), (255, 200, 0), (200, 64, 255), (0, 220, 160), (255, 128, 0)]
 

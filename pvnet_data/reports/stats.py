@@ -17,6 +17,8 @@ from pvnet_data.geometry import look_at_R_cam_from_obj
 from pvnet_data.store.dataset import open_dataset
 from pvnet_data.store.outputs import staged_output
 
+__all__ = ["instance_table", "view_angles", "compute_stats", "write_report"]
+
 
 def instance_table(ds) -> dict:
     """Every instance's annotations, as arrays (:meth:`Dataset.instance_table`),
