@@ -103,6 +103,7 @@ NEEDS = {
     "gl": (("pyrender", "OpenGL"), "needs the OpenGL renderer: the render extra and pyrender (see README)"),
     "torch": (("torch",), "needs torch (the train extra)"),
     "ray": (("ray",), "needs ray (the ray extra)"),
+    "physics": (("pybullet",), "needs pybullet (the scenes extra)"),
 }
 
 
