@@ -7,6 +7,8 @@ library names no renderer backend in a string is tests/renderers/test_renderer_r
 from __future__ import annotations
 
 import ast
+import functools
+import re
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -198,16 +200,24 @@ def test_library_imports_without_opengl_or_torch():
 
 def test_no_module_is_too_long():
     """The library's modules and the renderers' (cli.py, the composition root, is not held to it)."""
-    mods = {m: p for m, p in repository_modules().items() if layer_of(m) != "cli"}
-    long = {m: n for m, p in mods.items() if (n := len(p.read_text().splitlines())) > MAX_LINES}
+    files = {m: p for m, p in repository_modules().items() if layer_of(m) != "cli"}
+    long = {m: n for m, p in files.items() if (n := len(p.read_text().splitlines())) > MAX_LINES}
     assert not long, f"modules over {MAX_LINES} lines: {long}"
 
 
 # --- the layer table ------------------------------------------------------------------
-# docs/architecture.md's "What may import what", as data: change the two together.
-# The standard library (sys.stdlib_module_names) is allowed everywhere.
+# docs/architecture.md's "What may import what", read from the page itself: the
+# table there is the only copy. The standard library (sys.stdlib_module_names)
+# is allowed everywhere, and each layer may import its own modules.
 
-BASE = ("errors", "spec", "progress", "geometry", "placed", "keypoints", "metrics")
+ARCHITECTURE = REPO / "docs" / "architecture.md"
+TABLE_HEADING = "## What may import what"
+COLUMNS = ("layer", "its modules", "may import of the library", "third-party, anywhere",
+           "third-party, only inside functions")
+
+
+class TableError(Exception):
+    """docs/architecture.md's layer table cannot be read, or names what is not there."""
 
 
 @dataclass(frozen=True)
@@ -215,6 +225,7 @@ class Row:
     """What the modules of one layer may import."""
 
     layer: str
+    covers: tuple[str, ...] = ()  #: the layer's modules: dotted names, each with what lies below it
     layers: tuple[str, ...] = ()  #: the library's layers, every module of them
     modules: tuple[str, ...] = ()  #: single modules of other layers, by exact name
     third_party: tuple[str, ...] = ()  #: top-level names, anywhere
@@ -230,43 +241,119 @@ class Row:
         return "; ".join(parts)
 
 
-_ROWS = (
-    Row("base", ("base",), (), ("numpy", "scipy", "pydantic", "yaml", "tqdm")),
-    Row("store", ("base", "store"), (), ("numpy", "h5py", "cv2")),
-    Row("assets", ("base", "assets"), ("pvnet_data.store.files", "pvnet_data.store.images"),
-        ("numpy", "scipy", "trimesh", "cv2")),
-    Row("generation", ("base", "store", "assets", "generation"), ("pvnet_data",),
-        ("numpy", "scipy", "trimesh", "cv2", "h5py"), ("ray", "pybullet", "networkx")),
-    Row("formats", ("base", "store", "assets", "generation", "formats"), (), ("numpy", "cv2"), ("pycocotools",)),
-    Row("reports", ("base", "reports"),
-        ("pvnet_data.store.dataset", "pvnet_data.store.outputs", "pvnet_data.store.files"),
-        ("numpy", "cv2"), ("matplotlib", "PIL")),
-    Row("pvnet", ("base", "store", "assets", "generation", "formats", "reports", "pvnet"), ("pvnet_data",),
-        ("numpy", "scipy", "cv2", "pydantic", "torch"), ("matplotlib",)),
-    Row("api"),  # pvnet_data/__init__.py: names the public API's modules, imported by name on first use
-    Row("renderers", ("renderers",), ("pvnet_data.generation.renderer", "pvnet_data.generation.scene", "pvnet_data.geometry", "pvnet_data.errors",
-                                      "pvnet_data.spec", "pvnet_data.spec.renders", "pvnet_data.spec.cycles",
-                                      "pvnet_data.store.files"),
-        # The Blender worker runs as a script in Blender's environment: its siblings by their own names.
-        ("numpy", "pyrender", "OpenGL", "cycles_protocol", "cycles_bpy"), ("bpy", "mathutils", "OpenImageIO")),
-)
-LAYER_TABLE = {row.layer: row for row in _ROWS}
-# cli.py, the composition root: all of it (every layer, whatever any row allows).
-LAYER_TABLE["cli"] = Row("cli", tuple(LAYER_TABLE), (),
-                         tuple(sorted({m for r in _ROWS for m in r.third_party + r.in_functions})))
+def _without_brackets(cell: str, where: str) -> str:
+    """``cell`` less what is in round brackets (the reader's notes), nested or not."""
+    out, depth = [], 0
+    for ch in cell:
+        if ch == "(":
+            depth += 1
+        elif ch == ")":
+            depth -= 1
+            if depth < 0:
+                raise TableError(f"{where}: a ')' without its '(' in {cell!r}")
+        elif depth == 0:
+            out.append(ch)
+    if depth:
+        raise TableError(f"{where}: a '(' without its ')' in {cell!r}")
+    return "".join(out)
 
 
-def layer_of(module: str) -> str | None:
-    """The table's row of a module: ``pvnet_data.store.shards`` -> store; the
-    repository's renderers/ and cli.py by their installed names."""
-    parts = module.split(".")
-    if parts[0] == "pvnet_data_app":
-        return "cli"
-    if parts[0] != PACKAGE:
-        return None
-    if len(parts) == 1:
-        return "api"
-    return "base" if parts[1] in BASE else parts[1] if parts[1] in LAYER_TABLE else None
+def _names(cell: str, where: str) -> tuple[str, ...] | str:
+    """A cell's names: ``none`` -> (), ``all`` -> "all", else the names in
+    backticks separated by commas; anything else outside brackets is refused."""
+    bare = _without_brackets(cell, where).strip()
+    if bare in ("none", "all"):
+        return () if bare == "none" else "all"
+    items = [item.strip() for item in bare.split(",")]
+    names = []
+    for item in items:
+        m = re.fullmatch(r"`([A-Za-z_][A-Za-z0-9_.]*)`", item)
+        if m is None:
+            raise TableError(f"{where}: expected `none`, `all` or names in backticks separated by commas, "
+                             f"found {item!r} in {cell!r}")
+        names.append(m.group(1))
+    return tuple(names)
+
+
+def _absolute(name: str) -> str:
+    """A library name of the table as a module name: ``store.files`` -> ``pvnet_data.store.files``."""
+    return name if name.split(".")[0] in (PACKAGE, "pvnet_data_app") else f"{PACKAGE}.{name}"
+
+
+def parse_layer_table(text: str, known: set[str], source: str = "docs/architecture.md") -> dict[str, Row]:
+    """The rows of the table under :data:`TABLE_HEADING` in ``text``, by layer.
+
+    ``known`` are the repository's module names: a library name that is
+    neither a layer of the table nor one of them is refused, as is a row
+    that cannot be read. Raises :class:`TableError` saying where and why."""
+    lines = text.splitlines()
+    try:
+        at = next(i for i, line in enumerate(lines) if line.strip() == TABLE_HEADING)
+    except StopIteration:
+        raise TableError(f"{source}: no heading {TABLE_HEADING!r}") from None
+    rows_text, i = [], at + 1
+    while i < len(lines) and not lines[i].startswith("|"):
+        if lines[i].startswith("#"):
+            break
+        i += 1
+    while i < len(lines) and lines[i].startswith("|"):
+        rows_text.append((i + 1, lines[i]))
+        i += 1
+    if len(rows_text) < 3:
+        raise TableError(f"{source}: no table (a header, its rule and rows) under {TABLE_HEADING!r}")
+
+    def cells(line: str) -> list[str]:
+        return [c.strip() for c in line.strip().strip("|").split("|")]
+
+    (head_no, head), (_, rule) = rows_text[0], rows_text[1]
+    if tuple(c.lower() for c in cells(head)) != COLUMNS:
+        raise TableError(f"{source}:{head_no}: the table's columns must be {' | '.join(COLUMNS)}, "
+                         f"found {' | '.join(cells(head))}")
+    if not all(re.fullmatch(r":?-{3,}:?", c) for c in cells(rule)):
+        raise TableError(f"{source}:{head_no + 1}: the header's rule must be |---|...|, found {rule!r}")
+    raw = {}
+    for no, line in rows_text[2:]:
+        where = f"{source}:{no}"
+        row = cells(line)
+        if len(row) != len(COLUMNS):
+            raise TableError(f"{where}: a row of {len(COLUMNS)} cells ({' | '.join(COLUMNS)}) expected, "
+                             f"found {len(row)}")
+        layer = _names(row[0], where + ", layer")
+        if isinstance(layer, str) or len(layer) != 1:
+            raise TableError(f"{where}: the layer column must hold one name in backticks, found {row[0]!r}")
+        if layer[0] in raw:
+            raise TableError(f"{where}: layer {layer[0]!r} has a second row")
+        named = [_names(c, f"{where}, {col}") for c, col in zip(row[1:], COLUMNS[1:])]
+        if isinstance(named[0], str) or not named[0]:
+            raise TableError(f"{where}: layer {layer[0]!r} must name its modules (not {row[1]!r})")
+        if named[3] == "all":
+            raise TableError(f"{where}: 'all' is not a list of names allowed only inside functions")
+        raw[layer[0]] = named
+
+    everything = tuple(raw)
+    third = tuple(sorted({n for named in raw.values() for cell in named[2:] if not isinstance(cell, str)
+                          for n in cell}))
+    covered: dict[str, str] = {}
+    table = {}
+    for layer, (covers, library, anywhere, inside) in raw.items():
+        covers = tuple(_absolute(n) for n in covers)
+        for c in covers:
+            if c in covered:
+                raise TableError(f"{source}: {c} is among the modules of both {covered[c]!r} and {layer!r}")
+            covered[c] = layer
+        layers, modules = [layer], []
+        for name in (everything if library == "all" else library):
+            if name in raw:
+                if name not in layers:
+                    layers.append(name)
+            elif _absolute(name) in known:
+                modules.append(_absolute(name))
+            else:
+                raise TableError(f"{source}: the row of {layer!r} names {name!r}, which is neither a layer of "
+                                 f"the table ({', '.join(everything)}) nor a module ({_absolute(name)} is none)")
+        table[layer] = Row(layer, covers, tuple(layers), tuple(modules),
+                           third if anywhere == "all" else anywhere, inside)
+    return table
 
 
 def repository_modules() -> dict[str, Path]:
@@ -279,13 +366,33 @@ def repository_modules() -> dict[str, Path]:
     return mods
 
 
-def layer_violations(mods: dict[str, Path]) -> list[str]:
+@functools.cache
+def layer_table() -> dict[str, Row]:
+    """docs/architecture.md's layer table, read once."""
+    return parse_layer_table(ARCHITECTURE.read_text(), set(repository_modules()))
+
+
+def layer_of(module: str, table: dict[str, Row] | None = None) -> str | None:
+    """The table's row of a module, by the modules its rows name (the longest
+    that holds it): ``pvnet_data.store.shards`` -> store; the repository's
+    renderers/ and cli.py by their installed names. The package itself is
+    only its ``__init__``, not what lies below it."""
+    best, length = None, -1
+    for row in (table or layer_table()).values():
+        for c in row.covers:
+            if (module == c or (c != PACKAGE and module.startswith(c + "."))) and len(c) > length:
+                best, length = row.layer, len(c)
+    return best
+
+
+def layer_violations(mods: dict[str, Path], table: dict[str, Row] | None = None) -> list[str]:
     """Each import of ``mods`` that the table refuses: the file and line, the
     module, the import and the row."""
+    table = table or layer_table()
     problems = []
     for mod, path in sorted(mods.items()):
         shown = path.relative_to(REPO) if path.is_relative_to(REPO) else path
-        row = LAYER_TABLE.get(layer_of(mod))
+        row = table.get(layer_of(mod, table))
         if row is None:
             problems.append(f"{shown}: {mod} is in no row of the table")
             continue
@@ -295,7 +402,7 @@ def layer_violations(mods: dict[str, Path]) -> list[str]:
                 continue
             if top in (PACKAGE, "pvnet_data_app"):
                 target = _known(imp.target, mods) or imp.target
-                ok = target == mod or target in row.modules or layer_of(target) in row.layers
+                ok = target == mod or target in row.modules or layer_of(target, table) in row.layers
             else:
                 ok = top in row.third_party or (imp.in_function and top in row.in_functions)
             if not ok:
@@ -305,9 +412,21 @@ def layer_violations(mods: dict[str, Path]) -> list[str]:
     return problems
 
 
+def test_the_layer_table_reads():
+    """The page's table reads, and each module it names for a layer holds a module."""
+    try:
+        table = layer_table()
+    except TableError as exc:
+        raise AssertionError(f"docs/architecture.md's layer table: {exc}") from None
+    mods = repository_modules()
+    stale = sorted(f"{row.layer}: {c}" for row in table.values() for c in row.covers
+                   if not any(m == c or m.startswith(c + ".") for m in mods))
+    assert not stale, f"modules the table names for a layer that do not exist: {stale}"
+
+
 def test_every_layer_imports_only_what_the_table_allows():
     mods = repository_modules()
-    stale = set(LAYER_TABLE) - {layer_of(m) for m in mods}
+    stale = set(layer_table()) - {layer_of(m) for m in mods}
     assert not stale, f"rows of the table that cover no module: {sorted(stale)}"
     problems = layer_violations(mods)
     assert not problems, "imports that docs/architecture.md's layer table refuses:\n" + "\n".join(problems)
@@ -334,3 +453,54 @@ def test_the_layer_check_names_module_import_and_row(tmp_path):
         "pvnet_data.reports.stats imports matplotlib at module level",
         "pvnet_data.store.shards imports pvnet_data.generation.renderer at module level"]
     assert "the table's row 'base' allows layers base; third-party numpy, scipy" in layer_violations(mods)[1]
+
+
+_GOOD = """# A page
+
+## What may import what
+
+| layer | its modules | may import of the library | third-party, anywhere | third-party, only inside functions |
+|---|---|---|---|---|
+| `base` | `errors`, `spec` (the subpackage) | `base` (each other) | `numpy`, `yaml` | none |
+| `store` | `store` | `base`, `pvnet_data` (its `__version__`) | `h5py` | `cv2` (on use) |
+| `cli` | `pvnet_data_app.cli` | all | all | none |
+
+## Next
+"""
+_KNOWN = {"pvnet_data", "pvnet_data.errors", "pvnet_data.spec", "pvnet_data.store", "pvnet_data.store.files",
+          "pvnet_data_app.cli"}
+
+
+def test_the_layer_table_is_read_from_the_page():
+    table = parse_layer_table(_GOOD, _KNOWN)
+    assert table == {
+        "base": Row("base", ("pvnet_data.errors", "pvnet_data.spec"), ("base",), (), ("numpy", "yaml"), ()),
+        "store": Row("store", ("pvnet_data.store",), ("store", "base"), ("pvnet_data",), ("h5py",), ("cv2",)),
+        "cli": Row("cli", ("pvnet_data_app.cli",), ("cli", "base", "store"), (), ("cv2", "h5py", "numpy", "yaml"),
+                   ())}
+    assert [layer_of(m, table) for m in ("pvnet_data.spec.hashing", "pvnet_data.store.files", "pvnet_data",
+                                         "pvnet_data_app.cli", "pvnet_data.formats.bop")] == \
+        ["base", "store", None, "cli", None]
+
+
+def test_a_layer_table_it_cannot_read_fails_saying_why():
+    def refused(old: str, new: str) -> str:
+        text = _GOOD.replace(old, new)
+        assert text != _GOOD
+        try:
+            parse_layer_table(text, _KNOWN, "page.md")
+        except TableError as exc:
+            return str(exc)
+        raise AssertionError(f"read a table with {new!r}")
+
+    assert "page.md: no heading '## What may import what'" in refused("## What may import what", "## Imports")
+    assert "page.md:8: a row of 5 cells (layer | its modules" in refused("| `h5py` | `cv2` (on use) |", "| `h5py` |")
+    assert "the row of 'store' names 'generation', which is neither a layer of the table (base, store, cli) " \
+           "nor a module (pvnet_data.generation is none)" in refused("`base`, `pvnet_data`", "`generation`")
+    assert "page.md:7, may import of the library: expected `none`, `all` or names in backticks" in \
+        refused("`base` (each other)", "each other")
+    assert "a '(' without its ')'" in refused("(the subpackage)", "(the subpackage")
+    assert "the table's columns must be" in refused("| layer | its modules |", "| layer | modules |")
+    assert "layer 'store' has a second row" in refused("| `cli` |", "| `store` |")
+    assert "pvnet_data.store is among the modules of both 'store' and 'cli'" in \
+        refused("| `pvnet_data_app.cli` |", "| `store` |")
