@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from pvnet_data_app import cli
-from pvnet_data import PvnetDataError, export_bop, open_dataset
+from pvnet_data import PvnetDataError, open_dataset
 from pvnet_data.formats.bop_webdataset import export_bop_webdataset, mask_to_rle, rle_to_mask, shuffled_shards
 from pvnet_data.renderers import RendererFactory
 
@@ -23,23 +23,6 @@ from conftest import composite_changes
 
 pytestmark = pytest.mark.gl
 FACTORY = RendererFactory("osmesa", 1)
-MIXED = {**composite_changes(count=5), "renders.count": 4, "output.image_format": "jpg"}
-
-
-@pytest.fixture(scope="module")
-def mixed(make_dataset):
-    return make_dataset("wds", **MIXED)
-
-
-@pytest.fixture(scope="module")
-def wds(mixed, tmp_path_factory):
-    return export_bop_webdataset(mixed, tmp_path_factory.mktemp("wds") / "w", FACTORY, maxcount=4, seed=3,
-                                 progress=False)
-
-
-@pytest.fixture(scope="module")
-def bop(mixed, tmp_path_factory):
-    return export_bop(mixed, tmp_path_factory.mktemp("bop") / "b", FACTORY, progress=False)
 
 
 def _members(folder):
@@ -80,22 +63,22 @@ def test_rle_is_bop_toolkits_column_major_runs(case):
         rle_to_mask({"counts": rle["counts"] + [1], "size": rle["size"]})
 
 
-def test_members_are_what_the_bop_export_writes(mixed, wds, bop):
+def test_members_are_what_the_bop_export_writes(wds_source, wds_export, wds_bop_export):
     """Per key, the members equal the BOP export's files of that image: JSON
     entries, depth and mask PNGs decoded; the colour image is the shard's own
     bytes."""
-    ds = open_dataset(mixed)
+    ds = open_dataset(wds_source)
     rgb_bytes = {}
-    members = _members(wds)
+    members = _members(wds_export)
     assert len(members) == len(ds)
     scenes = {}
     for part_no, part in enumerate(ds.parts, start=1):
-        sub = open_dataset(mixed / part)
+        sub = open_dataset(wds_source / part)
         for i in range(len(sub)):
             rgb_bytes[f"{part_no:06d}_{int(sub[i]['index']):06d}"] = sub.encoded_rgb(i)[0]
     for key, m in members.items():
         scene, im = key.split("_")
-        folder = bop / "train" / scene
+        folder = wds_bop_export / "train" / scene
         if scene not in scenes:
             scenes[scene] = {n: json.loads((folder / f"scene_{n}.json").read_text())
                              for n in ("camera", "gt", "gt_info")}
@@ -116,35 +99,36 @@ def test_members_are_what_the_bop_export_writes(mixed, wds, bop):
             assert (info.mtime, info.uid, info.gid, info.uname, info.mode) == (0, 0, 0, "", 0o644)
 
 
-def test_shards_follow_bop_toolkits_shuffle_and_key_to_shard(wds):
-    members = _members(wds)
-    key_to_shard = json.loads((wds / "key_to_shard.json").read_text())
+def test_shards_follow_bop_toolkits_shuffle_and_key_to_shard(wds_export):
+    members = _members(wds_export)
+    key_to_shard = json.loads((wds_export / "key_to_shard.json").read_text())
     expected = shuffled_shards(list(members), 4, 3)
     order = sorted(members)
     np.random.RandomState(3).shuffle(order)  # bop_toolkit's converter, given sorted keys
     assert [k for shard in expected for k in shard] == order
     for s, keys in enumerate(expected):
-        with tarfile.open(wds / f"shard-{s:06d}.tar") as tar:
+        with tarfile.open(wds_export / f"shard-{s:06d}.tar") as tar:
             names = tar.getnames()
         assert list(dict.fromkeys(n.split(".")[0] for n in names)) == keys
         assert all(key_to_shard[k] == s for k in keys)
     assert len(key_to_shard) == len(members) and max(len(k) for k in expected) <= 4
-    assert sorted(p.name for p in wds.iterdir() if not p.name.startswith(".")) == [
+    assert sorted(p.name for p in wds_export.iterdir() if not p.name.startswith(".")) == [
         "camera.json", "camera_composites.json", "camera_renders.json", "key_to_shard.json", "models",
         "models_eval", "pvnet_data_objects.json", "shard-000000.tar", "shard-000001.tar", "shard-000002.tar"]
-    assert (wds / "models" / "models_info.json").is_file() and (wds / "models_eval" / "obj_000001.ply").is_file()
+    assert (wds_export / "models" / "models_info.json").is_file()
+    assert (wds_export / "models_eval" / "obj_000001.ply").is_file()
 
 
-def test_the_same_bytes_whatever_the_workers(mixed, wds, tmp_path):
+def test_the_same_bytes_whatever_the_workers(wds_source, wds_export, tmp_path):
     out = tmp_path / "two"
-    assert cli.main(["export", str(mixed), "--format", "bop-webdataset", "--out", str(out), "--maxcount", "4",
+    assert cli.main(["export", str(wds_source), "--format", "bop-webdataset", "--out", str(out), "--maxcount", "4",
                      "--seed", "3", "--workers", "2", "--gl", "osmesa", "--quiet"]) == 0
-    for p in sorted(wds.rglob("*")):
+    for p in sorted(wds_export.rglob("*")):
         if p.is_file() and not p.name.startswith("."):
-            assert (out / p.relative_to(wds)).read_bytes() == p.read_bytes(), p.name
+            assert (out / p.relative_to(wds_export)).read_bytes() == p.read_bytes(), p.name
 
 
-def test_bad_input_is_refused_before_anything_is_written(make_dataset, mixed, tmp_path, capsys, monkeypatch):
+def test_bad_input_is_refused_before_anything_is_written(make_dataset, wds_source, tmp_path, capsys, monkeypatch):
     src = make_dataset("cut-src", renders={"count": 6, "viewpoints": {"distance_m": [0.3, 0.45]}})
     cut = make_dataset("cut", **composite_changes(count=3, instances=[1, 2], source=str(src / "renders"),
                                                   source_min_visib_fract=0.5, scale=[0.8, 1.2]))
@@ -152,8 +136,8 @@ def test_bad_input_is_refused_before_anything_is_written(make_dataset, mixed, tm
     with pytest.raises(PvnetDataError, match="its own intrinsics"):
         export_bop_webdataset(cut, out, FACTORY, progress=False)
     with pytest.raises(PvnetDataError, match="--maxcount: expected a positive number"):
-        export_bop_webdataset(mixed, out, FACTORY, maxcount=0, progress=False)
-    assert cli.main(["export", str(mixed), "--format", "linemod", "--out", str(out), "--xyz"]) != 0
+        export_bop_webdataset(wds_source, out, FACTORY, maxcount=0, progress=False)
+    assert cli.main(["export", str(wds_source), "--format", "linemod", "--out", str(out), "--xyz"]) != 0
     assert "--xyz: object coordinates are written by --format bop and bop-webdataset only" in capsys.readouterr().err
     assert not list(tmp_path.iterdir())
 
@@ -169,7 +153,7 @@ def test_bad_input_is_refused_before_anything_is_written(make_dataset, mixed, tm
 
     monkeypatch.setattr(mod, "image_members", failing)
     with pytest.raises(OSError, match="no space"):
-        export_bop_webdataset(mixed, out, FACTORY, maxcount=4, progress=False)
+        export_bop_webdataset(wds_source, out, FACTORY, maxcount=4, progress=False)
     assert not list(tmp_path.iterdir())
 
 

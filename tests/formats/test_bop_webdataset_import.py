@@ -13,26 +13,11 @@ import tarfile
 import numpy as np
 import pytest
 
-from pvnet_data import DatasetError, ImportSettings, export_bop, import_dataset, open_dataset
-from pvnet_data.formats.bop_webdataset import export_bop_webdataset
+from pvnet_data import DatasetError, ImportSettings, import_dataset, open_dataset
 from pvnet_data.renderers import RendererFactory
-
-from conftest import composite_changes
 
 pytestmark = pytest.mark.gl
 FACTORY = RendererFactory("osmesa", 1)
-MIXED = {**composite_changes(count=5), "renders.count": 4, "output.image_format": "jpg"}
-
-
-@pytest.fixture(scope="module")
-def mixed(make_dataset):
-    return make_dataset("wds", **MIXED)
-
-
-@pytest.fixture(scope="module")
-def wds(mixed, tmp_path_factory):
-    return export_bop_webdataset(mixed, tmp_path_factory.mktemp("wds") / "w", FACTORY, maxcount=4, seed=3,
-                                 progress=False)
 
 
 def _import(source, out, layout="bop-webdataset", **settings):
@@ -49,16 +34,15 @@ def _by_source(ds, webdataset: bool) -> dict:
     return out
 
 
-def test_import_gives_the_samples_of_the_scenewise_export(mixed, wds, tmp_path):
-    ours = open_dataset(_import(wds, tmp_path / "a"))
-    bop = open_dataset(_import(export_bop(mixed, tmp_path / "bop", FACTORY, progress=False), tmp_path / "b",
-                               layout="bop"))
-    source = open_dataset(mixed)
+def test_import_gives_the_samples_of_the_scenewise_export(wds_source, wds_export, wds_bop_export, tmp_path):
+    ours = open_dataset(_import(wds_export, tmp_path / "a"))
+    bop = open_dataset(_import(wds_bop_export, tmp_path / "b", layout="bop"))
+    source = open_dataset(wds_source)
     a, b = _by_source(ours, True), _by_source(bop, False)
     assert sorted(a) == sorted(b) and len(a) == len(source)
     stored = {}
     for part_no, part in enumerate(source.parts, start=1):
-        sub = open_dataset(mixed / part)
+        sub = open_dataset(wds_source / part)
         for i in range(len(sub)):
             stored[f"{part_no:06d}_{int(sub[i]['index']):06d}"] = sub.encoded_rgb(i)[0]
     for key, (i, x) in a.items():
@@ -93,7 +77,7 @@ def _first_key(folder, shard=0):
         return tar.getnames()[0].split(".")[0]
 
 
-def test_damaged_shards_are_refused_naming_shard_and_key(wds, tmp_path):
+def test_damaged_shards_are_refused_naming_shard_and_key(wds_export, tmp_path):
     def refused(folder, match):
         out = tmp_path / "out"
         with pytest.raises(DatasetError, match=match):
@@ -102,7 +86,7 @@ def test_damaged_shards_are_refused_naming_shard_and_key(wds, tmp_path):
 
     def copy(name):
         folder = tmp_path / name
-        shutil.copytree(wds, folder)
+        shutil.copytree(wds_export, folder)
         return folder
 
     cut = copy("cut")
@@ -140,30 +124,30 @@ def test_damaged_shards_are_refused_naming_shard_and_key(wds, tmp_path):
     refused(bare, "no models/models_info.json beside the shards.*give BOP models .* with --models DIR")
 
 
-def test_the_organisers_layout_models_above_and_no_key_to_shard(wds, tmp_path):
+def test_the_organisers_layout_models_above_and_no_key_to_shard(wds_export, tmp_path):
     """A BOP data set's train_pbr_web/ (models in the folder above), and shards
     with no key_to_shard.json beside them (MegaPose's is a download of its own)."""
     bop = tmp_path / "lm"
     (bop / "train_pbr_web").mkdir(parents=True)
-    for p in wds.glob("shard-*.tar"):
+    for p in wds_export.glob("shard-*.tar"):
         shutil.copy(p, bop / "train_pbr_web" / p.name)
-    shutil.copytree(wds / "models", bop / "models")
+    shutil.copytree(wds_export / "models", bop / "models")
     ds = open_dataset(_import(bop / "train_pbr_web", tmp_path / "a", split="train_pbr"))
     assert ds.parts == ["train_pbr"] and len(ds) == 9
     models = tmp_path / "models_elsewhere"
-    shutil.copytree(wds / "models", models / "models")
+    shutil.copytree(wds_export / "models", models / "models")
     shutil.rmtree(bop / "models")
     assert len(open_dataset(_import(bop / "train_pbr_web", tmp_path / "b", models=str(models)))) == 9
 
 
-def test_an_interrupted_import_resumes(wds, tmp_path):
-    out = _import(wds, tmp_path / "a", shard_size=4)
+def test_an_interrupted_import_resumes(wds_export, tmp_path):
+    out = _import(wds_export, tmp_path / "a", shard_size=4)
     shards = sorted((out / "train").glob("shard-*.h5"))
     first = {p.name: p.read_bytes() for p in shards}
     assert len(shards) == 3
     kept = shards[0].stat().st_mtime_ns
     shards[1].unlink()  # as if the run had stopped there
-    _import(wds, out, shard_size=4)
+    _import(wds_export, out, shard_size=4)
     assert shards[0].stat().st_mtime_ns == kept  # kept, not made again
     assert {p.name: p.read_bytes() for p in sorted((out / "train").glob("shard-*.h5"))} == first
     assert len(open_dataset(out)) == 9
