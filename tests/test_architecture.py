@@ -1,8 +1,9 @@
 """The library's shape: each layer imports only what the table of
-docs/architecture.md ("What may import what") allows, no import cycles between
-its modules, ``import pvnet_data`` (everything but the PVNet trainer) never
-loads OpenGL or torch, and no module grows past a readable size. That the
-library names no renderer backend in a string is tests/renderers/test_renderer_registry.py's."""
+docs/architecture.md ("What may import what", read from the page) allows, no
+import cycles between its modules, ``import pvnet_data`` (everything but the
+PVNet trainer) never loads OpenGL or torch, and no module (nor a benchmark
+script) grows past a readable size. That the library names no renderer
+backend in a string is tests/renderers/test_renderer_registry.py's."""
 
 from __future__ import annotations
 
@@ -199,8 +200,10 @@ def test_library_imports_without_opengl_or_torch():
 
 
 def test_no_module_is_too_long():
-    """The library's modules and the renderers' (cli.py, the composition root, is not held to it)."""
+    """The library's modules, the renderers' and the benchmarks' scripts (cli.py,
+    the composition root, is not held to it)."""
     files = {m: p for m, p in repository_modules().items() if layer_of(m) != "cli"}
+    files.update({f"benchmarks/{p.name}": p for p in sorted((REPO / "benchmarks").glob("*.py"))})
     long = {m: n for m, p in files.items() if (n := len(p.read_text().splitlines())) > MAX_LINES}
     assert not long, f"modules over {MAX_LINES} lines: {long}"
 
