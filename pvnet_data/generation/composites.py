@@ -49,7 +49,7 @@ from pvnet_data.generation.blending import paste
 from pvnet_data.generation.instance_pool import InstancePool, turn_camera
 from pvnet_data.generation.jobs import PartPlan
 from pvnet_data.generation.sampling import pose_from_view, sample_directions, sample_lighting, sample_rng
-from pvnet_data.generation.scene import draw_material
+from pvnet_data.generation.materials import draw_material
 from pvnet_data.generation.tiles import ObjectRender, render_object, spec_renderer
 from pvnet_data.generation.warp import warp_box, warp_placed
 from pvnet_data.geometry import bop_bbox_extent, rotation_about_axis

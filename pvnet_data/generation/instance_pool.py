@@ -45,7 +45,7 @@ import numpy as np
 
 from pvnet_data.assets.models import ObjectModel
 from pvnet_data.generation.sampling import Lighting, pool_rng, pose_from_view, sample_directions, sample_lighting
-from pvnet_data.generation.scene import draw_material
+from pvnet_data.generation.materials import draw_material
 from pvnet_data.generation.tiles import TILE_SIZES, ObjectRender, render_tile
 from pvnet_data.generation.warp import warp_box, warp_placed
 from pvnet_data.geometry import pixel_extent

@@ -18,7 +18,7 @@ from pvnet_data.assets.models import ObjectModel, spec_models
 from pvnet_data.generation.annotations import add_keypoint_flags, instance_annotation, model_keypoints
 from pvnet_data.generation.jobs import PartPlan
 from pvnet_data.generation.sampling import sample_lighting, sample_rng, sample_view
-from pvnet_data.generation.scene import draw_material
+from pvnet_data.generation.materials import draw_material
 from pvnet_data.generation.tiles import render_object, spec_renderer
 from pvnet_data.placed import Placed
 from pvnet_data.store.sample import Sample

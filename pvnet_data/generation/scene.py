@@ -9,41 +9,34 @@ world z up, the floor at z = 0. A backend renders it from a camera
 nearest surface there, 0 on the room or nothing; no antialiasing, so the
 index image is exact.
 
-The pieces drawn from a spec (room, primitives, materials, lights) are pure
-functions of a random generator here, so that a scene is a function of its seed.
+The pieces drawn from a spec (room, primitives, lights; materials are
+:mod:`pvnet_data.generation.materials`'s) are pure functions of a random
+generator, so that a scene is a function of its seed.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
 
+from pvnet_data.generation.materials import Factors, Material
 from pvnet_data.geometry import look_at_R_cam_from_obj, make_T
 
-__all__ = ["SceneMaterial", "SceneObject", "SceneSurface", "SceneLight", "Scene", "SceneRender", "room_surfaces",
-           "primitive_mesh", "draw_material", "scene_lights"]
+__all__ = ["ROOM_ROUGHNESS", "lamp_power_w", "SceneObject", "SceneSurface", "SceneLight", "Scene", "SceneRender", "room_surfaces",
+           "primitive_mesh", "scene_lights"]
 
-
-@dataclass(frozen=True)
-class SceneMaterial:
-    """An instance's material: its base colour (texture or vertex colours)
-    times ``color_scale``, and roughness and metallic (None: the mesh's own)."""
-
-    color_scale: tuple = (1.0, 1.0, 1.0)
-    roughness: float | None = None
-    metallic: float | None = None
-
-    def params(self) -> dict:
-        return {"color_scale": list(self.color_scale), "roughness": self.roughness, "metallic": self.metallic}
+#: The roughness of the room's textured surfaces (not metallic, base colour their texture).
+ROOM_ROUGHNESS = 0.9
 
 
 @dataclass(frozen=True, eq=False)
 class SceneObject:
     mesh: trimesh.Trimesh  # metres, its own frame
     T_world_from_obj: np.ndarray  # (4, 4)
-    material: SceneMaterial = SceneMaterial()
+    material: Material = Material()
     obj_id: int | None = None  # a target's object id; None for distractors
     name: str = ""
 
@@ -57,6 +50,24 @@ class SceneSurface:
     mesh: trimesh.Trimesh
     texture: np.ndarray
     emissive: bool = False
+    roughness: float = ROOM_ROUGHNESS
+
+    @property
+    def glow(self) -> np.ndarray:
+        """An emissive surface's colour, (3,) float64 in [0, 1]: its texture's first texel."""
+        return self.texture.reshape(-1, 3)[0].astype(np.float64) / 255.0
+
+    @property
+    def factors(self) -> Factors:
+        """A lit surface's material: white times its texture, :attr:`roughness`, not metallic."""
+        return Factors(np.ones(4), float(self.roughness), 0.0)
+
+
+def lamp_power_w(intensity_cd: float) -> float:
+    """A point or spot lamp's power in watts from its intensity in candela:
+    4 pi cd, the power whose radiance on a diffuse surface is the same
+    (Blender's lamps are in watts, pyrender's in candela)."""
+    return 4.0 * math.pi * float(intensity_cd)
 
 
 @dataclass(frozen=True)
@@ -64,7 +75,7 @@ class SceneLight:
     """``kind`` 'directional' (``direction`` only: where the light travels) or
     'spot' (at ``position``, aimed along ``direction``, cone of half angle
     ``cone_rad``); ``intensity`` in pyrender's units (lux for directional,
-    candela for spot lights)."""
+    candela for spot lights): :attr:`power_w` for a backend in watts."""
 
     kind: str
     position: np.ndarray
@@ -80,6 +91,12 @@ class SceneLight:
         R_gl = R_cam.T @ np.diag([1.0, -1.0, -1.0])  # OpenGL axes: -z along the direction
         return make_T(R_gl, np.asarray(self.position, np.float64))
 
+    @property
+    def power_w(self) -> float:
+        """A spot light's power in watts (:func:`lamp_power_w`);
+        a directional light's lux, which Blender's sun strength is too."""
+        return float(self.intensity) if self.kind == "directional" else lamp_power_w(self.intensity)
+
     def params(self) -> dict:
         return {"kind": self.kind, "position": self.position.tolist(), "direction": self.direction.tolist(),
                 "color": self.color.tolist(), "intensity": self.intensity, "cone_deg": float(np.degrees(self.cone_rad))}
@@ -94,6 +111,11 @@ class Scene:
     ambient: np.ndarray = field(default_factory=lambda: np.zeros(3))
     shadows: bool = True
     extent_m: float = 2.0  # the largest distance in the scene, for the camera's depth range
+
+    @property
+    def clip_range(self) -> tuple[float, float]:
+        """The depth range ``(near, far)`` of a camera anywhere in the scene."""
+        return 0.01, 4.0 * self.extent_m + 1.0
 
 
 @dataclass
@@ -152,15 +174,6 @@ def primitive_mesh(rng: np.random.Generator, size_range) -> tuple[trimesh.Trimes
     color = np.append(rng.integers(30, 256, size=3), 255).astype(np.uint8)
     mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.tile(color, (len(mesh.vertices), 1)))
     return mesh, kind
-
-
-def draw_material(rng: np.random.Generator, spec) -> SceneMaterial:
-    """An instance's material drawn from a :class:`pvnet_data.spec.scenes.MaterialSpec`."""
-    j = spec.color_jitter
-    scale = tuple(float(v) for v in rng.uniform(1.0 - j, 1.0 + j, size=3)) if j > 0 else (1.0, 1.0, 1.0)
-    roughness = float(rng.uniform(*spec.roughness)) if spec.roughness is not None else None
-    metallic = float(rng.uniform(*spec.metallic)) if spec.metallic is not None else None
-    return SceneMaterial(scale, roughness, metallic)
 
 
 def scene_lights(rng: np.random.Generator, spec, poi: np.ndarray) -> tuple[tuple[SceneLight, ...], np.ndarray]:

@@ -44,7 +44,8 @@ from pvnet_data.generation.jobs import PartPlan
 from pvnet_data.generation.physics import PHYSICS_VERSION, PlacementFailed, Room, collision_shape, settle
 from pvnet_data.generation.sampling import SCENE_KEY, sample_directions, sample_rng, scene_rng
 from pvnet_data.generation.scenes_checks import CAMERA_MARGIN_M, check_scenes
-from pvnet_data.generation.scene import Scene, SceneObject, draw_material, primitive_mesh, room_surfaces, scene_lights
+from pvnet_data.generation.materials import draw_material
+from pvnet_data.generation.scene import Scene, SceneObject, primitive_mesh, room_surfaces, scene_lights
 from pvnet_data.generation.tiles import render_object, spec_renderer
 from pvnet_data.geometry import look_at_R_cam_from_obj, make_T, rotation_about_axis
 from pvnet_data.placed import Placed

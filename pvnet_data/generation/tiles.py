@@ -103,7 +103,7 @@ def render_object(renderer, model: ObjectModel, R, t, K, width: int, height: int
                   material=None) -> ObjectRender:
     """Render ``model`` at (R, t) under K into a ``width`` x ``height`` image,
     by tile when the projection is bounded (see the module docstring), of
-    ``material`` (a :class:`~pvnet_data.generation.scene.SceneMaterial`; None:
+    ``material`` (a :class:`~pvnet_data.generation.materials.Material`; None:
     the mesh's own)."""
     K = np.asarray(K, np.float64)
     tiled = render_tile(renderer, model, R, t, K, lighting, material)
