@@ -14,11 +14,12 @@ import tempfile
 from contextlib import contextmanager
 
 import numpy as np
-from scipy.spatial import ConvexHull
+import trimesh
+from trimesh.exchange.obj import export_obj
 
 from pvnet_data.errors import MissingDependencyError
 
-__all__ = ["INSTALL_HINT", "load_pybullet", "hull_shape", "quiet_stdout"]
+__all__ = ["INSTALL_HINT", "OBJ_DIGITS", "load_pybullet", "hull_shape", "quiet_stdout"]
 
 INSTALL_HINT = "pip install 'pvnet-data[scenes]'"
 
@@ -57,25 +58,36 @@ def quiet_stdout():
 _HULLS: list[str] = []  # the folder hull files are written in, one per process
 
 
-def hull_shape(p, cid, vertices: np.ndarray) -> int:
-    """pybullet's convex collision shape of the hull of ``vertices`` (V, 3).
+#: Decimals of the hull files' coordinates (metres), as trimesh writes them.
+OBJ_DIGITS = 17
+
+
+def hull_shape(p, cid, vertices: np.ndarray, faces: np.ndarray) -> int:
+    """pybullet's convex collision shape of a convex hull: ``vertices`` (V, 3)
+    float64 metres, ``faces`` (F, 3) indices into them (the hull's own, as
+    :class:`~pvnet_data.generation.physics.CollisionShape` keeps them).
 
     pybullet 3.2.7 keeps what it is handed: given as a list (``vertices=``),
     a reference to every vertex list, never let go (400 KiB a scene that a
     long run never got back); read from a file, the mesh in a cache of its
     own keyed by the file's name, never emptied. So the hull goes in as an OBJ
-    file named after its vertices' digest: a mesh seen before (every scene's
-    objects) is the cache's entry again, and only new shapes (each scene's
-    primitives, a few kilobytes) are added. The file is removed once read."""
+    file (trimesh's writer) named after its digest: a mesh seen before (every
+    scene's objects) is the cache's entry again, and only new shapes (each
+    scene's primitives, a few kilobytes) are added. The file is removed once read.
+    pybullet builds its hull again from the faces' corners, so the faces' order
+    and winding do not change the simulation: a drop is bit for bit the one
+    of every digit (``repr``) and qhull's faces of the vertices again
+    (tests/generation/test_bullet.py)."""
     v = np.ascontiguousarray(vertices, np.float64)
+    f = np.ascontiguousarray(faces, np.int64)
     if not _HULLS:
         _HULLS.append(tempfile.mkdtemp(prefix="pvnet-data-hulls-"))
         atexit.register(shutil.rmtree, _HULLS[0], True)
-    path = os.path.join(_HULLS[0], hashlib.sha256(v.tobytes()).hexdigest()[:32] + ".obj")
-    hull = ConvexHull(v)
-    with open(path, "w") as f:
-        f.writelines(f"v {x!r} {y!r} {z!r}\n" for x, y, z in v.tolist())  # repr: every digit
-        f.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in hull.simplices)
+    path = os.path.join(_HULLS[0], hashlib.sha256(v.tobytes() + f.tobytes()).hexdigest()[:32] + ".obj")
+    text = export_obj(trimesh.Trimesh(v, f, process=False), include_normals=False, include_color=False,
+                      include_texture=False, digits=OBJ_DIGITS, header=None)
+    with open(path, "w") as out:
+        out.write(text)
     try:
         return p.createCollisionShape(p.GEOM_MESH, fileName=path, physicsClientId=cid)
     finally:

@@ -144,7 +144,7 @@ class CollisionShape:
 
     ``hull`` is in the object (mesh) frame; ``T_obj_from_body`` places the
     body frame (centre of mass, principal axes) in it; ``vertices_body`` (V, 3)
-    are the hull's vertices in the body frame, as pybullet gets them;
+    are ``hull.vertices`` in the body frame (``hull.faces`` index them), as pybullet gets them;
     ``inertia_body`` (3,) the principal moments per unit density."""
 
     name: str
@@ -215,7 +215,8 @@ def collision_shape(mesh: trimesh.Trimesh, name: str = "object", min_thickness_m
     if not (hull.is_volume and hull.volume > 0):
         raise ModelError(name, "its convex hull has no volume: physics cannot use it")
     com = np.array(hull.center_mass, dtype=np.float64)
-    moments, vectors = np.linalg.eigh(np.array(hull.moment_inertia, dtype=np.float64))
+    # trimesh's principal axes are eigh's of the inertia tensor, as rows, ascending moments
+    moments, vectors = np.array(hull.principal_inertia_components), np.array(hull.principal_inertia_vectors).T
     if np.linalg.det(vectors) < 0:  # a right-handed body frame
         vectors[:, 2] = -vectors[:, 2]
     T = np.eye(4)
@@ -275,8 +276,7 @@ def _spawn(shapes: list[CollisionShape], room: Room, rng: np.random.Generator):
     square (the bounding sphere inside it where it fits), each object as low as
     it goes without its bounding sphere meeting the floor or an earlier one."""
     n = len(shapes)
-    quats = rng.standard_normal((n, 4))  # a normalised Gaussian 4-vector is a uniform rotation
-    quats /= np.linalg.norm(quats, axis=1, keepdims=True)
+    quats = Rotation.random(n, rng=rng).as_quat()  # (n, 4) x, y, z, w: pybullet's order
     unit_xy = rng.uniform(-1.0, 1.0, (n, 2))
     radii = np.array([s.radius_m for s in shapes])
     centres = np.zeros((n, 3))
@@ -344,7 +344,7 @@ def _build_world(p, cid, shapes, room, quats, centres, physics) -> list[int]:
     bodies = []
     for s, q, c in zip(shapes, quats, centres):
         if id(s) not in made:  # one collision shape per distinct object
-            made[id(s)] = hull_shape(p, cid, s.vertices_body)
+            made[id(s)] = hull_shape(p, cid, s.vertices_body, np.asarray(s.hull.faces))
         mass = physics.density_kg_m3 * s.volume_m3
         body = p.createMultiBody(mass, made[id(s)], basePosition=c.tolist(), baseOrientation=q.tolist(),
                                  useMaximalCoordinates=True, physicsClientId=cid)

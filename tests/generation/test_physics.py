@@ -442,3 +442,36 @@ def test_a_long_run_of_scenes_keeps_no_memory(pybullet):
         settle(shapes, room, seed, mode="drop")
     gc.collect()
     assert (len(gc.get_objects()) - before) / 10 < 50
+
+
+def test_the_body_frame_is_eighs_of_the_inertia_tensor():
+    """trimesh's principal axes (rows) and moments are numpy's eigh of the hull's
+    inertia tensor, bit for bit: the body frames, and so the scenes, of the
+    hand-written eigh they replace (its third axis turned for a right-handed frame)."""
+    for i, mesh in enumerate(scene_meshes()):
+        s = collision_shape(mesh, f"m{i}")
+        hull = trimesh.Trimesh(np.asarray(mesh.vertices, np.float64), process=False).convex_hull
+        moments, vectors = np.linalg.eigh(np.array(hull.moment_inertia, np.float64))
+        if np.linalg.det(vectors) < 0:
+            vectors[:, 2] = -vectors[:, 2]
+        assert np.array_equal(s.T_obj_from_body[:3, :3], vectors), i
+        assert np.array_equal(s.inertia_body, np.maximum(moments, 0.0)), i
+        assert np.array_equal(s.vertices_body, (np.asarray(hull.vertices) - hull.center_mass) @ vectors), i
+
+
+def test_spawned_rotations_are_normalised_gaussian_quaternions():
+    """scipy's Rotation.random draws the normalised Gaussian 4-vectors that
+    were drawn by hand (a uniform rotation), the same bits from the same
+    generator, and leaves it in the same state: the x, y drawn next are too."""
+    from pvnet_data.generation.physics import _spawn
+
+    shapes = [collision_shape(m, f"m{i}") for i, m in enumerate(scene_meshes())]
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        quats, centres = _spawn(shapes, Room(), rng)
+        hand = np.random.default_rng(seed)
+        expected = hand.standard_normal((len(shapes), 4))
+        expected /= np.linalg.norm(expected, axis=1, keepdims=True)
+        assert np.array_equal(quats, expected), seed
+        hand.uniform(-1.0, 1.0, (len(shapes), 2))  # the spawn square's x, y
+        assert rng.random() == hand.random(), seed
