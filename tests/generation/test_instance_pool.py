@@ -288,7 +288,7 @@ def test_pool_needs_rendered_instances(tmp_path):
 
 def test_a_spec_without_a_pool_keeps_its_hash(tmp_path):
     """The saved spec holds the option, unset; the hash leaves it out then (so
-    data sets made before it existed keep their spec hash: test_spec.py); set,
+    data sets made before it existed keep their spec hash: tests/spec/test_hashing.py); set,
     it is recorded."""
     import yaml
 

@@ -44,3 +44,22 @@ def test_only_what_decides_a_sample_is_hashed(write_spec):
                      {}) != cycles
     # The assets' digests count.
     assert spec_hash(load_spec(write_spec()), {"obj_1": "x"}) != plain
+
+
+def test_hash_ignores_output_dir_but_not_content(write_spec):
+    path = write_spec()
+    a = load_spec(path)
+    b = load_spec(path, ["output.dir=/elsewhere"])
+    c = load_spec(path, ["seed=8"])
+    assets = {"obj_1": "x"}
+    assert spec_hash(a, assets) == spec_hash(b, assets)
+    assert spec_hash(a, assets) != spec_hash(c, assets)
+    assert spec_hash(a, assets) != spec_hash(a, {"obj_1": "y"})
+
+
+def test_the_shading_and_later_lighting_fields_count(write_spec):
+    spec = load_spec(write_spec(**{"composites.count": 2}))
+    phong = load_spec(write_spec("phong.yaml", **{"composites.count": 2, "renders.shading": "phong"}))
+    assert spec_hash(phong, {"a": "1"}) != spec_hash(spec, {"a": "1"})
+    other = load_spec(write_spec("later.yaml", **{"composites.count": 2, "renders.lighting.environment": 1.0}))
+    assert spec_hash(other, {"a": "1"}) != spec_hash(spec, {"a": "1"})
