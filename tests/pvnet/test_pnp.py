@@ -1,5 +1,6 @@
-"""PnP recovers known poses; the uncertainty-driven PnP beats EPnP under
-anisotropic noise; metrics agree with hand-computed cases."""
+"""PnP (pvnet_data.pvnet.pnp) recovers known poses; the uncertainty-driven PnP
+beats EPnP under anisotropic noise; keypoints that fit no pose, and poses out
+of view, give no pose. (The metrics' own tests are tests/test_metrics.py.)"""
 
 from __future__ import annotations
 
@@ -63,31 +64,6 @@ def test_singular_covariances_are_handled():
     cov[3] = np.nan  # and one unknown
     Re, te = uncertainty_pnp(X, x, cov, K)
     assert metrics.rotation_error_deg(Re, R) < 1e-2
-
-
-def test_metrics_on_hand_made_cases():
-    rng = np.random.default_rng(3)
-    pts = rng.normal(size=(500, 3)) * 0.05
-    R, t = rotation_about_axis([1, 2, 3], 0.7), np.array([0.01, 0.02, 0.8])
-    shift = np.array([0.003, -0.004, 0.0])  # 5 mm
-    assert metrics.add(R, t + shift, R, t, pts) == pytest.approx(0.005)
-    assert metrics.adds(R, t, R, t, pts) == 0.0
-    # A body of revolution about z, turned about its axis: ADD-S 0, ADD not.
-    ang = 2 * np.pi * np.arange(360) / 360
-    circle = np.concatenate([np.stack([0.05 * np.cos(ang), 0.05 * np.sin(ang), np.full(360, z)], 1)
-                             for z in (-0.02, 0.02)])
-    R2 = R @ rotation_about_axis([0, 0, 1], 2 * np.pi * 40 / 360)  # maps the point set onto itself
-    assert metrics.adds(R2, t, R, t, circle) < 1e-9
-    assert metrics.add(R2, t, R, t, circle) > 0.02
-    # 2D projection: a shift of the translation by dx at depth z moves pixels by fx dx / z.
-    p = metrics.proj2d(np.eye(3), [0.001, 0, 1.0], np.eye(3), [0, 0, 1.0], K, np.zeros((1, 3)))
-    assert p == pytest.approx(K[0, 0] * 0.001)
-    assert metrics.rotation_error_deg(rotation_about_axis([0, 1, 0], np.radians(30)), np.eye(3)) == pytest.approx(30)
-    assert metrics.add_accuracy([0.005, 0.02, np.nan], 0.1) == pytest.approx(1 / 3)
-    assert metrics.cm_degree_accuracy([0.01, 0.06], [1.0, 1.0]) == 0.5
-    assert metrics.auc([0.0, 0.0]) == pytest.approx(1.0, abs=1e-3)
-    assert metrics.auc([0.05]) == pytest.approx(0.5, abs=2e-3)
-    assert metrics.mask_iou(np.eye(4, dtype=bool), np.ones((4, 4), bool)) == 0.25
 
 
 # Voted keypoints of a torus model on a cylinder's image (what a model gives for an object it never learnt):
