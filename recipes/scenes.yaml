@@ -2,8 +2,8 @@
 # bop_challenge scripts): the demo object, several instances of it, dropped by
 # physics (pybullet) with distractor primitives into a textured 2 x 2 m room,
 # a ceiling light and a spot light with shadows, random materials, many views
-# per scene. 100 views in 54 s on 2 cores (measured beside other jobs, load average 2
-# to 4): pvnet-data render recipes/scenes.yaml
+# per scene. 100 views in 40 s on a 2-core AMD EPYC without a GPU (shared with other
+# jobs, load average 1 to 2): pvnet-data render recipes/scenes.yaml
 schema: 1
 name: scenes
 seed: 0
