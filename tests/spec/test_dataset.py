@@ -66,7 +66,8 @@ def test_composites_fall_back_to_the_renders_viewpoints_lighting_and_materials(w
     assert spec.composites.viewpoints is None and spec.composite_viewpoints == spec.renders.viewpoints
     assert spec.composite_lighting == spec.renders.lighting
     assert spec.composite_materials == spec.renders.materials
-    own = load_spec(write_spec("own.yaml", **{"composites.count": 2, "composites.viewpoints": {"distance_m": [0.5, 0.6]},
+    own = load_spec(write_spec("own.yaml", **{"composites.count": 2,
+                                              "composites.viewpoints": {"distance_m": [0.5, 0.6]},
                                               "composites.lighting": {"ambient": [0.1, 0.2]},
                                               "composites.materials": {"color_jitter": 0.3}}))
     assert own.composite_viewpoints.distance_m == (0.5, 0.6) and own.composite_lighting.ambient == (0.1, 0.2)
