@@ -24,7 +24,8 @@ triangles, two point lights):
                   ``composite_throughput.py`` (renders as the reference,
                   composites with every blending mode at random, fresh and
                   from an instance pool, truncation),
-                  so that one command gives every figure of docs/benchmarks.md.
+                  so that one command gives the speed issue's whole table
+                  (docs/benchmarks.md, "Render throughput").
 
 Every row is measured ``--repeat`` times, in turn (plain, depth, pipeline, ...
 then again), each ratio against the baseline of the same repetition, and the

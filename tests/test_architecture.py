@@ -410,8 +410,10 @@ def layer_violations(mods: dict[str, Path], table: dict[str, Row] | None = None)
                 ok = top in row.third_party or (imp.in_function and top in row.in_functions)
             if not ok:
                 where = "inside a function" if imp.in_function else "at module level"
-                problems.append(f"{shown}:{imp.line}: {mod} imports {imp.target} {where}; "
-                                f"the table's row {row.layer!r} allows {row.allows()}")
+                problem = (f"{shown}:{imp.line}: {mod} imports {imp.target} {where}; "
+                           f"the table's row {row.layer!r} allows {row.allows()}")
+                if problem not in problems:  # from m import a, b: one line, not one per name
+                    problems.append(problem)
     return problems
 
 
