@@ -54,3 +54,17 @@ def test_benchmarks_md_has_a_section_for_every_benchmark():
                      if p.suffix in (".py", ".sh") and not p.name.startswith("_"))
     missing = [s for s in scripts if not any(f"`benchmarks/{s}`" in h or f"`{s}`" in h for h in headings)]
     assert not missing, f"docs/benchmarks.md has no section (a '## ...' heading naming it) for {missing}"
+
+
+def test_the_files_the_documents_name_exist():
+    """Every file of the repository's code that README.md or docs/*.md names by
+    its path (pvnet_data/, renderers/, tests/, benchmarks/, .ci/) is there: a
+    module moved or split leaves no stale name behind."""
+    pages = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+    missing = []
+    for page in pages:
+        for path in re.findall(r"(?<![\w/.])((?:pvnet_data|renderers|tests|benchmarks|\.ci)/[\w./-]*\w)",
+                               page.read_text()):
+            if not (REPO / path).exists():
+                missing.append(f"{page.relative_to(REPO)}: {path}")
+    assert not missing, "the documents name files that are not there:\n" + "\n".join(sorted(set(missing)))
