@@ -7,7 +7,64 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["emission_material", "image", "matrix", "mesh", "output_only", "principled_material", "set_camera"]
+__all__ = ["configure_cycles", "emission_material", "image", "matrix", "mesh", "output_only", "principled_material",
+           "set_camera"]
+
+
+def _use_device(bpy, cycles, device: str) -> None:
+    """Cycles on the CPU, or on every CUDA or OptiX device Blender finds."""
+    if device == "CPU":
+        cycles.device = "CPU"
+        return
+    prefs = bpy.context.preferences.addons["cycles"].preferences
+    prefs.compute_device_type = device
+    prefs.get_devices()
+    found = [d for d in prefs.devices if d.type == device]
+    if not found:
+        raise RuntimeError(f"cycles.device {device}: Blender finds no {device} device "
+                           f"(it sees: {', '.join(d.type for d in prefs.devices) or 'none'})")
+    for d in prefs.devices:
+        d.use = d.type == device
+    cycles.device = "GPU"
+
+
+def configure_cycles(bpy, scene, settings: dict, exr: str) -> None:
+    """``scene`` rendered by Cycles with ``settings`` (the spec's ``cycles:``
+    fields by name) into a multilayer EXR at ``exr``: colour (Standard view,
+    transparent film) and the object-index pass; no adaptive sampling, no
+    animated seed, no light tree."""
+    s = scene
+    s.render.engine = "CYCLES"
+    c = s.cycles
+    c.samples = int(settings["samples"])
+    c.use_adaptive_sampling = False
+    c.use_denoising = bool(settings["denoise"])
+    c.use_animated_seed = False
+    c.use_light_tree = False  # a few lamps: the tree costs more than it saves (30 % of a room's view)
+    for name in ("max_bounces", "diffuse_bounces", "glossy_bounces", "transmission_bounces",
+                 "transparent_max_bounces"):
+        setattr(c, name, int(settings[name]))  # the spec's fields are Cycles' own names
+    c.filter_width = float(settings["filter_width"])
+    c.pixel_filter_type = "BLACKMAN_HARRIS"
+    _use_device(bpy, c, settings["device"])
+    threads = int(settings["threads"])
+    s.render.threads_mode = "FIXED" if threads > 0 else "AUTO"
+    if threads > 0:
+        s.render.threads = threads
+    s.render.use_persistent_data = False  # kept only between the views of one scene: see cycles_worker.Film
+    s.render.film_transparent = True
+    s.render.use_file_extension = False
+    s.view_settings.view_transform = "Standard"
+    s.view_settings.look = "None"
+    vl = s.view_layers[0]
+    vl.use_pass_object_index = True
+    im = s.render.image_settings
+    im.media_type = "MULTI_LAYER_IMAGE"
+    im.file_format = "OPEN_EXR_MULTILAYER"
+    im.color_depth = "32"
+    im.exr_codec = "NONE"
+    im.use_exr_interleave = True  # a pixel aspect other than 1 (fx != fy) needs it
+    s.render.filepath = exr
 
 
 def matrix(M):

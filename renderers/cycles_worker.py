@@ -14,7 +14,9 @@ the box of what was drawn (``box``: x0, y0, x1, y1).
 Requests (``op`` in the header):
 
 ``init``
-    Cycles settings: samples, denoise, light paths, threads, device, film filter.
+    The spec's ``cycles:`` settings, every field by its name (samples,
+    denoise, light paths, threads, device, film filter, lamp radius; the seed
+    comes with each render).
 ``object``
     A mesh to keep by id for ``render``: its primitives as pyrender made them
     (positions, normals, indices, texture coordinates, vertex colours, base
@@ -22,7 +24,8 @@ Requests (``op`` in the header):
 ``render``
     One kept object at the origin (the object frame is Blender's world) seen
     by a camera at ``T_cam_from_obj``, lit by point lamps, an ambient world
-    colour and, when given, an environment image.
+    colour and, when given, an environment image; its primitives' factors for
+    this render when it has a material of its own (else those it was sent with).
 ``scene``
     Replace the placed scene: objects with poses and pass indices, the room's
     surfaces, spot and sun lamps, ambient.
@@ -30,6 +33,14 @@ Requests (``op`` in the header):
     The placed scene from a camera at ``T_cam_from_world``.
 ``close``
     Exit.
+
+Every value comes derived (materials applied, lamp power in watts, the
+camera's depth range): the worker sets them in Blender and computes none.
+It is split by what each part holds: :class:`Film` (Cycles' settings, the
+render and reading it back), :class:`Worlds` (ambient and environment light),
+:class:`KeptObjects` (the object renders' meshes and point lamps),
+:class:`PlacedScene` (the placed scene), and :class:`Worker`, which owns them
+and answers the requests.
 
 The camera is exactly the OpenCV K: see :func:`renderers.cycles_bpy.set_camera` and the derivation
 in ``docs/design/cycles.md``.
@@ -48,6 +59,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import cycles_bpy as B  # noqa: E402
 from cycles_protocol import read_message, write_message  # noqa: E402
 
+__all__ = ["Film", "KeptObjects", "PlacedScene", "Worker", "Worlds", "main"]
+
 
 def _quiet_stdout() -> None:
     """Blender prints progress to fd 1: send it to stderr (which the caller keeps)."""
@@ -55,11 +68,55 @@ def _quiet_stdout() -> None:
     os.dup2(2, 1)
 
 
-class Worker:
-    def __init__(self):
-        import bpy
+def _collection(bpy, scene, name: str):
+    c = bpy.data.collections.new(name)
+    scene.collection.children.link(c)
+    return c
 
-        self.bpy = bpy
+
+def _lamp(bpy, name: str, kind: str, collection):
+    light = bpy.data.lights.new(name, kind)
+    ob = bpy.data.objects.new(name, light)
+    ob.visible_camera = False
+    collection.objects.link(ob)
+    return ob
+
+
+def _primitives(bpy, name: str, h: dict, a: dict, collection, pass_index: int, matrix=None) -> list:
+    """Blender objects of a mesh's primitives (``h["primitives"]``: their factors;
+    ``a``: their arrays by ``p{k}_`` name): ``[(object, nodes, mesh, material, texture)]``."""
+    made = []
+    for k, p in enumerate(h["primitives"]):
+        key = f"p{k}_"
+        texture = B.image(bpy, f"{name}_{k}_tex", a[key + "texture"]) if key + "texture" in a else None
+        me = B.mesh(bpy, f"{name}_{k}", a[key + "positions"], a[key + "indices"], a.get(key + "normals"),
+                    a.get(key + "uv"), a.get(key + "color"))
+        mat, nodes = B.principled_material(bpy, f"{name}_{k}", p, texture, key + "color" in a)
+        me.materials.append(mat)
+        ob = bpy.data.objects.new(f"{name}_{k}", me)
+        ob.pass_index = pass_index
+        if matrix is not None:
+            ob.matrix_world = B.matrix(matrix)
+        collection.objects.link(ob)
+        made.append((ob, nodes, me, mat, texture))
+    return made
+
+
+def _remove(bpy, made: list) -> None:
+    data = bpy.data
+    for ob, _, me, mat, texture in made:
+        data.objects.remove(ob)
+        data.meshes.remove(me)
+        data.materials.remove(mat)
+        if texture is not None:
+            data.images.remove(texture)
+
+
+class Film:
+    """Cycles' settings, the render, and its film read back (colour and object index)."""
+
+    def __init__(self, bpy, scene):
+        self.bpy, self.scene = bpy, scene
         site = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(bpy.__file__)))),
                             "python", "lib", f"python{sys.version_info[0]}.{sys.version_info[1]}", "site-packages")
         if site not in sys.path:
@@ -69,202 +126,16 @@ class Worker:
         self.oiio = OpenImageIO
         self.exr = os.path.join("/dev/shm" if os.path.isdir("/dev/shm") else os.environ.get("TMPDIR", "/tmp"),
                                 f"pvnet-data-cycles-{os.getpid()}.exr")
-        bpy.ops.wm.read_factory_settings(use_empty=True)
-        self.scene = bpy.context.scene
-        self.objects: dict[int, list] = {}  # obj_id -> [(blender object, material nodes)]
-        self.placed: list = []  # the placed scene's Blender objects, lights, meshes, materials, images
-        self.placed_key = None
-        self.kept = None  # the scene whose views Cycles' persistent data now holds (see _render)
-        self.env_image = None
-        self.lamps: list = []  # the object renders' point lamps, in the order they were made
-        self._collections()
-        self._camera()
-        self._worlds()
+        self.kept = None  # the scene whose views Cycles' persistent data now holds (see render)
 
-    # ---- set-up -----------------------------------------------------------------------------------
-    def _collections(self) -> None:
-        bpy = self.bpy
-        self.coll = {}
-        for name in ("objects", "object_lights", "placed"):
-            c = bpy.data.collections.new(name)
-            self.scene.collection.children.link(c)
-            self.coll[name] = c
+    def configure(self, settings: dict) -> None:
+        B.configure_cycles(self.bpy, self.scene, settings, self.exr)
 
-    def _show(self, *names: str) -> None:
-        for child in self.bpy.context.view_layer.layer_collection.children:
-            child.exclude = child.name not in names
+    def forget(self) -> None:
+        """What Cycles keeps is no view's any more (a scene sent again, even under the same key, is new)."""
+        self.kept = None
 
-    def _camera(self) -> None:
-        bpy = self.bpy
-        cam = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
-        self.scene.collection.objects.link(cam)
-        self.scene.camera = cam
-        self.cam = cam
-
-    def _worlds(self) -> None:
-        bpy = self.bpy
-        plain = bpy.data.worlds.new("ambient")
-        plain.use_nodes = True
-        self.ambient_node = plain.node_tree.nodes["Background"]
-        env = bpy.data.worlds.new("environment")
-        env.use_nodes = True
-        # The photo's importance map, made anew for every render (every render has its photo): Cycles'
-        # automatic size took 6.5 s of a 64 x 48 render (measured: 4096 wide, it seems); 512 texels round the
-        # world are finer than a 640-pixel photo spread over 360 degrees, and take 0.15 s.
-        env.cycles.sampling_method = "MANUAL"
-        env.cycles.sample_map_resolution = 512
-        nt = env.node_tree
-        out = B.output_only(nt, "World Output")
-        self.env_ambient = nt.nodes.new("ShaderNodeBackground")
-        self.env_light = nt.nodes.new("ShaderNodeBackground")
-        self.env_texture = nt.nodes.new("ShaderNodeTexEnvironment")
-        add = nt.nodes.new("ShaderNodeAddShader")
-        nt.links.new(self.env_texture.outputs["Color"], self.env_light.inputs["Color"])
-        nt.links.new(self.env_ambient.outputs["Background"], add.inputs[0])
-        nt.links.new(self.env_light.outputs["Background"], add.inputs[1])
-        nt.links.new(add.outputs["Shader"], out.inputs[0])
-        self.worlds = {"ambient": plain, "environment": env}
-        self.scene.world = plain
-
-    def init(self, h: dict) -> None:
-        bpy = self.bpy
-        s = self.scene
-        s.render.engine = "CYCLES"
-        c = s.cycles
-        c.samples = int(h["samples"])
-        c.use_adaptive_sampling = False
-        c.use_denoising = bool(h["denoise"])
-        c.use_animated_seed = False
-        c.use_light_tree = False  # a few lamps: the tree costs more than it saves (30 % of a room's view)
-        c.max_bounces = int(h["max_bounces"])
-        c.diffuse_bounces = int(h["diffuse_bounces"])
-        c.glossy_bounces = int(h["glossy_bounces"])
-        c.transmission_bounces = int(h["transmission_bounces"])
-        c.transparent_max_bounces = int(h["transparent_max_bounces"])
-        c.filter_width = float(h["filter_width"])
-        c.pixel_filter_type = "BLACKMAN_HARRIS"
-        device = h["device"]
-        if device == "CPU":
-            c.device = "CPU"
-        else:  # CUDA or OPTIX: every such device Blender finds
-            prefs = bpy.context.preferences.addons["cycles"].preferences
-            prefs.compute_device_type = device
-            prefs.get_devices()
-            found = [d for d in prefs.devices if d.type == device]
-            if not found:
-                raise RuntimeError(f"cycles.device {device}: Blender finds no {device} device "
-                                   f"(it sees: {', '.join(d.type for d in prefs.devices) or 'none'})")
-            for d in prefs.devices:
-                d.use = d.type == device
-            c.device = "GPU"
-        threads = int(h["threads"])
-        s.render.threads_mode = "FIXED" if threads > 0 else "AUTO"
-        if threads > 0:
-            s.render.threads = threads
-        s.render.use_persistent_data = False  # kept only between the views of one scene: see _render
-        s.render.film_transparent = True
-        s.render.use_file_extension = False
-        s.view_settings.view_transform = "Standard"
-        s.view_settings.look = "None"
-        vl = s.view_layers[0]
-        vl.use_pass_object_index = True
-        im = s.render.image_settings
-        im.media_type = "MULTI_LAYER_IMAGE"
-        im.file_format = "OPEN_EXR_MULTILAYER"
-        im.color_depth = "32"
-        im.exr_codec = "NONE"
-        im.use_exr_interleave = True  # a pixel aspect other than 1 (fx != fy) needs it
-        s.render.filepath = self.exr
-
-    # ---- meshes and materials -----------------------------------------------------------------------
-    def _primitives(self, name: str, h: dict, a: dict, collection, pass_index: int, matrix=None) -> list:
-        made = []
-        for k, p in enumerate(h["primitives"]):
-            key = f"p{k}_"
-            texture = B.image(self.bpy, f"{name}_{k}_tex", a[key + "texture"]) if key + "texture" in a else None
-            me = B.mesh(self.bpy, f"{name}_{k}", a[key + "positions"], a[key + "indices"], a.get(key + "normals"),
-                            a.get(key + "uv"), a.get(key + "color"))
-            mat, nodes = B.principled_material(self.bpy, f"{name}_{k}", p, texture, key + "color" in a)
-            me.materials.append(mat)
-            ob = self.bpy.data.objects.new(f"{name}_{k}", me)
-            ob.pass_index = pass_index
-            if matrix is not None:
-                ob.matrix_world = B.matrix(matrix)
-            collection.objects.link(ob)
-            made.append((ob, nodes, me, mat, texture))
-        return made
-
-    def _remove(self, made: list) -> None:
-        data = self.bpy.data
-        for ob, _, me, mat, texture in made:
-            data.objects.remove(ob)
-            data.meshes.remove(me)
-            data.materials.remove(mat)
-            if texture is not None:
-                data.images.remove(texture)
-
-    def add_object(self, h: dict, a: dict) -> None:
-        oid = int(h["obj_id"])
-        if oid in self.objects:
-            self._remove(self.objects.pop(oid))
-        self.objects[oid] = self._primitives(f"obj{oid}", h, a, self.coll["objects"], 1)
-
-    @staticmethod
-    def _set_material(made: list, material: dict | None) -> None:
-        for _, n, *_ in made:
-            if material is None:
-                rgb, rough, metal = n["base"], n["roughness"], n["metallic"]
-            else:
-                rgb = np.clip(n["base"] * np.asarray(material["color_scale"], np.float64), 0.0, 1.0)
-                rough = n["roughness"] if material.get("roughness") is None else material["roughness"]
-                metal = n["metallic"] if material.get("metallic") is None else material["metallic"]
-            n["factor"].outputs[0].default_value = (*rgb, 1.0)
-            n["bsdf"].inputs["Roughness"].default_value = float(rough)
-            n["bsdf"].inputs["Metallic"].default_value = float(metal)
-
-    # ---- lights, world, camera ----------------------------------------------------------------------
-    def _lamp(self, name: str, kind: str, collection):
-        bpy = self.bpy
-        light = bpy.data.lights.new(name, kind)
-        ob = bpy.data.objects.new(name, light)
-        ob.visible_camera = False
-        collection.objects.link(ob)
-        return ob
-
-    def _object_lights(self, lights: list) -> None:
-        while len(self.lamps) < len(lights):
-            self.lamps.append(self._lamp(f"lamp{len(self.lamps)}", "POINT", self.coll["object_lights"]))
-        for k, ob in enumerate(self.lamps):  # the first len(lights) lamps, in the order they were linked
-            ob.hide_render = k >= len(lights)
-            if k < len(lights):
-                lamp = lights[k]
-                ob.location = tuple(lamp["position"])
-                ob.data.color = tuple(lamp["color"])
-                ob.data.energy = float(lamp["power"])
-                ob.data.shadow_soft_size = float(lamp["radius"])
-
-    def _world(self, ambient, strength: float = 0.0, image=None) -> None:
-        if image is None:
-            self.scene.world = self.worlds["ambient"]
-            self.ambient_node.inputs["Color"].default_value = (*ambient, 1.0)
-            self.ambient_node.inputs["Strength"].default_value = 1.0
-            return
-        self.scene.world = self.worlds["environment"]
-        self.env_ambient.inputs["Color"].default_value = (*ambient, 1.0)
-        self.env_light.inputs["Strength"].default_value = float(strength)
-        h, w = image.shape[:2]
-        if self.env_image is None or tuple(self.env_image.size) != (w, h):
-            if self.env_image is not None:
-                self.bpy.data.images.remove(self.env_image)
-            self.env_image = self.bpy.data.images.new("environment", w, h, alpha=True)
-        rgba = np.ones((h, w, 4), np.float32)
-        rgba[..., :3] = image[::-1, :, :3].astype(np.float32) / 255.0
-        self.env_image.pixels.foreach_set(rgba.ravel())
-        self.env_image.update()
-        self.env_texture.image = self.env_image
-
-    # ---- rendering -------------------------------------------------------------------------------
-    def _render(self, seed: int, keep=None) -> dict:
+    def render(self, seed: int, keep=None) -> dict:
         """Render with Cycles and read the film back. Cycles' noise depends on the order of the objects and
         lights in its arrays (it picks the light a sample goes to by its place in them), and with persistent
         data Cycles keeps those arrays from render to render, dropping what left and appending what came: the
@@ -279,6 +150,9 @@ class Worker:
         self.scene.cycles.seed = int(seed)
         self.bpy.ops.render.render(write_still=True)
         self.kept = keep
+        return self._read()
+
+    def _read(self) -> dict:
         inp = self.oiio.ImageInput.open(self.exr)
         spec = inp.spec()
         pixels = np.asarray(inp.read_image(0, 0, 0, spec.nchannels, "float")).reshape(
@@ -305,81 +179,231 @@ class Worker:
         return {"box": np.array([x0, y0, x1, y1], np.int64), "rgba": rgba[y0:y1, x0:x1],
                 "index": index[y0:y1, x0:x1]}
 
-    def render(self, h: dict, a: dict) -> dict:
+
+class Worlds:
+    """The world: an ambient colour, or an ambient colour plus an environment photo."""
+
+    def __init__(self, bpy, scene):
+        self.bpy, self.scene = bpy, scene
+        plain = bpy.data.worlds.new("ambient")
+        plain.use_nodes = True
+        self.ambient_node = plain.node_tree.nodes["Background"]
+        env = bpy.data.worlds.new("environment")
+        env.use_nodes = True
+        # The photo's importance map, made anew for every render (every render has its photo): Cycles'
+        # automatic size took 6.5 s of a 64 x 48 render (measured: 4096 wide, it seems); 512 texels round the
+        # world are finer than a 640-pixel photo spread over 360 degrees, and take 0.15 s.
+        env.cycles.sampling_method = "MANUAL"
+        env.cycles.sample_map_resolution = 512
+        nt = env.node_tree
+        out = B.output_only(nt, "World Output")
+        self.env_ambient = nt.nodes.new("ShaderNodeBackground")
+        self.env_light = nt.nodes.new("ShaderNodeBackground")
+        self.env_texture = nt.nodes.new("ShaderNodeTexEnvironment")
+        add = nt.nodes.new("ShaderNodeAddShader")
+        nt.links.new(self.env_texture.outputs["Color"], self.env_light.inputs["Color"])
+        nt.links.new(self.env_ambient.outputs["Background"], add.inputs[0])
+        nt.links.new(self.env_light.outputs["Background"], add.inputs[1])
+        nt.links.new(add.outputs["Shader"], out.inputs[0])
+        self.worlds = {"ambient": plain, "environment": env}
+        self.env_image = None
+        scene.world = plain
+
+    def set(self, ambient, strength: float = 0.0, image=None) -> None:
+        if image is None:
+            self.scene.world = self.worlds["ambient"]
+            self.ambient_node.inputs["Color"].default_value = (*ambient, 1.0)
+            self.ambient_node.inputs["Strength"].default_value = 1.0
+            return
+        self.scene.world = self.worlds["environment"]
+        self.env_ambient.inputs["Color"].default_value = (*ambient, 1.0)
+        self.env_light.inputs["Strength"].default_value = float(strength)
+        h, w = image.shape[:2]
+        if self.env_image is None or tuple(self.env_image.size) != (w, h):
+            if self.env_image is not None:
+                self.bpy.data.images.remove(self.env_image)
+            self.env_image = self.bpy.data.images.new("environment", w, h, alpha=True)
+        rgba = np.ones((h, w, 4), np.float32)
+        rgba[..., :3] = image[::-1, :, :3].astype(np.float32) / 255.0
+        self.env_image.pixels.foreach_set(rgba.ravel())
+        self.env_image.update()
+        self.env_texture.image = self.env_image
+
+
+class KeptObjects:
+    """The objects of object renders, kept by id, and their point lamps."""
+
+    def __init__(self, bpy, scene):
+        self.bpy = bpy
+        self.collection = _collection(bpy, scene, "objects")
+        self.lamp_collection = _collection(bpy, scene, "object_lights")
+        self.objects: dict[int, list] = {}  # obj_id -> [(blender object, material nodes, ...)]
+        self.lamps: list = []  # the point lamps, in the order they were made
+        self.lamp_radius = 0.0
+
+    def add(self, h: dict, a: dict) -> None:
         oid = int(h["obj_id"])
+        if oid in self.objects:
+            _remove(self.bpy, self.objects.pop(oid))
+        self.objects[oid] = _primitives(self.bpy, f"obj{oid}", h, a, self.collection, 1)
+
+    def show_only(self, oid: int) -> None:
         for key, made in self.objects.items():
             for ob, *_ in made:
                 ob.hide_render = key != oid
-        self._show("objects", "object_lights")
-        self._object_lights(h["lights"])
-        self._world(h["ambient"], h.get("environment_strength", 0.0), a.get("environment"))
-        self._set_material(self.objects[oid], h.get("material"))
-        B.set_camera(self.scene, self.cam, h["camera"])
-        try:
-            return self._render(h["seed"])
-        finally:
-            self._set_material(self.objects[oid], None)
 
-    def set_scene(self, h: dict, a: dict) -> None:
-        self._remove_placed()
-        self.kept = None  # a scene sent again, even under the same key, is built afresh
-        coll = self.coll["placed"]
+    def set_factors(self, oid: int, factors: list | None) -> None:
+        """Object ``oid``'s primitives in ``factors`` (one dict each), or in their own when None."""
+        for k, (_, n, *_) in enumerate(self.objects[oid]):
+            if factors is None:
+                rgb, rough, metal = n["base"], n["roughness"], n["metallic"]
+            else:
+                rgb, rough, metal = factors[k]["base_color"], factors[k]["roughness"], factors[k]["metallic"]
+            n["factor"].outputs[0].default_value = (*rgb, 1.0)
+            n["bsdf"].inputs["Roughness"].default_value = float(rough)
+            n["bsdf"].inputs["Metallic"].default_value = float(metal)
+
+    def set_lamps(self, lights: list) -> None:
+        while len(self.lamps) < len(lights):
+            self.lamps.append(_lamp(self.bpy, f"lamp{len(self.lamps)}", "POINT", self.lamp_collection))
+        for k, ob in enumerate(self.lamps):  # the first len(lights) lamps, in the order they were linked
+            ob.hide_render = k >= len(lights)
+            if k < len(lights):
+                lamp = lights[k]
+                ob.location = tuple(lamp["position"])
+                ob.data.color = tuple(lamp["color"])
+                ob.data.energy = float(lamp["power"])
+                ob.data.shadow_soft_size = float(self.lamp_radius)
+
+
+class PlacedScene:
+    """The placed scene: its objects (pass index j + 1), the room (0), its lamps and ambient light."""
+
+    def __init__(self, bpy, scene):
+        self.bpy = bpy
+        self.collection = _collection(bpy, scene, "placed")
+        self.made: list = []  # Blender objects, meshes, materials, images
+        self.lamps: list = []
+        self.ambient = (0.0, 0.0, 0.0)
+        self.key = None
+        self.lamp_radius = 0.0
+
+    def set(self, h: dict, a: dict) -> None:
+        self.clear()
         for j, obj in enumerate(h["objects"]):
             sub = {k[len(f"o{j}_"):]: v for k, v in a.items() if k.startswith(f"o{j}_")}
-            self.placed += self._primitives(f"placed{j}", obj, sub, coll, j + 1, obj["T_world_from_obj"])
+            self.made += _primitives(self.bpy, f"placed{j}", obj, sub, self.collection, j + 1,
+                                     obj["T_world_from_obj"])
         for s, surface in enumerate(h["surfaces"]):
-            key = f"s{s}_"
-            me = B.mesh(self.bpy, f"surface{s}", a[key + "positions"], a[key + "indices"], a[key + "normals"],
-                            a.get(key + "uv"))
-            texture = None
-            if surface["emissive"]:
-                mat = B.emission_material(self.bpy, f"surface{s}", surface["glow"])
-            else:
-                texture = B.image(self.bpy, f"surface{s}", a[key + "texture"])
-                mat, _ = B.principled_material(self.bpy, f"surface{s}", {"base_color": (1, 1, 1), "roughness": 0.9,
-                                                        "metallic": 0.0}, texture)
-            me.materials.append(mat)
-            ob = self.bpy.data.objects.new(f"surface{s}", me)
-            ob.pass_index = 0
-            # The room casts no shadows, as in pyrender's scenes, whose ceiling light and ambient light reach
-            # inside it: the sun shines through the ceiling and the world's ambient light through the walls.
-            # The objects' shadows on the room and on each other stay, with light bounced off the room.
-            ob.visible_shadow = False
-            coll.objects.link(ob)
-            self.placed.append((ob, None, me, mat, texture))
-        self.placed_lights = []
+            self._surface(s, surface, a)
         for k, light in enumerate(h["lights"]):
-            kind = "SUN" if light["kind"] == "directional" else "SPOT"
-            ob = self._lamp(f"scene_lamp{k}", kind, coll)
-            ob.matrix_world = B.matrix(light["T_world_from_light"])
-            ob.data.color = tuple(light["color"])
-            if kind == "SUN":
-                ob.data.energy = float(light["intensity"])
-                ob.data.angle = math.radians(1.0)
-            else:
-                ob.data.energy = 4.0 * math.pi * float(light["intensity"])
-                ob.data.spot_size = 2.0 * float(light["cone_rad"])
-                ob.data.spot_blend = 0.2
-                ob.data.shadow_soft_size = float(light["radius"])
-            self.placed_lights.append(ob)
-        self.placed_ambient = h["ambient"]
-        self.placed_key = h["key"]
+            self._light(k, light)
+        self.ambient = h["ambient"]
+        self.key = h["key"]
 
-    def _remove_placed(self) -> None:
-        self._remove(self.placed)
-        self.placed = []
-        for ob in getattr(self, "placed_lights", []):
+    def _surface(self, s: int, surface: dict, a: dict) -> None:
+        bpy, key = self.bpy, f"s{s}_"
+        me = B.mesh(bpy, f"surface{s}", a[key + "positions"], a[key + "indices"], a[key + "normals"], a.get(key + "uv"))
+        texture = None
+        if surface["emissive"]:
+            mat = B.emission_material(bpy, f"surface{s}", surface["glow"])
+        else:
+            texture = B.image(bpy, f"surface{s}", a[key + "texture"])
+            mat, _ = B.principled_material(bpy, f"surface{s}", surface["material"], texture)
+        me.materials.append(mat)
+        ob = bpy.data.objects.new(f"surface{s}", me)
+        ob.pass_index = 0
+        # The room casts no shadows, as in pyrender's scenes, whose ceiling light and ambient light reach
+        # inside it: the sun shines through the ceiling and the world's ambient light through the walls.
+        # The objects' shadows on the room and on each other stay, with light bounced off the room.
+        ob.visible_shadow = False
+        self.collection.objects.link(ob)
+        self.made.append((ob, None, me, mat, texture))
+
+    def _light(self, k: int, light: dict) -> None:
+        kind = "SUN" if light["kind"] == "directional" else "SPOT"
+        ob = _lamp(self.bpy, f"scene_lamp{k}", kind, self.collection)
+        ob.matrix_world = B.matrix(light["T_world_from_light"])
+        ob.data.color = tuple(light["color"])
+        ob.data.energy = float(light["power"])
+        if kind == "SUN":
+            ob.data.angle = math.radians(1.0)
+        else:
+            ob.data.spot_size = 2.0 * float(light["cone_rad"])
+            ob.data.spot_blend = 0.2
+            ob.data.shadow_soft_size = float(self.lamp_radius)
+        self.lamps.append(ob)
+
+    def clear(self) -> None:
+        _remove(self.bpy, self.made)
+        self.made = []
+        for ob in self.lamps:
             light = ob.data
             self.bpy.data.objects.remove(ob)
             self.bpy.data.lights.remove(light)
-        self.placed_lights = []
-        self.placed_key = None
+        self.lamps = []
+        self.key = None
 
-    def render_scene(self, h: dict) -> dict:
-        self._show("placed")
-        self._world(self.placed_ambient)
+
+class Worker:
+    """The worker's Blender, its parts, and the requests they answer."""
+
+    def __init__(self):
+        import bpy
+
+        self.bpy = bpy
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        self.scene = bpy.context.scene
+        self.film = Film(bpy, self.scene)
+        self.kept = KeptObjects(bpy, self.scene)
+        self.placed = PlacedScene(bpy, self.scene)
+        cam = bpy.data.objects.new("camera", bpy.data.cameras.new("camera"))
+        self.scene.collection.objects.link(cam)
+        self.scene.camera = cam
+        self.cam = cam
+        self.worlds = Worlds(bpy, self.scene)
+
+    def _show(self, *names: str) -> None:
+        for child in self.bpy.context.view_layer.layer_collection.children:
+            child.exclude = child.name not in names
+
+    def init(self, h: dict, a: dict) -> None:
+        self.film.configure(h)
+        self.kept.lamp_radius = self.placed.lamp_radius = float(h["lamp_radius_m"])
+
+    def add_object(self, h: dict, a: dict) -> None:
+        self.kept.add(h, a)
+
+    def render(self, h: dict, a: dict) -> dict:
+        oid = int(h["obj_id"])
+        self.kept.show_only(oid)
+        self._show("objects", "object_lights")
+        self.kept.set_lamps(h["lights"])
+        self.worlds.set(h["ambient"], h.get("environment_strength", 0.0), a.get("environment"))
+        self.kept.set_factors(oid, h.get("primitives"))
         B.set_camera(self.scene, self.cam, h["camera"])
-        return self._render(h["seed"], self.placed_key)
+        try:
+            return self.film.render(h["seed"])
+        finally:
+            self.kept.set_factors(oid, None)
+
+    def set_scene(self, h: dict, a: dict) -> None:
+        self.placed.set(h, a)
+        self.film.forget()
+
+    def render_scene(self, h: dict, a: dict) -> dict:
+        self._show("placed")
+        self.worlds.set(self.placed.ambient)
+        B.set_camera(self.scene, self.cam, h["camera"])
+        return self.film.render(h["seed"], self.placed.key)
+
+    def answer(self, op: str, header: dict, arrays: dict) -> dict:
+        """Do request ``op``; what it answers (arrays by name, or none)."""
+        handlers = {"init": self.init, "object": self.add_object, "render": self.render, "scene": self.set_scene,
+                    "render_scene": self.render_scene}
+        if op not in handlers:
+            raise ValueError(f"unknown request {op!r}")
+        return handlers[op](header, arrays) or {}
 
 
 def main() -> int:
@@ -402,20 +426,7 @@ def main() -> int:
             if op == "close":
                 write_message(answers, {"ok": True})
                 return 0
-            out = {}
-            if op == "init":
-                worker.init(header)
-            elif op == "object":
-                worker.add_object(header, arrays)
-            elif op == "render":
-                out = worker.render(header, arrays)
-            elif op == "scene":
-                worker.set_scene(header, arrays)
-            elif op == "render_scene":
-                out = worker.render_scene(header)
-            else:
-                raise ValueError(f"unknown request {op!r}")
-            write_message(answers, {"ok": True}, out)
+            write_message(answers, {"ok": True}, worker.answer(op, header, arrays))
         except Exception:
             write_message(answers, {"error": traceback.format_exc()})
 

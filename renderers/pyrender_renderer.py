@@ -37,13 +37,14 @@ import numpy as np
 import pyrender
 
 from pvnet_data.errors import PvnetDataError
-from pvnet_data.generation.renderer import RenderResult
+from pvnet_data.generation.materials import Factors, apply_material
+from pvnet_data.generation.renderer import Camera, ObjectExtent, RenderResult, object_lamps
 from pvnet_data.geometry import camera_pose_gl_in_obj, make_T
 from pvnet_data.spec import SHADINGS
 
 from .colour import srgb_to_linear
 from .pyrender_adapter import adapt
-from .pyrender_scene import SceneContext
+from .pyrender_scene import SceneGLContext, set_intrinsics
 
 _INSTALL_HINT = {
     "osmesa": "OSMesa needs Mesa's software renderer: apt-get install libosmesa6 libgl1-mesa-dri, "
@@ -62,14 +63,13 @@ class _Context:
     """One OpenGL context of a fixed viewport size, with its own scene."""
 
     def __init__(self, width: int, height: int, meshes: dict, shading: str = "pbr"):
-        self.size = (width, height)
         self.offscreen = pyrender.OffscreenRenderer(width, height)
         adapt(self.offscreen, shading)  # single-sampled framebuffers, our shader cache and shading
         self.scene = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=[0.0, 0.0, 0.0])
         self.camera = pyrender.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0, znear=0.01, zfar=10.0)
         self.camera_node = self.scene.add(self.camera, pose=np.eye(4))
         self.nodes: dict[int, pyrender.Node] = {}
-        self.materials: dict[int, list] = {}  # obj_id -> (material, its own base colour, roughness, metallic)
+        self.materials: dict[int, list] = {}  # obj_id -> [(pyrender material, its own Factors)]
         self.light_nodes: list[pyrender.Node] = []  # in the scene, in order
         self.spare_lights: list[pyrender.Node] = []  # made earlier, out of the scene
         for obj_id, mesh in meshes.items():
@@ -82,41 +82,35 @@ class _Context:
         node = self.scene.add(pyrender.Mesh.from_trimesh(mesh, smooth=True), name=f"obj_{obj_id}")
         node.mesh.is_visible = False
         self.nodes[obj_id] = node
-        self.materials[obj_id] = [(p.material, np.array(p.material.baseColorFactor, np.float64),
-                                   p.material.roughnessFactor, p.material.metallicFactor)
-                                  for p in node.mesh.primitives if isinstance(p.material, pyrender.MetallicRoughnessMaterial)]
+        self.materials[obj_id] = [(p.material, Factors.of(p.material)) for p in node.mesh.primitives
+                                  if isinstance(p.material, pyrender.MetallicRoughnessMaterial)]
 
     def set_material(self, obj_id: int, material) -> None:
-        """Object ``obj_id``'s material for the next render: its own scaled and
-        set by ``material`` (a SceneMaterial), or its own when None. pyrender
-        sends the factors to the shader at each draw, so nothing is uploaded."""
-        for m, base, roughness, metallic in self.materials[obj_id]:
-            if material is None:
-                m.baseColorFactor, m.roughnessFactor, m.metallicFactor = base, roughness, metallic
-                continue
-            scaled = base.copy()
-            scaled[:3] = np.clip(scaled[:3] * np.asarray(material.color_scale), 0.0, 1.0)
-            m.baseColorFactor = scaled
-            m.roughnessFactor = roughness if material.roughness is None else material.roughness
-            m.metallicFactor = metallic if material.metallic is None else material.metallic
+        """Object ``obj_id``'s material for the next render: its own in
+        ``material`` (a :class:`~pvnet_data.generation.materials.Material`), or
+        its own when None. pyrender sends the factors to the shader at each
+        draw, so nothing is uploaded."""
+        for m, own in self.materials[obj_id]:
+            f = apply_material(material, own)
+            m.baseColorFactor, m.roughnessFactor, m.metallicFactor = f.base_color, f.roughness, f.metallic
 
-    def set_lights(self, lights, R, t) -> None:
-        """The scene's point lights: ``lights`` (camera frame) placed in the object
-        frame of pose (R, t); nodes are reused, and added or removed only when
+    def set_lights(self, lamps) -> None:
+        """The scene's point lights, ``lamps`` (:class:`~pvnet_data.generation.renderer.ObjectLamp`:
+        the object's frame); nodes are reused, and added or removed only when
         the number of lights changes."""
-        while len(self.light_nodes) > len(lights):
+        while len(self.light_nodes) > len(lamps):
             node = self.light_nodes.pop()
             self.scene.remove_node(node)
             self.spare_lights.append(node)
-        for k, light in enumerate(lights):
+        for k, lamp in enumerate(lamps):
             if k == len(self.light_nodes):  # one light more than last time: a spare node, or a new one
                 node = self.spare_lights.pop() if self.spare_lights else pyrender.Node(light=pyrender.PointLight())
                 self.scene.add_node(node)
                 self.light_nodes.append(node)
             node = self.light_nodes[k]
-            node.light.color = np.asarray(light.color)
-            node.light.intensity = light.intensity
-            self.scene.set_pose(node, make_T(np.eye(3), R.T @ (np.asarray(light.position_cam) - t)))
+            node.light.color = lamp.color
+            node.light.intensity = lamp.intensity
+            self.scene.set_pose(node, make_T(np.eye(3), lamp.position))
 
     def delete(self) -> None:
         self.offscreen.delete()
@@ -135,16 +129,14 @@ class PyrenderRenderer:
         self.gl = gl
         self.shading = shading
         self._meshes: dict = {}
-        self._radius: dict[int, float] = {}
+        self._extents: dict[int, ObjectExtent] = {}
         self._contexts: "OrderedDict[tuple[int, int], _Context]" = OrderedDict()
-        self._scene_contexts: dict[tuple[int, int], SceneContext] = {}
+        self._scene_contexts: dict[tuple[int, int], SceneGLContext] = {}
 
     def add_object(self, obj_id: int, mesh) -> None:
         """Upload ``mesh`` as object ``obj_id``; an id added again gets the new mesh."""
         self._meshes[obj_id] = mesh
-        bounds = np.asarray(mesh.bounds)
-        center = bounds.mean(axis=0)
-        self._radius[obj_id] = float(np.linalg.norm(np.asarray(mesh.vertices) - center, axis=1).max())
+        self._extents[obj_id] = ObjectExtent.of(mesh)
         for ctx in self._contexts.values():
             ctx.add(obj_id, mesh)
 
@@ -169,18 +161,9 @@ class PyrenderRenderer:
         ctx = self._context(width, height)
         R = np.asarray(R, np.float64)
         t = np.asarray(t, np.float64).reshape(3)
-        K = np.asarray(K, np.float64)
-        cam = ctx.camera
-        cam.fx, cam.fy = float(K[0, 0]), float(K[1, 1])
-        cam.cx, cam.cy = float(K[0, 2]) + 0.5, float(K[1, 2]) + 0.5
-        if abs(K[0, 1]) > 1e-9:
-            raise ValueError("pyrender's IntrinsicsCamera has no skew; K[0, 1] must be 0")
-        center = self._meshes[obj_id].bounds.mean(axis=0)
-        z = float((R @ center + t)[2])
-        radius = self._radius[obj_id]
-        cam.znear = max(1e-3, z - 1.5 * radius)
-        cam.zfar = z + 1.5 * radius + 1e-3
-        ctx.scene.set_pose(ctx.camera_node, camera_pose_gl_in_obj(R, t))
+        camera = Camera.of(K, width, height, R, t, self._extents[obj_id].clip_range(R, t))
+        set_intrinsics(ctx.camera, camera)
+        ctx.scene.set_pose(ctx.camera_node, camera_pose_gl_in_obj(camera.R, camera.t))
         for oid, node in ctx.nodes.items():
             node.mesh.is_visible = oid == obj_id
 
@@ -191,7 +174,7 @@ class PyrenderRenderer:
         if lighting.environment is not None:  # no image-based light here: the photo's mean colour as ambient
             ambient = ambient + lighting.environment_strength * srgb_to_linear(lighting.environment).mean(axis=(0, 1))
         ctx.scene.ambient_light = ambient
-        ctx.set_lights(lighting.lights, R, t)
+        ctx.set_lights(object_lamps(lighting, R, t))
         if material is not None:
             ctx.set_material(obj_id, material)
         try:
@@ -211,12 +194,12 @@ class PyrenderRenderer:
         backend that draws the colour itself (the Cycles backend)."""
         return self._scene_context(width, height).render(scene, R_cam_from_world, t_cam_from_world, K, colour=False)
 
-    def _scene_context(self, width, height) -> SceneContext:
+    def _scene_context(self, width, height) -> SceneGLContext:
         size = (int(width), int(height))
         ctx = self._scene_contexts.get(size)
         if ctx is None:
             try:
-                ctx = self._scene_contexts[size] = SceneContext(size[0], size[1], self.shading)
+                ctx = self._scene_contexts[size] = SceneGLContext(size[0], size[1], self.shading)
             except Exception as exc:
                 raise PvnetDataError(
                     f"--gl {self.gl}: cannot create an OpenGL context ({type(exc).__name__}: {exc}). "

@@ -21,12 +21,23 @@ from __future__ import annotations
 import numpy as np
 import pyrender
 
+from pvnet_data.generation.materials import Factors
+from pvnet_data.generation.renderer import Camera
 from pvnet_data.generation.scene import Scene, SceneRender
 from pvnet_data.geometry import camera_pose_gl_in_obj
 
 from .pyrender_adapter import adapt, with_bounds
 
-__all__ = ["SceneContext"]
+__all__ = ["SceneGLContext", "set_intrinsics"]
+
+
+def set_intrinsics(camera: "pyrender.IntrinsicsCamera", of: Camera) -> None:
+    """pyrender's camera made ``of``'s: its K, the principal point moved by half
+    a pixel (pyrender's window coordinates put pixel i's centre at i + 0.5,
+    OpenCV's at i), its depth range."""
+    camera.fx, camera.fy = of.fx, of.fy
+    camera.cx, camera.cy = of.cx + 0.5, of.cy + 0.5
+    camera.znear, camera.zfar = of.near, of.far
 
 
 def _index_color(j: int) -> np.ndarray:
@@ -38,16 +49,17 @@ def _index_color(j: int) -> np.ndarray:
 def _surface_mesh(surface) -> pyrender.Mesh:
     m = surface.mesh
     if surface.emissive:
-        glow = surface.texture.reshape(-1, 3)[0].astype(np.float64) / 255.0
-        material = pyrender.MetallicRoughnessMaterial(baseColorFactor=[0.0, 0.0, 0.0, 1.0], emissiveFactor=glow,
+        material = pyrender.MetallicRoughnessMaterial(baseColorFactor=[0.0, 0.0, 0.0, 1.0], emissiveFactor=surface.glow,
                                                       metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True)
         uv = None
     else:
         sampler = pyrender.Sampler(wrapS=pyrender.constants.GLTF.REPEAT, wrapT=pyrender.constants.GLTF.REPEAT)
         texture = pyrender.Texture(source=np.ascontiguousarray(surface.texture), source_channels="RGB",
                                    sampler=sampler)
-        material = pyrender.MetallicRoughnessMaterial(baseColorTexture=texture, metallicFactor=0.0,
-                                                      roughnessFactor=0.9, doubleSided=True)
+        f = surface.factors
+        material = pyrender.MetallicRoughnessMaterial(baseColorTexture=texture, baseColorFactor=f.base_color,
+                                                      metallicFactor=f.metallic, roughnessFactor=f.roughness,
+                                                      doubleSided=True)
         uv = np.asarray(m.visual.uv, np.float64)
     primitive = pyrender.Primitive(positions=np.asarray(m.vertices, np.float64),
                                    normals=np.asarray(m.vertex_normals, np.float64), texcoord_0=uv,
@@ -57,18 +69,12 @@ def _surface_mesh(surface) -> pyrender.Mesh:
 
 def _object_mesh(obj) -> pyrender.Mesh:
     mesh = pyrender.Mesh.from_trimesh(obj.mesh, smooth=True)
-    mat = obj.material
     for primitive in mesh.primitives:
         m = primitive.material
         if not isinstance(m, pyrender.MetallicRoughnessMaterial):
             continue
-        base = np.asarray(m.baseColorFactor, np.float64).copy()
-        base[:3] = np.clip(base[:3] * np.asarray(mat.color_scale), 0.0, 1.0)
-        m.baseColorFactor = base
-        if mat.roughness is not None:
-            m.roughnessFactor = mat.roughness
-        if mat.metallic is not None:
-            m.metallicFactor = mat.metallic
+        f = obj.material.apply(Factors.of(m))
+        m.baseColorFactor, m.roughnessFactor, m.metallicFactor = f.base_color, f.roughness, f.metallic
         m.alphaMode = "OPAQUE"  # pyrender makes vertex-coloured meshes BLEND: opaque objects, opaque here
     return with_bounds(mesh)
 
@@ -79,7 +85,8 @@ class _Built:
     def __init__(self, scene: Scene):
         self.key = scene.key
         self.pr = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=np.asarray(scene.ambient, np.float64))
-        self.camera = pyrender.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0, znear=0.01, zfar=4.0 * scene.extent_m + 1.0)
+        self.clip_range = scene.clip_range
+        self.camera = pyrender.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0, *self.clip_range)
         self.camera_node = self.pr.add(self.camera, pose=np.eye(4))
         self.seg = {}
         for j, obj in enumerate(scene.objects):
@@ -101,11 +108,10 @@ class _Built:
             self.flags |= pyrender.RenderFlags.SHADOWS_DIRECTIONAL | pyrender.RenderFlags.SHADOWS_SPOT
 
 
-class SceneContext:
+class SceneGLContext:
     """Scene rendering in its own OpenGL context of one image size."""
 
     def __init__(self, width: int, height: int, shading: str):
-        self.size = (width, height)
         self.offscreen = pyrender.OffscreenRenderer(width, height)
         adapt(self.offscreen, shading)
         self.built: _Built | None = None
@@ -116,14 +122,10 @@ class SceneContext:
         if self.built is None or self.built.key != scene.key:
             self.built = _Built(scene)  # the old scene's meshes leave the GL context at this scene's first draw
         b = self.built
-        K = np.asarray(K, np.float64)
-        if abs(K[0, 1]) > 1e-9:
-            raise ValueError("pyrender's IntrinsicsCamera has no skew; K[0, 1] must be 0")
-        cam = b.camera
-        cam.fx, cam.fy = float(K[0, 0]), float(K[1, 1])
-        cam.cx, cam.cy = float(K[0, 2]) + 0.5, float(K[1, 2]) + 0.5
-        b.pr.set_pose(b.camera_node, camera_pose_gl_in_obj(np.asarray(R_cam_from_world, np.float64),
-                                                            np.asarray(t_cam_from_world, np.float64).reshape(3)))
+        camera = Camera.of(K, self.offscreen.viewport_width, self.offscreen.viewport_height, R_cam_from_world,
+                           t_cam_from_world, b.clip_range)
+        set_intrinsics(b.camera, camera)
+        b.pr.set_pose(b.camera_node, camera_pose_gl_in_obj(camera.R, camera.t))
         color = None
         if colour:
             color, depth = self.offscreen.render(b.pr, flags=b.flags)

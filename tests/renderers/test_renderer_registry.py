@@ -1,5 +1,5 @@
 """One registry of renderer backends, named by the spec (``renders.renderer``):
-the library names no backend, and a factory made for another spec is refused;
+the library imports no backend, and a factory made for another spec is refused;
 the Renderer protocol is exactly what the library calls, and the pyrender
 backend implements it. Needs no OpenGL (backends load theirs when a renderer is
 made), but for the tests marked ``gl``: the pyrender internals that
@@ -48,30 +48,80 @@ def test_the_factory_is_made_for_the_spec(write_spec):
     assert made == [1]
 
 
-def _strings(tree) -> list[str]:
-    """The string constants of a module that are not docstrings."""
-    docs = {id(node.body[0].value) for node in ast.walk(tree)
-            if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and node.body
-            and isinstance(node.body[0], ast.Expr) and isinstance(node.body[0].value, ast.Constant)}
-    return [n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, str)
-            and id(n) not in docs]
+#: What the library never imports: the backends' package, and what only a backend may load.
+BACKEND_MODULES = ("pvnet_data.renderers", "pyrender", "bpy", "OpenGL")
 
 
-SPEC_FILES = ("spec/renders.py", "spec/hashing.py")  # the spec's own fields and values name the backends
+def _names_backend(name: str) -> bool:
+    return any(name == m or name.startswith(m + ".") for m in BACKEND_MODULES)
+
+
+def backend_imports(tree, package: str) -> list[str]:
+    """Where a module of package ``package`` (its dotted name), of source
+    ``tree``, loads a backend: an ``import`` or ``from`` of :data:`BACKEND_MODULES` (or of one of
+    their submodules, relative imports resolved), or an
+    ``importlib.import_module`` or ``__import__`` call with a string among its
+    arguments that names one (as a module or a part of one)."""
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found += [f"line {node.lineno}: import {a.name}" for a in node.names if _names_backend(a.name)]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".")
+                base = ".".join(parts[:len(parts) - node.level + 1] + ([base] if base else []))
+            names = [base] + [f"{base}.{a.name}" for a in node.names]
+            if any(_names_backend(n) for n in names):
+                found.append(f"line {node.lineno}: from {'.' * node.level}{node.module or ''} import "
+                             f"{', '.join(a.name for a in node.names)}")
+        elif isinstance(node, ast.Call):
+            f = node.func
+            name = f.id if isinstance(f, ast.Name) else f.attr if isinstance(f, ast.Attribute) else None
+            if name not in ("import_module", "__import__"):
+                continue
+            texts = [c.value for a in [*node.args, *(k.value for k in node.keywords)] for c in ast.walk(a)
+                     if isinstance(c, ast.Constant) and isinstance(c.value, str)]
+            if any(_names_backend(t) or any(m.split(".")[-1] in t for m in BACKEND_MODULES) for t in texts):
+                found.append(f"line {node.lineno}: {ast.unparse(node)}")
+    return found
 
 
 def test_the_library_names_no_backend():
-    """No string in pvnet_data/ names the renderers package or a backend, so that
-    the library cannot load one by name (importlib) or special-case it; its
-    imports are checked by tests/test_architecture.py's layer table."""
+    """No module of pvnet_data/ imports the renderers package or what only a
+    backend loads (pyrender, bpy, OpenGL), not even inside a function nor by
+    name (importlib), so that it cannot load one or special-case it; a
+    backend's name in a string (the spec's RENDERERS, an error message) is
+    fine, as it loads nothing."""
     offenders = []
     for path in sorted((REPO / "pvnet_data").rglob("*.py")):
-        for text in _strings(ast.parse(path.read_text())):
-            if "pvnet_data.renderers" in text or (any(b in text for b in BACKENDS) and path.relative_to(REPO / "pvnet_data").as_posix() not in SPEC_FILES):
-                offenders.append(f"{path.relative_to(REPO)}: {text[:60]!r}")
-    # spec/renders.py holds the names a spec may give (RENDERERS), which the registry matches, and
-    # spec/hashing.py what of the spec counts under which of them (cycles: only under renderer: cycles).
+        package = ".".join(path.relative_to(REPO).parent.parts)
+        offenders += [f"{path.relative_to(REPO)}: {where}" for where in backend_imports(ast.parse(path.read_text()),
+                                                                                       package)]
     assert not offenders, offenders
+
+
+def test_the_backend_import_check_finds_each_way_to_load_one():
+    """The check on small bad modules (and a good one), so that it can fail."""
+    bad = {
+        "import pyrender": "import pyrender",
+        "import OpenGL.GL as gl": "import OpenGL.GL",
+        "def f():\n    from pvnet_data.renderers import create_renderer": "from pvnet_data.renderers import",
+        "from pvnet_data import renderers": "from pvnet_data import renderers",
+        "from ..renderers.cycles_renderer import X": "from ..renderers.cycles_renderer import X",
+        "from .. import renderers": "from .. import renderers",
+        "import importlib\nimportlib.import_module('pvnet_data.renderers')": "importlib.import_module(",
+        "from importlib import import_module as im\nimport_module(f'pvnet_data.{name}', 'renderers')":
+            "import_module(",
+        "m = __import__('bpy')": "__import__('bpy')",
+    }
+    for source, what in bad.items():
+        found = backend_imports(ast.parse(source), "pvnet_data.generation")
+        assert len(found) == 1 and what in found[0], (source, found)
+    good = ("import numpy\nfrom pvnet_data.generation.renderer import Renderer\nfrom . import scene\n"
+            "RENDERERS = ('pyrender', 'cycles')\nraise ValueError('renders.renderer: pyrender only')\n"
+            "import importlib\nimportlib.import_module('pvnet_data.generation.scenes')\n")
+    assert backend_imports(ast.parse(good), "pvnet_data.generation") == []
 
 
 # --- the Renderer protocol ----------------------------------------------------------
