@@ -9,10 +9,11 @@ does), once; then, for each image, it sets the camera from an OpenCV K and
 pose, the point lamps, the world's colour and the seed, renders with
 ``bpy.ops.render.render(write_still=True)`` to a file and reads the file back
 into numpy (OpenImageIO, the one the bpy wheel ships). The Cycles settings are
-what the benchmark sends: the same as the backend's (``renderers/cycles_worker.py``:
-samples, seed, light paths, threads, film filter, no denoiser, no adaptive
-sampling, no light tree, transparent film, persistent data as
-``bproc.renderer`` sets it). Files go to ``/dev/shm``, as BlenderProc's
+what the benchmark sends: the backend's own ``init`` request
+(``renderers/cycles_messages.py``: the spec's ``cycles:`` fields; it applies
+samples, light paths, threads, film filter and lamp radius, no denoiser, no
+adaptive sampling, no light tree, transparent film, persistent data as
+``bproc.renderer`` sets it), and the views are the backend's requests too. Files go to ``/dev/shm``, as BlenderProc's
 temporary folder on Linux.
 
 Requests are JSON lines on stdin; each answer is one JSON line on the
@@ -72,6 +73,7 @@ class Plain:
         self.shown: list = []  # the objects, lamps, meshes, materials and images of what is shown
         self.format = "png"
         self.path = ""
+        self.lamp_radius = 0.0
 
     # ---- set-up, once ----------------------------------------------------------------------------
     def init(self, h: dict) -> None:
@@ -91,6 +93,7 @@ class Plain:
         c.pixel_filter_type = "BLACKMAN_HARRIS"
         s.render.threads_mode = "FIXED"
         s.render.threads = int(h["threads"])
+        self.lamp_radius = float(h["lamp_radius_m"])
         s.render.use_persistent_data = bool(h.get("persistent", True))
         s.render.film_transparent = True
         s.render.resolution_percentage = 100
@@ -242,7 +245,9 @@ class Plain:
             if surface["emissive"]:
                 mat = self._material(f"s{s}", None, 0, 0, glow=surface["glow"])
             else:
-                mat = self._material(f"s{s}", (1.0, 1.0, 1.0), 0.9, 0.0, self._image(f"s{s}", a[key + "texture"]))
+                m = surface["material"]
+                mat = self._material(f"s{s}", m["base_color"], m["roughness"], m["metallic"],
+                                     self._image(f"s{s}", a[key + "texture"]))
             ob = self._object(f"s{s}", me, mat, np.eye(4), 0)
             ob.visible_shadow = False  # as the backend's room (renderers/cycles_worker.py)
         from mathutils import Matrix
@@ -254,12 +259,12 @@ class Plain:
             ob.visible_camera = False
             ob.matrix_world = Matrix(np.asarray(light["T_world_from_light"], np.float64).tolist())
             data.color = tuple(light["color"])
+            data.energy = float(light["power"])  # W (a sun's: lux), as the backend's request says
             if kind == "SUN":
-                data.energy, data.angle = float(light["intensity"]), math.radians(1.0)
+                data.angle = math.radians(1.0)
             else:
-                data.energy = 4.0 * math.pi * float(light["intensity"])
                 data.spot_size, data.spot_blend = 2.0 * float(light["cone_rad"]), 0.2
-                data.shadow_soft_size = float(light["radius"])
+                data.shadow_soft_size = self.lamp_radius
             self.scene.collection.objects.link(ob)
             self.lamps.append(ob)
         self.background.inputs["Color"].default_value = (*h["ambient"], 1.0)
@@ -306,7 +311,7 @@ class Plain:
                 ob.location = tuple(lamp["position"])
                 ob.data.color = tuple(lamp["color"])
                 ob.data.energy = float(lamp["power"])
-                ob.data.shadow_soft_size = float(lamp["radius"])
+                ob.data.shadow_soft_size = self.lamp_radius
 
     def _read_back(self) -> np.ndarray:
         inp = self.oiio.ImageInput.open(self.path)
