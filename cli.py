@@ -9,6 +9,7 @@ use the library from Python.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import os
@@ -129,29 +130,47 @@ def _truncate(args) -> int:
     return 0
 
 
-def _train(args) -> int:
+@contextlib.contextmanager
+def _needs_torch(what: str):
+    """Around the imports of a command that needs the bundled PVNet: without torch
+    (the train extra), a one-line error saying that ``what`` needs it and how to
+    install it, instead of an ImportError."""
+    from pvnet_data.errors import PvnetDataError
+
+    try:
+        yield
+    except ImportError as exc:
+        raise PvnetDataError(f"{what} needs torch ({exc}); install it with `pip install -e '.[train]'` "
+                             "(on a CPU-only machine: pip install torch==2.13.0 first)") from None
+
+
+def _train_input_size(text: str | None) -> list[int] | None:
+    """``--input-size WIDTHxHEIGHT`` as train's ``[height, width]`` (None: not given)."""
     import re
 
     from pvnet_data.errors import PvnetDataError
 
-    try:
+    if text is None:
+        return None
+    size = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    w, h = (int(size[1]), int(size[2])) if size else (0, 0)
+    if min(w, h) < 32 or w % 8 or h % 8:
+        why = (" ('source' is for truncate: a training batch needs crops of one size)"
+               if text.strip().lower() in ("source", "none") else "")
+        raise PvnetDataError("--input-size: training crops are one fixed size: expected WIDTHxHEIGHT, each a "
+                             f"multiple of 8 and at least 32, such as 256x256, got {text!r}{why}")
+    return [h, w]
+
+
+def _train(args) -> int:
+    from pvnet_data.errors import PvnetDataError
+
+    with _needs_torch("training"):
         from pvnet_data.pvnet.device import resolve_device
         from pvnet_data.pvnet.train import RunFinished, resume, train_from_spec
-    except ImportError as exc:
-        raise PvnetDataError(f"training needs torch ({exc}); install it with `pip install -e '.[train]'` "
-                             "(on a CPU-only machine: pip install torch==2.13.0 first)") from None
     if args.device:
         resolve_device(args.device)  # before anything is read or written
-    input_size = None
-    if args.input_size is not None:
-        size = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", args.input_size)
-        w, h = (int(size[1]), int(size[2])) if size else (0, 0)
-        if min(w, h) < 32 or w % 8 or h % 8:
-            why = (" ('source' is for truncate: a training batch needs crops of one size)"
-                   if args.input_size.strip().lower() in ("source", "none") else "")
-            raise PvnetDataError("--input-size: training crops are one fixed size: expected WIDTHxHEIGHT, each a "
-                                 f"multiple of 8 and at least 32, such as 256x256, got {args.input_size!r}{why}")
-        input_size = [h, w]
+    input_size = _train_input_size(args.input_size)
     if args.prefetch_factor < 1:
         raise PvnetDataError(f"--prefetch-factor: expected an integer >= 1 (batches each DataLoader worker makes "
                              f"ahead), got {args.prefetch_factor}")
@@ -183,12 +202,9 @@ def _train(args) -> int:
 def _evaluate(args) -> int:
     from pvnet_data.errors import PvnetDataError
 
-    try:
+    with _needs_torch("evaluate"):
         from pvnet_data.pvnet.device import resolve_device
         from pvnet_data.pvnet.evaluate import evaluate, format_table
-    except ImportError as exc:
-        raise PvnetDataError(f"evaluate needs torch ({exc}); install it with `pip install -e '.[train]'` "
-                             "(on a CPU-only machine: pip install torch==2.13.0 first)") from None
     device = resolve_device(args.device, default="cpu")
     if args.limit is not None and args.limit < 1:
         raise PvnetDataError(f"--limit: expected a number of samples >= 1, got {args.limit}")
@@ -234,74 +250,100 @@ def _parse_K(text: str):
     return K
 
 
-def _predict(args) -> int:
-    import json
-
+def _read_rgb(image_path: str):
+    """The image as RGB; a damaged or unreadable file is an error naming it, and
+    OpenCV prints no warning of its own (pvnet_data.store.images)."""
     import cv2
     import numpy as np
 
     from pvnet_data.errors import PvnetDataError
+    from pvnet_data.store.images import read_image_file
 
+    path = Path(image_path)
+    if not path.is_file():
+        raise PvnetDataError(f"{image_path}: cannot read this image: "
+                             f"{'a folder' if path.is_dir() else 'no such file'} (expected a jpg or png file)")
+    return np.ascontiguousarray(read_image_file(path, cv2.IMREAD_COLOR)[..., ::-1])
+
+
+def _training_boxes(model_path: Path, classes) -> dict:
+    """The 3D box corners of the model's objects, for the pose pictures, from the
+    data sets the run was trained on (its settings.json); empty where the run has
+    no settings or its data sets are gone, with a note on stderr saying why. The
+    poses need no data set; only the pictures' 3D boxes do."""
+    import json
+
+    from pvnet_data.errors import PvnetDataError
+    from pvnet_data.pvnet.objects import training_boxes
+
+    settings = (model_path if model_path.is_dir() else model_path.parent) / "settings.json"
+    if not settings.is_file():
+        return {}
     try:
+        data_sets = json.loads(settings.read_text())["data"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise PvnetDataError(f"{settings}: not the settings of a pvnet-data run ({type(exc).__name__}: {exc})") \
+            from None
+    try:
+        corners, notes = training_boxes(classes, data_sets)
+    except PvnetDataError as exc:
+        corners, notes = {}, [f"no pose pictures: the objects' 3D boxes come from the data sets in {settings}, "
+                              f"and {exc}"]
+    for note in notes:
+        print(f"pvnet-data predict: note: {note}", file=sys.stderr)
+    return corners
+
+
+def _pose_record(image_path: str, poses: list) -> dict:
+    """One image's entry of poses.json: its instances' poses, as JSON."""
+    return {"image": image_path, "instances": [
+        {"obj_id": p["obj_id"], "name": p["name"], "R": p["R"].tolist(), "t": p["t"].tolist(),
+         "keypoints_2d": p["keypoints_2d"].tolist(), "pixels": p["pixels"]} for p in poses]}
+
+
+def _write_pose_picture(picture: Path, shown_as: Path, rgb, K, poses: list, corners: dict) -> None:
+    """The image with the 3D boxes of its poses drawn on it, written to ``picture``
+    (``shown_as``: its name in an error, where it will be once the output is in
+    place). Called by _predict only, after its torch guard."""
+    import cv2
+
+    from pvnet_data.errors import PvnetDataError
+    from pvnet_data.pvnet.evaluate import draw_poses
+
+    img = draw_poses(rgb, K, [(p["obj_id"], p["R"], p["t"]) for p in poses if p["obj_id"] in corners],
+                     corners, (40, 90, 255))
+    if not cv2.imwrite(str(picture), img[..., ::-1]):
+        raise PvnetDataError(f"{shown_as}: cannot write this picture")
+
+
+def _predict(args) -> int:
+    with _needs_torch("predict"):
         from pvnet_data.pvnet.checkpoint import load_model
         from pvnet_data.pvnet.device import resolve_device
-        from pvnet_data.pvnet.evaluate import draw_poses
-        from pvnet_data.pvnet.objects import training_boxes
+        from pvnet_data.pvnet.evaluate import draw_poses  # noqa: F401 (_write_pose_picture's, checked here)
         from pvnet_data.pvnet.predict import predict_poses
-    except ImportError as exc:
-        raise PvnetDataError(f"predict needs torch ({exc}); install it with `pip install -e '.[train]'` "
-                             "(on a CPU-only machine: pip install torch==2.13.0 first)") from None
     from pvnet_data.store.files import write_json_atomic
-    from pvnet_data.store.images import read_image_file
     from pvnet_data.store.outputs import staged_output
-
-    def read_rgb(image_path: str):
-        """The image as RGB; a damaged or unreadable file is an error naming it, and
-        OpenCV prints no warning of its own (pvnet_data.store.images)."""
-        path = Path(image_path)
-        if not path.is_file():
-            raise PvnetDataError(f"{image_path}: cannot read this image: "
-                                 f"{'a folder' if path.is_dir() else 'no such file'} (expected a jpg or png file)")
-        return np.ascontiguousarray(read_image_file(path, cv2.IMREAD_COLOR)[..., ::-1])
 
     # Everything is checked before --out is made: the device, K, every image, the model.
     device = resolve_device(args.device, default="cpu")
     K = _parse_K(args.K)
     for image_path in args.images:
-        read_rgb(image_path)
-    model, classes = load_model(args.model, device)
-    corners = {}
+        _read_rgb(image_path)
     model_path = Path(args.model)
-    settings = (model_path if model_path.is_dir() else model_path.parent) / "settings.json"
-    if settings.is_file():
-        try:
-            data_sets = json.loads(settings.read_text())["data"]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise PvnetDataError(f"{settings}: not the settings of a pvnet-data run ({type(exc).__name__}: {exc})") \
-                from None
-        try:
-            corners, notes = training_boxes(classes, data_sets)
-        except PvnetDataError as exc:  # the poses need no data set; only the pictures' 3D boxes do
-            corners, notes = {}, [f"no pose pictures: the objects' 3D boxes come from the data sets in {settings}, "
-                                  f"and {exc}"]
-        for note in notes:
-            print(f"pvnet-data predict: note: {note}", file=sys.stderr)
+    model, classes = load_model(args.model, device)
+    corners = _training_boxes(model_path, classes)
     out = Path(args.out)
     model_file = model_path if model_path.is_file() else model_path / "model.pt"
     results = []
     with staged_output(out, args.overwrite, [model_file, *args.images], kind="predictions") as tmp:
         for image_path in args.images:
-            rgb = read_rgb(image_path)
+            rgb = _read_rgb(image_path)
             poses = predict_poses(model, classes, rgb, K, device, args.pnp)
-            results.append({"image": image_path, "instances": [
-                {"obj_id": p["obj_id"], "name": p["name"], "R": p["R"].tolist(), "t": p["t"].tolist(),
-                 "keypoints_2d": p["keypoints_2d"].tolist(), "pixels": p["pixels"]} for p in poses]})
+            results.append(_pose_record(image_path, poses))
             if corners:
-                img = draw_poses(rgb, K, [(p["obj_id"], p["R"], p["t"]) for p in poses if p["obj_id"] in corners],
-                                 corners, (40, 90, 255))
-                picture = tmp / (Path(image_path).stem + "_pose.png")
-                if not cv2.imwrite(str(picture), img[..., ::-1]):
-                    raise PvnetDataError(f"{out / picture.name}: cannot write this picture")
+                name = Path(image_path).stem + "_pose.png"
+                _write_pose_picture(tmp / name, out / name, rgb, K, poses, corners)
         write_json_atomic(tmp / "poses.json", results)
     poses = sum(len(r["instances"]) for r in results)
     print(f"wrote {out}/poses.json ({_counted(poses, 'pose')} in {_counted(len(results), 'image')})")
@@ -465,21 +507,52 @@ def _preview(args) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from pvnet_data.spec import KeypointSpec, OutputSpec
+# The arguments: one builder a command, which build_parser puts together in the order of
+# `pvnet-data --help`, and before them the options several commands share, each written once.
 
-    p = argparse.ArgumentParser(prog="pvnet-data", description="Training and test data for PVNet-style 6DoF pose "
-                                "estimation: renders, keypoints, HDF5 shards.")
-    sub = p.add_subparsers(dest="command", required=True)
 
+def _add_workers(parser) -> None:
+    """``--workers``: local worker processes (``_workers`` reads it)."""
+    parser.add_argument("--workers", type=_int_in(1), default=None,
+                        help=f"worker processes (default: the CPU count, {os.cpu_count() or 1} here)")
+
+
+def _add_gl(parser, help: str) -> None:
+    """``--gl``: the OpenGL platform of the command's renderer (default: ``renderers.default_gl``)."""
+    parser.add_argument("--gl", choices=["osmesa", "egl"], default=None, help=help)
+
+
+def _add_shard_size(parser) -> None:
+    """``--shard-size``, in the range of the spec's output.shard_size."""
+    from pvnet_data.spec import OutputSpec
+
+    parser.add_argument("--shard-size", type=_int_in(bounds=(OutputSpec, "shard_size")), default=256,
+                        help="samples per HDF5 shard (default: 256 samples)")
+
+
+def _add_quiet(parser, help: str = "no progress bar (default: show one)") -> None:
+    parser.add_argument("--quiet", action="store_true", help=help)
+
+
+def _add_model(parser) -> None:
+    """``--model RUN``: the trained run that evaluate and predict load."""
+    parser.add_argument("--model", required=True, metavar="RUN",
+                        help="run folder of pvnet-data train, or its model.pt (required)")
+
+
+def _add_pnp(parser) -> None:
+    parser.add_argument("--pnp", choices=["uncertainty", "epnp"], default="uncertainty",
+                        help="PnP from the voted keypoints: uncertainty (the paper's, weighted by each keypoint's "
+                             "covariance) or epnp (default: uncertainty)")
+
+
+def _render_parser(sub) -> None:
     r = sub.add_parser("render", help="render a data set from a spec file (resumable)")
     r.add_argument("spec", help="dataset spec file (YAML), e.g. recipes/demo.yaml")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a spec field, e.g. --set renders.count=100 (repeatable; default: none)")
-    r.add_argument("--workers", type=_int_in(1), default=None,
-                   help=f"worker processes (default: the CPU count, {os.cpu_count() or 1} here)")
-    r.add_argument("--gl", choices=["osmesa", "egl"], default=None,
-                   help="OpenGL platform: osmesa (CPU) or egl (GPU); default: egl with an NVIDIA GPU, else osmesa")
+    _add_workers(r)
+    _add_gl(r, "OpenGL platform: osmesa (CPU) or egl (GPU); default: egl with an NVIDIA GPU, else osmesa")
     r.add_argument("--overwrite", action="store_true",
                    help="replace a data set in output.dir made from another spec (default: refuse it; the same "
                         "spec resumes); only what pvnet-data wrote is replaced, never a folder holding other files")
@@ -487,32 +560,34 @@ def build_parser() -> argparse.ArgumentParser:
                    help="local: a process pool (default); ray: shards as tasks on a Ray cluster")
     r.add_argument("--ray-address", default=None,
                    help="the Ray cluster to join (e.g. auto, or HOST:6379); default: start a local Ray")
-    r.add_argument("--quiet", action="store_true", help="no progress bar (default: show one)")
+    _add_quiet(r)
     r.set_defaults(func=_render)
 
+
+def _truncate_parser(sub) -> None:
     t = sub.add_parser("truncate", help="a Truncation LINEMOD-style set: crops keeping part of each object")
     t.add_argument("source", help="data set folder or part to crop from (renders, composites, imported data)")
     t.add_argument("--out", required=True, help="folder of the truncated data set (required; never the source "
                    "nor inside it)")
     t.add_argument("--visible", nargs=2, type=float, default=(0.4, 0.6), metavar=("LO", "HI"),
                    help="fraction of the object's whole projected area kept in the crop (default 0.4 0.6)")
-    t.add_argument("--size", type=_size, default=(256, 256), help="crop size WIDTHxHEIGHT, or 'source' (default 256x256)")
+    t.add_argument("--size", type=_size, default=(256, 256),
+                   help="crop size WIDTHxHEIGHT, or 'source' (default 256x256)")
     t.add_argument("--seed", type=_int_in(0), default=0, help="seed of the windows' placement (default: 0)")
-    t.add_argument("--shard-size", type=_int_in(bounds=(OutputSpec, "shard_size")), default=256,
-                   help="samples per HDF5 shard (default: 256 samples)")
+    _add_shard_size(t)
     t.add_argument("--image-format", choices=["jpg", "png"], default="jpg",
                    help="how the shards store the crops' colour (default: jpg, quality 95)")
-    t.add_argument("--workers", type=_int_in(1), default=None,
-                   help=f"worker processes (default: the CPU count, {os.cpu_count() or 1} here)")
-    t.add_argument("--gl", choices=["osmesa", "egl"], default=None,
-                   help="OpenGL platform for whole silhouettes: osmesa (CPU) or egl (GPU); default: egl with an "
-                        "NVIDIA GPU, else osmesa")
+    _add_workers(t)
+    _add_gl(t, "OpenGL platform for whole silhouettes: osmesa (CPU) or egl (GPU); default: egl with an NVIDIA GPU, "
+               "else osmesa")
     t.add_argument("--overwrite", action="store_true",
                    help="replace a data set in --out made from another source or settings (default: refuse it; "
                         "the same command resumes)")
-    t.add_argument("--quiet", action="store_true", help="no progress bar (default: show one)")
+    _add_quiet(t)
     t.set_defaults(func=_truncate)
 
+
+def _train_parser(sub) -> None:
     tr = sub.add_parser("train", help="train the bundled PVNet on data sets (resumable)",
                         description="Train the bundled PVNet. With a spec file, its train: section gives the "
                         "settings and data sets (parts of its output.dir); without one, --data gives the data sets "
@@ -535,6 +610,16 @@ def build_parser() -> argparse.ArgumentParser:
                          "output.dir to the working folder); without one, a train setting: --set train.lr=0.01 "
                          "or --set lr=0.01; an option of the same setting wins over --set (--epochs 1 with "
                          "--set train.epochs=10 trains 1 epoch) (default: none)")
+    _train_setting_options(tr)
+    tr.add_argument("--device", help="cpu, cuda or cuda:N (default: cuda when one is visible, else cpu; under "
+                    "torchrun, each process's local GPU)")
+    _add_quiet(tr, "no progress bars or validation lines on stderr (default: shown)")
+    tr.set_defaults(func=_train)
+
+
+def _train_setting_options(tr) -> None:
+    """train's options of how it trains: each of the spec's train: settings it overrides, then --compile and
+    --prefetch-factor, which no spec field has."""
     tr.add_argument("--epochs", type=int, metavar="N",
                     help="epochs to train (default: the spec's train.epochs, else 200)")
     tr.add_argument("--batch-size", type=int, metavar="N",
@@ -556,20 +641,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="train through torch.compile, a GPU run's speed-up (default: off)")
     tr.add_argument("--prefetch-factor", type=int, default=4, metavar="N",
                     help="batches each DataLoader worker makes ahead (default: 4)")
-    tr.add_argument("--device", help="cpu, cuda or cuda:N (default: cuda when one is visible, else cpu; under "
-                    "torchrun, each process's local GPU)")
-    tr.add_argument("--quiet", action="store_true",
-                    help="no progress bars or validation lines on stderr (default: shown)")
-    tr.set_defaults(func=_train)
 
+
+def _evaluate_parser(sub) -> None:
     e = sub.add_parser("evaluate", help="poses and the paper's metrics of a trained run on data sets")
-    e.add_argument("--model", required=True, metavar="RUN",
-                   help="run folder of pvnet-data train, or its model.pt (required)")
+    _add_model(e)
     e.add_argument("--data", nargs="+", required=True, metavar="DATASET",
                    help="data sets (or parts) to evaluate on (required)")
-    e.add_argument("--pnp", choices=["uncertainty", "epnp"], default="uncertainty",
-                   help="PnP from the voted keypoints: uncertainty (the paper's, weighted by each keypoint's "
-                        "covariance) or epnp (default: uncertainty)")
+    _add_pnp(e)
     e.add_argument("--out", metavar="DIR", help="results folder (default: RUN/eval, beside the model.pt)")
     e.add_argument("--limit", type=int, metavar="N",
                    help="evaluate on the first N samples of each data set (default: all)")
@@ -581,19 +660,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="evaluate, with a warning, where an object id of the model names another object in a data "
                         "set (another mesh, told by its digest, diameter and surface: docs/training.md; default: "
                         "refuse it)")
-    e.add_argument("--quiet", action="store_true", help="no progress bar (default: shown)")
+    _add_quiet(e, "no progress bar (default: shown)")
     e.set_defaults(func=_evaluate)
 
+
+def _predict_parser(sub) -> None:
     pr = sub.add_parser("predict", help="poses of the objects in images, as JSON and overlay pictures")
-    pr.add_argument("--model", required=True, metavar="RUN",
-                    help="run folder of pvnet-data train, or its model.pt (required)")
+    _add_model(pr)
     pr.add_argument("images", nargs="+", metavar="IMAGE", help="jpg or png images (one or more; required)")
     pr.add_argument("--K", required=True,
                     help="camera intrinsics in pixels: fx,fy,cx,cy, nine numbers (the 3x3 K, row by row), or a "
                          "file of them (required)")
-    pr.add_argument("--pnp", choices=["uncertainty", "epnp"], default="uncertainty",
-                    help="PnP from the voted keypoints: uncertainty (the paper's, weighted by each keypoint's "
-                         "covariance) or epnp (default: uncertainty)")
+    _add_pnp(pr)
     pr.add_argument("--out", default="predictions", metavar="DIR",
                     help="folder for poses.json (poses in metres, object to camera) and IMAGE_pose.png pictures "
                          "(default: ./predictions)")
@@ -602,6 +680,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="replace earlier predictions in --out (default: refuse them); a folder holding anything "
                          "else is never replaced")
     pr.set_defaults(func=_predict)
+
+
+def _import_parser(sub) -> None:
+    from pvnet_data.spec import KeypointSpec
 
     im = sub.add_parser("import", help="real data in: BOP, BOP-webdataset, LINEMOD (clean-pvnet) or clean-pvnet's "
                                        "custom layout")
@@ -628,8 +710,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "have none")
     im.add_argument("--keypoints", type=_int_in(bounds=(KeypointSpec, "count")), default=8,
                     help="FPS keypoints per model, 1 to 64, the centre added after them (default: 8)")
-    im.add_argument("--shard-size", type=_int_in(bounds=(OutputSpec, "shard_size")), default=256,
-                    help="samples per HDF5 shard (default: 256 samples)")
+    _add_shard_size(im)
     im.add_argument("--image-format", choices=["auto", "png", "jpg"], default="auto",
                     help="how the shards store the colour images: auto (default) keeps JPEG files as they are "
                          "when every one is a JPEG, else png; a plain 8-bit RGB file already in the chosen format "
@@ -637,18 +718,18 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--pixel-convention", choices=["corner", "opencv"], default="corner",
                     help="bop: where the data set's K puts pixel centres: corner (BOP's convention: principal point "
                          "from the top-left pixel's corner; default) or opencv (at integers, as ours)")
-    im.add_argument("--workers", type=_int_in(1), default=None,
-                    help=f"worker processes (default: the CPU count, {os.cpu_count() or 1} here)")
-    im.add_argument("--gl", choices=["osmesa", "egl"], default=None,
-                    help="OpenGL platform for the whole silhouettes a layout lacks (LINEMOD's, clean-pvnet's, BOP "
-                         "without scene_gt_info.json): osmesa (CPU) or egl (GPU); default: PYOPENGL_PLATFORM when "
-                         "set, else egl with an NVIDIA GPU, else osmesa")
+    _add_workers(im)
+    _add_gl(im, "OpenGL platform for the whole silhouettes a layout lacks (LINEMOD's, clean-pvnet's, BOP without "
+                "scene_gt_info.json): osmesa (CPU) or egl (GPU); default: PYOPENGL_PLATFORM when set, else egl "
+                "with an NVIDIA GPU, else osmesa")
     im.add_argument("--overwrite", action="store_true",
                     help="replace a data set in --out imported from another source or with other options "
                          "(default: refuse it; the same import resumes); only what pvnet-data wrote is replaced")
-    im.add_argument("--quiet", action="store_true", help="no progress bar (default: show one)")
+    _add_quiet(im)
     im.set_defaults(func=_import)
 
+
+def _export_parser(sub) -> None:
     ex = sub.add_parser("export", help="our data sets out: BOP, clean-pvnet's custom layout, or LINEMOD's")
     ex.add_argument("dataset", help="data set folder or part")
     ex.add_argument("--format", choices=["bop", "bop-webdataset", "clean-pvnet", "linemod", "coco", "yolo"],
@@ -674,9 +755,19 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--pixel-convention", choices=["corner", "opencv"], default="corner",
                     help="bop: the convention of the written K: corner (BOP's renderers, BlenderProc: principal "
                          "point from the top-left pixel's corner, ours + 0.5; default) or opencv (as ours)")
-    ex.add_argument("--gl", choices=["osmesa", "egl"], default=None,
-                    help="bop, bop-webdataset: OpenGL platform for the masks: osmesa (CPU) or egl (GPU); default: "
-                         "PYOPENGL_PLATFORM when set, else egl with an NVIDIA GPU, else osmesa")
+    _add_gl(ex, "bop, bop-webdataset: OpenGL platform for the masks: osmesa (CPU) or egl (GPU); default: "
+                "PYOPENGL_PLATFORM when set, else egl with an NVIDIA GPU, else osmesa")
+    _export_bop_options(ex)
+    ex.add_argument("--overwrite", action="store_true",
+                    help="replace an earlier export of pvnet-data in --out whole (default: refuse it); a folder "
+                         "holding anything pvnet-data did not write is never replaced")
+    _export_2d_options(ex)
+    _add_quiet(ex)
+    ex.set_defaults(func=_export)
+
+
+def _export_bop_options(ex) -> None:
+    """export's options of --format bop and bop-webdataset alone."""
     ex.add_argument("--xyz", action="store_true",
                     help="bop: also GDRNPP's object coordinates, SPLIT/xyz_crop/SCENE/IM_GT-xyz.pkl, and "
                          "models/fps_points.pkl; bop-webdataset: KEY.xyz.npz in the shards and models/fps_points.pkl "
@@ -689,9 +780,10 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--workers", type=_int_in(1), default=None,
                     help=f"bop-webdataset: worker processes, each with its own renderer; the shards' bytes do not "
                          f"depend on it (default: the CPU count, {os.cpu_count() or 1} here)")
-    ex.add_argument("--overwrite", action="store_true",
-                    help="replace an earlier export of pvnet-data in --out whole (default: refuse it); a folder "
-                         "holding anything pvnet-data did not write is never replaced")
+
+
+def _export_2d_options(ex) -> None:
+    """export's options of --format coco and yolo alone (``_OPTIONS_2D``, checked by ``_check_2d_options``)."""
     ex.add_argument("--bbox", choices=["amodal", "modal"], default=None,
                     help="coco, yolo --task detect: amodal (the whole silhouette's box, clipped to the image; "
                          "default, as bop_toolkit's calc_gt_coco.py) or modal (the visible pixels' box)")
@@ -704,8 +796,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="coco, yolo: leave out instances whose visible fraction is below this, counted in the "
                          "summary (default: 0.1, calc_gt_coco.py's ignore threshold); instances with no visible "
                          "pixel are always left out")
-    ex.add_argument("--quiet", action="store_true", help="no progress bar (default: show one)")
-    ex.set_defaults(func=_export)
+
+
+def _keypoints_parser(sub) -> None:
+    from pvnet_data.spec import KeypointSpec
 
     k = sub.add_parser("keypoints", help="model info and FPS keypoints of a mesh")
     k.add_argument("model", help="mesh file (.ply, .obj, .glb)")
@@ -718,6 +812,8 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("--json", action="store_true", help="print the model info as JSON, in metres (default: text)")
     k.set_defaults(func=_keypoints)
 
+
+def _inspect_parser(sub) -> None:
     i = sub.add_parser("inspect", help="summarize a data set: counts, objects, shards, sizes, spec hash")
     i.add_argument("dataset", help="data set folder or one part of it")
     check = i.add_mutually_exclusive_group()
@@ -728,6 +824,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="compare every shard with its checksum (the default now; kept for scripts)")
     i.set_defaults(func=_inspect)
 
+
+def _stats_parser(sub) -> None:
     st = sub.add_parser("stats", help="an HTML report with plots and a JSON of a data set's statistics")
     st.add_argument("dataset", help="data set folder or part")
     st.add_argument("--out", default="report",
@@ -737,6 +835,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "is never replaced")
     st.set_defaults(func=_stats)
 
+
+def _preview_parser(sub) -> None:
     v = sub.add_parser("preview", help="contact sheet of samples with masks, keypoints and 3D boxes")
     v.add_argument("dataset", help="data set folder or one part of it")
     v.add_argument("--out", default="preview.png", help="PNG file to write (default: ./preview.png)")
@@ -750,6 +850,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "replaced")
     v.set_defaults(func=_preview)
 
+
+def _install_cycles_parser(sub) -> None:
     c = sub.add_parser("install-cycles", help="set up Blender (bpy 5.0.1, numpy<2) in an environment of its own for "
                                               "renders.renderer: cycles")
     c.add_argument("--dir", help="where to make the environment (default: ~/.cache/pvnet-data/blender-5.0.1; "
@@ -757,6 +859,20 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--wheel", help="a downloaded bpy wheel to install (default: bpy==5.0.1 from PyPI)")
     c.add_argument("--python", help="the Python 3.11 to make it with (default: this one)")
     c.set_defaults(func=_install_cycles)
+
+
+#: The commands' argument builders, in the order `pvnet-data --help` lists them.
+_COMMANDS = (_render_parser, _truncate_parser, _train_parser, _evaluate_parser, _predict_parser, _import_parser,
+             _export_parser, _keypoints_parser, _inspect_parser, _stats_parser, _preview_parser,
+             _install_cycles_parser)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="pvnet-data", description="Training and test data for PVNet-style 6DoF pose "
+                                "estimation: renders, keypoints, HDF5 shards.")
+    sub = p.add_subparsers(dest="command", required=True)
+    for add_command in _COMMANDS:
+        add_command(sub)
     return p
 
 

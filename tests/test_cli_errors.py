@@ -52,3 +52,22 @@ def test_keypoints_states_its_units_and_doubts_a_huge_diameter(tmp_path):
     run = _run("keypoints", box, "--count", "2", "--surface-samples", "500", "--units", "mm")
     assert run.returncode == 0 and "diameter 0.094868 m (read with --units mm)" in run.stdout
     assert "warning" not in run.stderr
+
+
+@pytest.mark.parametrize("args, what", [
+    (["train", "--out", "RUN"], "training"),
+    (["evaluate", "--model", "RUN", "--data", "DS"], "evaluate"),
+    (["predict", "--model", "RUN", "a.png", "--K", "500,500,320,240"], "predict"),
+])
+def test_a_command_that_needs_torch_says_how_to_install_it(tmp_path, args, what):
+    # torch made unimportable in this process only: `import torch` raises ImportError.
+    code = ("import sys; sys.modules['torch'] = None\n"
+            "from pvnet_data_app.cli import main\n"
+            f"sys.exit(main({args!r}))")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    assert run.returncode == 2, run.stderr
+    assert run.stderr.startswith(f"pvnet-data {args[0]}: error: {what} needs torch (import of torch halted"), \
+        run.stderr
+    assert "install it with `pip install -e '.[train]'` (on a CPU-only machine: pip install torch==2.13.0 first)" \
+        in run.stderr and "Traceback" not in run.stderr and len(run.stderr.splitlines()) == 1
+    assert not any(tmp_path.iterdir())  # nothing made before the error
