@@ -21,6 +21,8 @@ import struct
 
 import numpy as np
 
+__all__ = ["MAGIC", "ProtocolError", "read_message", "write_message"]
+
 MAGIC = b"PVDC"
 
 

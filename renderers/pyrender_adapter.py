@@ -54,6 +54,8 @@ import numpy as np
 import pyrender.renderer as _pyrender_renderer
 from pyrender.shader_program import ShaderProgram, ShaderProgramCache
 
+__all__ = ["PHONG_SHADER", "ProgramCache", "adapt", "with_bounds"]
+
 #: The ``phong`` fragment shader, shipped as package data: pyrender's inputs and
 #: uniforms (so that its vertex shader and uniform binding serve unchanged),
 #: Lambert diffuse plus a weak Blinn-Phong highlight per light, ambient times
