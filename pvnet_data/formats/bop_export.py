@@ -262,9 +262,10 @@ def bop_image(s: dict, scene_id: int, renderer, models: dict, convention: str, x
     H, W = s["rgb"].shape[:2]
     K_file = k_to_file(s["K"], convention)
     camera = {"cam_K": K_file.ravel().tolist(), "depth_scale": BOP_DEPTH_SCALE}
-    if "cam_R_w2c" in s["params"]:  # a physically placed scene's view: the camera in the scene's frame, in mm
-        camera.update(cam_R_w2c=np.asarray(s["params"]["cam_R_w2c"]).ravel().tolist(),
-                      cam_t_w2c=(np.asarray(s["params"]["cam_t_w2c"]) * 1000.0).tolist())
+    scene_camera = s["scene_camera"]  # a physically placed scene's view: the camera in the scene's frame, in mm
+    if scene_camera is not None:
+        camera.update(cam_R_w2c=np.asarray(scene_camera.R_cam_from_world).ravel().tolist(),
+                      cam_t_w2c=(np.asarray(scene_camera.t_cam_from_world) * 1000.0).tolist())
     depth_mm = stored = None
     if s["depth"] is not None:
         stored = np.clip(np.round(s["depth"] * 1000.0 / BOP_DEPTH_SCALE), 0, 65535).astype(np.uint16)

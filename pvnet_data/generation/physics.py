@@ -40,8 +40,8 @@ seed).
 
 **Scenes that cannot be made** raise :class:`~pvnet_data.errors.SpecError` with
 no file (the caller knows the spec file and may re-raise with it) and the
-scene setting at fault as its field: objects whose footprints add up to far
-more than the floor, or an object larger than the room. Upright placement that
+:class:`Room`'s field at fault: objects whose footprints add up to far more
+than the floor, or an object larger than the room. Upright placement that
 finds no free place for an object this time raises :class:`PlacementFailed`
 (a SpecError): another draw may find one.
 """
@@ -79,21 +79,23 @@ SPAWN_GAP_M = 0.005
 
 @dataclass(frozen=True)
 class Room:
-    """A square room: floor at z = 0, walls at x, y = +-size_m / 2.
-
-    Objects are spawned (drop mode) or placed (upright mode) with their centres,
-    or footprints, inside the central square of side ``spawn_size_m``, as
-    BlenderProc's BOP scripts spawn in the middle of a 2 m room."""
+    """A square room: floor at z = 0, walls at x, y = +-size_m / 2; objects are
+    spawned (drop mode) or placed (upright mode) with their centres, or
+    footprints, inside the central square of side ``spawn_size_m``, as
+    BlenderProc's BOP scripts spawn in the middle of a 2 m room. Errors about
+    them name ``size_field``, ``spawn_field``: the settings they came from."""
 
     size_m: float = 2.0
     spawn_size_m: float = 0.5
+    size_field: str = "room.size_m"
+    spawn_field: str = "room.spawn_size_m"
 
     def __post_init__(self):
         if not (np.isfinite(self.size_m) and self.size_m > 0):
-            raise SpecError(None, "room.size_m", f"expected a positive number of metres, got {self.size_m}")
+            raise SpecError(None, self.size_field, f"expected a positive number of metres, got {self.size_m}")
         if not (0 < self.spawn_size_m <= self.size_m):
-            raise SpecError(None, "room.spawn_size_m",
-                            f"expected a number in (0, room.size_m = {self.size_m}], got {self.spawn_size_m}")
+            raise SpecError(None, self.spawn_field, f"expected a number in (0, {self.size_field} = {self.size_m}], "
+                                                    f"got {self.spawn_size_m}")
 
 
 @dataclass(frozen=True)
@@ -123,8 +125,7 @@ class PhysicsSettings:
     linear_damping: float = 0.1
     angular_damping: float = 0.1
     density_kg_m3: float = 1000.0
-    # Bullet keeps convex shapes this far apart (1 mm by default, so objects
-    # would rest 1 mm above the floor); 0.1 mm is still robust at these sizes.
+    # Bullet keeps convex shapes this far apart (1 mm by default: 1 mm above the floor); 0.1 mm is robust here.
     collision_margin_m: float = 1e-4
 
     def __post_init__(self):
@@ -262,7 +263,7 @@ def settle(shapes: Sequence[trimesh.Trimesh | CollisionShape], room: Room = Room
         return SettledScene(np.zeros((0, 4, 4)), 0, True)
     for s in prepared:
         if 2.0 * s.radius_m > room.size_m:
-            raise SpecError(None, "room.size_m", f"{s.name} ({2e3 * s.radius_m:.0f} mm across) does not fit in a "
+            raise SpecError(None, room.size_field, f"{s.name} ({2e3 * s.radius_m:.0f} mm across) does not fit in a "
                                                  f"room of {room.size_m} m")
     if mode == "drop":
         return _drop(prepared, room, rng, physics)
@@ -297,7 +298,7 @@ def _drop(shapes: list[CollisionShape], room: Room, rng: np.random.Generator,
           physics: PhysicsSettings) -> SettledScene:
     cover = sum(s.mean_footprint_m2 for s in shapes) / room.size_m ** 2
     if cover > MAX_COVER:
-        raise SpecError(None, "room.size_m", f"{len(shapes)} objects cover {cover:.1f} floors of a {room.size_m} m "
+        raise SpecError(None, room.size_field, f"{len(shapes)} objects cover {cover:.1f} floors of a {room.size_m} m "
                                              f"room on average (at most {MAX_COVER:g}): fewer objects or a larger room")
     quats, centres = _spawn(shapes, room, rng)  # every random draw before the simulation
     p = load_pybullet()
@@ -326,8 +327,7 @@ def _build_world(p, cid, shapes, room, quats, centres, physics) -> list[int]:
     # deterministicOverlappingPairs: broadphase pairs in a fixed order, not by address.
     p.setPhysicsEngineParameter(fixedTimeStep=physics.time_step_s, numSubSteps=0, deterministicOverlappingPairs=1,
                                 physicsClientId=cid)
-    floor = p.createMultiBody(0.0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid), physicsClientId=cid)
-    statics = [floor]
+    statics = [p.createMultiBody(0.0, p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid), physicsClientId=cid)]
     half, thick = room.size_m / 2.0, 0.5
     height = max(2.0, 2.0 * float((centres[:, 2] + [s.radius_m for s in shapes]).max()))
     for axis in (0, 1):
@@ -420,8 +420,8 @@ def _upright(shapes: list[CollisionShape], room: Room, rng: np.random.Generator,
     area = room.spawn_size_m ** 2
     total = sum(ConvexHull((np.asarray(s.hull.vertices) @ R.T)[:, :2]).volume for s, R in zip(shapes, rests))
     if total > area:
-        raise SpecError(None, "room.spawn_size_m", f"{len(shapes)} upright footprints cover {total:.3g} m^2, more "
-                                                   f"than the spawn square of {room.spawn_size_m} m ({area:.3g} m^2)")
+        raise SpecError(None, room.spawn_field, f"{len(shapes)} upright footprints cover {total:.3g} m^2, more "
+                                                  f"than the spawn square of {room.spawn_size_m} m ({area:.3g} m^2)")
     lo, hi = -room.spawn_size_m / 2.0, room.spawn_size_m / 2.0
     placed: list[np.ndarray] = []
     poses = np.zeros((len(shapes), 4, 4))
@@ -439,7 +439,7 @@ def _upright(shapes: list[CollisionShape], room: Room, rng: np.random.Generator,
             if all(_separation(moved, other) >= min_gap_m for other in placed):
                 break
         else:
-            raise PlacementFailed(None, "room.spawn_size_m",
+            raise PlacementFailed(None, room.spawn_field,
                                   f"no free place for object {k} ({s.name}) after {UPRIGHT_TRIES} tries with "
                                   f"min_gap_m = {min_gap_m} in a spawn square of {room.spawn_size_m} m: fewer "
                                   "objects or a larger square")

@@ -6,26 +6,31 @@ the ``scenes`` part of ``pvnet-data render``, as BOP's training images have
 been made since 2020 (BlenderProc), with pvnet-data's exact labels.
 
 Scene ``s`` is set up from its own generator (:func:`pvnet_data.generation.
-sampling.scene_rng`): which objects, where they come to rest
+sampling.scene_rng`) by the steps of :mod:`pvnet_data.generation.scene_setup`:
+which objects, where they come to rest
 (:func:`pvnet_data.generation.physics.settle`), their materials, the room's
 texture and the lights. A placement that does not come to rest, or whose pile
-rises through the ceiling, is drawn again from :func:`placement_rng` (the
-scene's seed and the attempt), counted in the params (``placement_attempts``);
-what can be known to fail stops the command before anything is written
-(:mod:`pvnet_data.generation.scenes_checks`). Sample ``i`` is view ``i % views`` of scene ``i //
-views``, drawn from its own generator: a point of interest at a random
-target's centre, a camera on a shell around it (distance, elevation, azimuth,
-roll), inside the room and no nearer than ``cameras.min_distance_m`` to any
-object. A view that breaks either, or in which no target shows, is drawn
-again (``view_redraws`` in the sample's params, summed by ``inspect``); after
-``cameras.max_redraws`` the sample is skipped, never stored with an empty label.
+rises through the ceiling, is drawn again from
+:func:`~pvnet_data.generation.scene_setup.placement_rng` (the scene's seed and
+the attempt), counted in the params (``placement_attempts``); what can be
+known to fail stops the command before anything is written
+(:mod:`pvnet_data.generation.scenes_checks`). Sample ``i`` is view ``i % views``
+of scene ``i // views``, drawn from its own generator: a point of interest at
+a random target's centre, a camera on a shell around it (distance, elevation,
+azimuth, roll), inside the room and no nearer than ``cameras.min_distance_m``
+to any object. A view that breaks either, or in which no target shows, is
+drawn again (the sample's :class:`~pvnet_data.store.sample.SceneCamera` counts
+them, ``view_redraws``, summed by ``inspect``); after ``cameras.max_redraws``
+the sample is skipped, never stored with an empty label.
 
 Labels: the renderer draws the scene with an exact instance-index image
 (``Renderer.render_scene``); a target's visible mask is its pixels there, its
 whole silhouette (``px_count_all``, ``bbox_obj``) a render of it alone, as in
 every other part. Depth is the whole scene's (room and distractors too), as
-BOP's; the camera's pose in the scene frame is in the params (``cam_R_w2c``,
-``cam_t_w2c``, metres), which the BOP export writes to ``scene_camera.json``.
+BOP's; the camera's pose in the scene frame is the sample's ``scene_camera``
+(:class:`~pvnet_data.store.sample.SceneCamera`, metres; in the shard's params
+as ``cam_R_w2c``, ``cam_t_w2c``), which the BOP export writes to
+``scene_camera.json``.
 """
 
 from __future__ import annotations
@@ -38,19 +43,19 @@ import numpy as np
 
 from pvnet_data.assets.backgrounds import Backgrounds
 from pvnet_data.assets.models import ObjectModel, load_distractors, mesh_files, spec_models
-from pvnet_data.errors import SpecError
 from pvnet_data.generation.annotations import add_keypoint_flags, instance_annotation, model_keypoints
 from pvnet_data.generation.jobs import PartPlan
-from pvnet_data.generation.physics import PHYSICS_VERSION, PlacementFailed, Room, collision_shape, settle
-from pvnet_data.generation.sampling import SCENE_KEY, sample_directions, sample_rng, scene_rng
-from pvnet_data.generation.scenes_checks import CAMERA_MARGIN_M, check_scenes
-from pvnet_data.generation.materials import draw_material
-from pvnet_data.generation.scene import Scene, SceneObject, primitive_mesh, room_surfaces, scene_lights
+from pvnet_data.generation.physics import PHYSICS_VERSION, CollisionShape, collision_shape
+from pvnet_data.generation.sampling import sample_rng, scene_rng
+from pvnet_data.generation.scene_setup import (ChosenObject, Placement, choose_objects, draw_camera, dress_scene,
+                                               place_objects, scene_params, target_centres)
+from pvnet_data.generation.scenes_checks import check_scenes
+from pvnet_data.generation.scene import Scene
 from pvnet_data.generation.tiles import render_object, spec_renderer
-from pvnet_data.geometry import look_at_R_cam_from_obj, make_T, rotation_about_axis
+from pvnet_data.geometry import make_T
 from pvnet_data.placed import Placed
 from pvnet_data.store.files import listing_digest
-from pvnet_data.store.sample import Sample
+from pvnet_data.store.sample import Sample, SceneCamera
 
 log = logging.getLogger(__name__)
 
@@ -59,22 +64,6 @@ __all__ = ["SceneContext", "scene_context", "scenes_plan", "scenes_assets", "sce
 
 #: Ids of the scenes' distractor meshes, clear of any object id and of composites' distractors.
 SCENE_DISTRACTOR_ID_BASE = 2_000_000
-#: Side of the room's texture image, in pixels.
-TEXTURE_PX = 512
-#: Cameras keep this far inside the walls, the floor and the ceiling.
-WALL_MARGIN_M = CAMERA_MARGIN_M
-#: Placements of a scene's objects drawn (the first from the scene's generator,
-#: then from :func:`placement_rng`) before a scene that never comes to rest, or
-#: whose pile rises through the ceiling, stops the command.
-PLACEMENT_ATTEMPTS = 8
-CEILING = "the pile rises through the ceiling"
-
-
-def placement_rng(seed: int, scene: int, attempt: int) -> np.random.Generator:
-    """The generator of placement ``attempt`` (>= 1) of scene ``scene``: from the
-    root seed, the scene and the attempt alone, so that a redrawn scene is the
-    same in every worker and apart from every other scene's draws."""
-    return np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(SCENE_KEY, scene, attempt)))
 
 
 def scene_textures(spec) -> Backgrounds:
@@ -105,14 +94,20 @@ def scenes_assets(spec) -> dict:
     return assets
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class SetUp:
-    """One scene as a worker keeps it while it draws its views."""
+    """One scene as a worker keeps it while it draws its views: ``scene``, what
+    the renderer draws (``scene.objects[j]`` is ``chosen[j]``, placed by
+    ``placement``); ``targets``, the indices of the spec's objects' instances
+    among them, and ``centres`` (T, 3) theirs in the world; ``params``, what
+    every view's params say of the scene (:mod:`pvnet_data.generation.scene_setup`)."""
 
     index: int
     scene: Scene
-    targets: list  # (j, model): scene.objects[j] is an instance of model
-    hulls: list  # per scene object, its hull's vertices in the world frame
+    chosen: tuple[ChosenObject, ...]
+    placement: Placement
+    targets: tuple[int, ...]
+    centres: np.ndarray
     params: dict
 
 
@@ -129,127 +124,33 @@ class SceneContext:
         self.distractors: list[ObjectModel] = [] if self.sc.distractors.dir is None else load_distractors(
             spec.resolve(self.sc.distractors.dir), self.sc.distractors.units, SCENE_DISTRACTOR_ID_BASE)
         self.textures = scene_textures(spec)
-        self._shapes: dict[int, object] = {}
+        self._shapes: dict[int, CollisionShape] = {}
         self._setup: SetUp | None = None
 
-    def _shape(self, mesh, name: str, kept: bool):
-        """The collision shape of ``mesh``; those of the meshes the context
-        keeps (``kept``: objects and distractor meshes) are made once."""
-        if not kept:  # a primitive, made for this scene
-            return collision_shape(mesh, name)
-        shape = self._shapes.get(id(mesh))
+    def _shape(self, chosen: ChosenObject) -> CollisionShape:
+        """The collision shape of a chosen object; those of the meshes the
+        context keeps (objects and distractor meshes) are made once."""
+        if not chosen.kept:  # a primitive, made for this scene
+            return collision_shape(chosen.mesh, chosen.name)
+        shape = self._shapes.get(id(chosen.mesh))
         if shape is None:
-            shape = self._shapes[id(mesh)] = collision_shape(mesh, name)
+            shape = self._shapes[id(chosen.mesh)] = collision_shape(chosen.mesh, chosen.name)
         return shape
 
     def setup(self, s: int) -> SetUp:
-        """Scene ``s`` (module docstring), kept for its next views."""
+        """Scene ``s`` (module docstring), kept for its next views: the steps
+        of :mod:`pvnet_data.generation.scene_setup`, from the scene's generator."""
         if self._setup is not None and self._setup.index == s:
             return self._setup
         sc, spec = self.sc, self.spec
         rng = scene_rng(spec.seed, s)
-        chosen = []  # (mesh, obj_id or None, name, model or None, kept by the context)
-        for m in self.models:
-            for _ in range(int(rng.integers(sc.instances[0], sc.instances[1] + 1))):
-                chosen.append((m.mesh, m.info.obj_id, m.info.name, m, True))
-        if self.distractors:
-            for _ in range(int(rng.integers(sc.distractors.count[0], sc.distractors.count[1] + 1))):
-                d = self.distractors[int(rng.integers(len(self.distractors)))]
-                chosen.append((d.mesh, None, d.info.name, None, True))
-        for _ in range(int(rng.integers(sc.distractors.primitives[0], sc.distractors.primitives[1] + 1))):
-            mesh, kind = primitive_mesh(rng, sc.distractors.primitive_size_m)
-            chosen.append((mesh, None, kind, None, False))
-        shapes = [self._shape(mesh, name, kept) for mesh, _, name, _, kept in chosen]
-        settled, hulls, attempts = self._place(s, rng, chosen, shapes)
-        objects, targets = [], []
-        for (mesh, obj_id, name, model, _), T in zip(chosen, settled.T_world_from_obj):
-            if model is not None:
-                targets.append((len(objects), model))
-            objects.append(SceneObject(mesh, T, draw_material(rng, sc.materials), obj_id, name))
-        texture, texture_name = self.textures.sample(rng, TEXTURE_PX, TEXTURE_PX)
-        centres = np.array([objects[j].T_world_from_obj[:3, :3] @ m.info.center_3d + objects[j].T_world_from_obj[:3, 3]
-                            for j, m in targets])
-        lights, ambient = scene_lights(rng, sc.lights, centres.mean(axis=0))
-        surfaces = room_surfaces(sc.room.size_m, sc.room.height_m, sc.room.texture_tile_m,
-                                 np.ascontiguousarray(texture), lights[0].color)
-        scene = Scene((spec.seed, s), tuple(objects), surfaces, lights, ambient, sc.lights.shadows,
-                      float(np.hypot(sc.room.size_m * np.sqrt(2), sc.room.height_m)))
-        params = {"scene": s, "texture": texture_name, "physics_steps": settled.steps, "at_rest": settled.at_rest,
-                  "placement_attempts": attempts,
-                  "ambient": float(ambient[0]), "lights": [light.params() for light in lights],
-                  "objects": [{"name": o.name, "obj_id": o.obj_id, "T_world_from_obj": o.T_world_from_obj.tolist(),
-                               "color_scale": list(o.material.color_scale), "roughness": o.material.roughness,
-                               "metallic": o.material.metallic} for o in objects]}
-        self._setup = SetUp(s, scene, targets, hulls, params)
+        chosen = choose_objects(rng, sc, self.models, self.distractors)
+        placement = place_objects(chosen, [self._shape(c) for c in chosen], rng, sc, spec.source, spec.seed, s)
+        targets, centres = target_centres(chosen, placement.T_world_from_obj)
+        scene, texture_name = dress_scene(rng, sc, (spec.seed, s), chosen, placement, centres, self.textures)
+        self._setup = SetUp(s, scene, chosen, placement, targets, centres,
+                            scene_params(s, scene, texture_name, placement))
         return self._setup
-
-    def _place(self, s: int, rng, chosen: list, shapes: list):
-        """Where scene ``s``'s objects come to rest: ``(settled, hulls, attempts)``,
-        ``hulls`` each object's hull vertices in the world frame. The first
-        placement is drawn from the scene's generator; one still moving after
-        the simulation's time, one whose pile rises through the ceiling, or an
-        upright one with no free place is drawn again from
-        :func:`placement_rng` (``placement_attempts`` in the params, summed by
-        ``inspect``), and after :data:`PLACEMENT_ATTEMPTS` the command stops."""
-        sc, spec = self.sc, self.spec
-        room = Room(sc.room.size_m, sc.spawn_side_m)
-        why: dict[str, int] = {}
-        for attempt in range(PLACEMENT_ATTEMPTS):
-            draw = rng if attempt == 0 else placement_rng(spec.seed, s, attempt)
-            try:
-                settled = settle(shapes, room, draw, sc.placement, min_gap_m=sc.min_gap_m)
-            except PlacementFailed:  # upright: no free place this time
-                why["no free place upright"] = why.get("no free place upright", 0) + 1
-                continue
-            except SpecError as exc:  # the objects themselves cannot fit: no placement helps
-                field = {"room.size_m": "scenes.room.size_m", "room.spawn_size_m": "scenes.spawn_size_m"}.get(
-                    exc.field, f"scenes.{exc.field}" if exc.field else "scenes")
-                raise SpecError(spec.source, field, f"{exc.message} (scene {s}: {len(chosen)} objects; fewer "
-                                                    "scenes.instances or distractors, or a larger room)") from None
-            hulls = []
-            for (mesh, _, _, model, _), T in zip(chosen, settled.T_world_from_obj):
-                hull = model.hull_vertices if model is not None else np.asarray(mesh.convex_hull.vertices)
-                hulls.append(hull @ T[:3, :3].T + T[:3, 3])
-            top = max(float(h[:, 2].max()) for h in hulls)
-            reason = (f"still moving after {settled.steps} physics steps" if not settled.at_rest else
-                      CEILING if top > sc.room.height_m else None)
-            if reason is not None:
-                why[reason] = why.get(reason, 0) + 1
-            else:
-                if attempt:
-                    log.info("scenes: scene %d placed at attempt %d (%s)", s, attempt + 1,
-                             ", ".join(f"{k}: {n}" for k, n in why.items()))
-                return settled, hulls, attempt + 1
-        reasons = ", ".join(f"{k}: {n}" for k, n in why.items())
-        field = "scenes.room.height_m" if CEILING in why else (
-            "scenes.spawn_size_m" if sc.placement == "upright" else "scenes.placement")
-        advice = ("a larger scenes.spawn_size_m" if sc.placement == "upright" else
-                  "a larger or taller room, or placement: upright")
-        raise SpecError(spec.source, field, f"scene {s}: none of {PLACEMENT_ATTEMPTS} placements of its "
-                                            f"{len(chosen)} objects could be used ({reasons}); fewer "
-                                            f"scenes.instances or distractors, or {advice}")
-
-    def _draw_view(self, rng, setup: SetUp):
-        """A camera (module docstring): ``(R_cam_from_world, t, params)``, or
-        ``(None, why)`` when it leaves the room or comes too near an object."""
-        cams, room = self.sc.cameras, self.sc.room
-        j, model = setup.targets[int(rng.integers(len(setup.targets)))]
-        T = setup.scene.objects[j].T_world_from_obj
-        poi = T[:3, :3] @ model.info.center_3d + T[:3, 3]
-        d, el, az = sample_directions(rng, 1, cams.elevation_deg, cams.azimuth_deg)
-        distance = float(rng.uniform(*cams.distance_m))
-        inplane = float(rng.uniform(*cams.inplane_deg))
-        centre = poi + distance * d[0]
-        half = room.size_m / 2 - WALL_MARGIN_M
-        if np.any(np.abs(centre[:2]) > half) or not WALL_MARGIN_M < centre[2] < room.height_m - WALL_MARGIN_M:
-            return None, "outside the room"
-        nearest = min(float(np.min(np.linalg.norm(h - centre, axis=1))) for h in setup.hulls)
-        if nearest < cams.min_distance_m:
-            return None, "too near an object"
-        R = rotation_about_axis([0.0, 0.0, 1.0], np.radians(inplane)) @ look_at_R_cam_from_obj(d[0])
-        t = -R @ centre
-        return (R, t, {"poi": poi.tolist(), "distance_m": distance, "elevation_deg": float(el[0]),
-                       "azimuth_deg": float(az[0]), "inplane_deg": inplane, "target": j}), None
 
     def make_sample(self, index: int) -> Sample | None:
         spec, sc = self.spec, self.sc
@@ -260,18 +161,18 @@ class SceneContext:
         rng = sample_rng(spec.seed, "scenes", index)
         why: dict[str, int] = {}
         for redraws in range(sc.cameras.max_redraws + 1):
-            view, reason = self._draw_view(rng, setup)
-            if view is None:
+            camera, reason = draw_camera(rng, sc, setup.targets, setup.centres, setup.placement.hulls_world)
+            if camera is None:
                 why[reason] = why.get(reason, 0) + 1
                 continue
-            R, t, view_params = view
+            R, t = camera.R_cam_from_world, camera.t_cam_from_world
             out = self.renderer.render_scene(setup.scene, R, t, K, W, H)
             mask, instances, objects = self._annotate(out.ids, R, t, K, setup)
             if instances:
-                params = {**setup.params, "view": v, "cam_R_w2c": R.tolist(), "cam_t_w2c": t.tolist(), **view_params,
-                          "view_redraws": redraws, "redrawn_because": why, "instance_objects": objects}
+                params = {**setup.params, "view": v, **camera.params(), "redrawn_because": why,
+                          "instance_objects": objects}
                 sample = Sample(index, "scene", out.rgb, K, Placed.tight(mask), Placed.tight(out.depth), instances,
-                                params)
+                                params, scene_camera=SceneCamera(R, t, redraws))
                 return add_keypoint_flags(sample, self.keypoints)
             why["no target visible"] = why.get("no target visible", 0) + 1
         log.warning("scenes/%06d: no view in %d draws (%s); the sample is skipped", index, sc.cameras.max_redraws + 1,
@@ -285,7 +186,8 @@ class SceneContext:
         T_cam_from_world = make_T(R, t)
         mask = np.zeros((H, W), np.uint16)
         instances, objects = [], []
-        for j, model in setup.targets:
+        for j in setup.targets:
+            model = setup.chosen[j].model
             visible = ids == j + 1
             shown = int(np.count_nonzero(visible))
             if shown == 0:

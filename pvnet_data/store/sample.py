@@ -10,6 +10,12 @@ returns it finished, flags included (:func:`pvnet_data.generation.annotations.
 add_keypoint_flags`); :func:`pvnet_data.store.shards.write_shard` refuses an
 instance without them.
 
+A view of a physically placed scene (and an image imported from a BOP
+scene) also has its :class:`SceneCamera`: the camera in the scene's frame.
+A shard keeps it in the sample's params, under the keys it always had there
+(``cam_R_w2c``, ``cam_t_w2c``, ``view_redraws``); a sample made with one
+writes them there, and a sample read back (its params holding them) has it again.
+
 The dict that :func:`pvnet_data.open_dataset` gives users is built from it
 (:meth:`Sample.as_dict`); its keys are the field names.
 """
@@ -22,7 +28,7 @@ import numpy as np
 
 from pvnet_data.placed import Placed
 
-__all__ = ["Instance", "Sample"]
+__all__ = ["Instance", "SceneCamera", "Sample"]
 
 
 @dataclass
@@ -58,6 +64,37 @@ class Instance:
         return out
 
 
+@dataclass(frozen=True, eq=False)
+class SceneCamera:
+    """The camera of a view of a scene, in the scene's (world) frame:
+    ``R_cam_from_world`` (3, 3) and ``t_cam_from_world`` (3,) metres, OpenCV
+    axes (BOP's ``cam_R_w2c``, ``cam_t_w2c`` in scene_camera.json, there in
+    mm); ``view_redraws``: cameras drawn and refused before this one (out of
+    the room, too near an object, no target seen), None where it is not known
+    (an imported image)."""
+
+    R_cam_from_world: np.ndarray
+    t_cam_from_world: np.ndarray
+    view_redraws: int | None = None
+
+    def params(self) -> dict:
+        """Its entries in a sample's params (JSON), as a shard keeps them."""
+        out = {"cam_R_w2c": np.asarray(self.R_cam_from_world).tolist(),
+               "cam_t_w2c": np.asarray(self.t_cam_from_world).tolist()}
+        if self.view_redraws is not None:
+            out["view_redraws"] = int(self.view_redraws)
+        return out
+
+    @classmethod
+    def from_params(cls, params: dict) -> SceneCamera | None:
+        """The scene camera a sample's params hold; None when they hold none."""
+        if "cam_R_w2c" not in params or "cam_t_w2c" not in params:
+            return None
+        redraws = params.get("view_redraws")
+        return cls(np.asarray(params["cam_R_w2c"], np.float64).reshape(3, 3),
+                   np.asarray(params["cam_t_w2c"], np.float64).reshape(3), None if redraws is None else int(redraws))
+
+
 @dataclass
 class Sample:
     """One image and its labels (module docstring)."""
@@ -71,6 +108,13 @@ class Sample:
     instances: list[Instance] = field(default_factory=list)
     params: dict = field(default_factory=dict)  #: how it was made (JSON)
     rgb_encoded: tuple | None = None  #: (bytes, format) of a file that decodes to ``rgb`` (imports)
+    scene_camera: SceneCamera | None = None  #: the camera in its scene's frame (module docstring)
+
+    def __post_init__(self):
+        if self.scene_camera is not None:  # kept in the params, as shards always kept it
+            self.params = {**self.params, **self.scene_camera.params()}
+        else:  # read back, or imported: the params hold it, or nothing does
+            self.scene_camera = SceneCamera.from_params(self.params)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -79,10 +123,12 @@ class Sample:
     def as_dict(self, sample_id: str | None = None) -> dict:
         """The dict view that readers give users: the fields by name (``mask``
         and ``depth`` still placed; :meth:`full_frames` expands them), each
-        instance as :meth:`Instance.as_dict`, and ``id`` when given."""
+        instance as :meth:`Instance.as_dict`, ``scene_camera`` (a
+        :class:`SceneCamera` or None), and ``id`` when given."""
         out = {"id": sample_id} if sample_id is not None else {}
         out.update(index=self.index, kind=self.kind, rgb=self.rgb, depth=self.depth, mask=self.mask,
-                   K=self.K, instances=[inst.as_dict() for inst in self.instances], params=self.params)
+                   K=self.K, instances=[inst.as_dict() for inst in self.instances], params=self.params,
+                   scene_camera=self.scene_camera)
         return out
 
     @staticmethod

@@ -399,6 +399,25 @@ def test_objects_that_cannot_fit_are_refused_naming_the_setting():
         settle(boxes, Room(), 0, mode="fall")
 
 
+def test_the_errors_name_the_settings_the_room_came_from():
+    """A room made from a spec's settings names them itself: the caller remaps nothing."""
+    spec_room = {"size_field": "scenes.room.size_m", "spawn_field": "scenes.spawn_size_m"}
+    boxes = [trimesh.creation.box((0.3, 0.3, 0.3))] * 60
+    with pytest.raises(SpecError, match=r"^scenes\.room\.size_m: 60 objects cover 8\.1 floors") as caught:
+        settle(boxes, Room(1.0, 0.5, **spec_room), 0, mode="drop")
+    assert caught.value.field == "scenes.room.size_m"
+    with pytest.raises(SpecError, match=r"^scenes\.spawn_size_m: 60 upright footprints"):
+        settle(boxes, Room(1.0, 0.5, **spec_room), 0, mode="upright", upright_from="model")
+    with pytest.raises(PlacementFailed) as caught:
+        settle([trimesh.creation.box((0.2, 0.2, 0.1))] * 4, Room(1.0, 0.41, **spec_room), 0, mode="upright",
+               upright_from="model")
+    assert caught.value.field == "scenes.spawn_size_m"
+    with pytest.raises(SpecError, match=r"^scenes\.room\.size_m: shapes\[0\] \(\d+ mm across\)"):
+        settle([trimesh.creation.box((0.3, 0.1, 0.1))], Room(0.2, 0.2, **spec_room), 0)
+    with pytest.raises(SpecError, match=r"^scenes\.spawn_size_m: expected a number in \(0, scenes\.room\.size_m = 1"):
+        Room(1.0, 2.0, **spec_room)
+
+
 def test_a_mesh_physics_cannot_use_is_refused_naming_it():
     flat = trimesh.Trimesh([[0, 0, 0], [0.1, 0, 0], [0.1, 0.1, 0], [0, 0.1, 0]], [[0, 1, 2], [0, 2, 3]])
     with pytest.raises(ModelError, match=r"^sign: is flat \(0 mm thick, less than 1 mm\)"):

@@ -273,7 +273,7 @@ def test_a_scene_that_does_not_come_to_rest_is_placed_again_from_its_own_seed(tm
     """A placement still moving at the end is drawn again from a generator of
     the scene's seed and the attempt alone: the same in every context, counted
     in the params; the run goes on."""
-    from pvnet_data.generation import scenes as part
+    from pvnet_data.generation import scene_setup as part
     from pvnet_data.generation.physics import SettledScene
 
     first = _context(tmp_path).setup(0)
@@ -300,7 +300,7 @@ def test_a_scene_that_does_not_come_to_rest_is_placed_again_from_its_own_seed(tm
 
 
 def test_a_scene_that_never_comes_to_rest_stops_the_command_naming_the_setting(tmp_path, monkeypatch):
-    from pvnet_data.generation import scenes as part
+    from pvnet_data.generation import scene_setup as part
     from pvnet_data.generation.physics import SettledScene
 
     real = part.settle
@@ -321,7 +321,7 @@ def test_a_scene_that_never_comes_to_rest_stops_the_command_naming_the_setting(t
 
 
 def test_upright_with_no_free_place_this_time_is_placed_again(tmp_path, monkeypatch):
-    from pvnet_data.generation import scenes as part
+    from pvnet_data.generation import scene_setup as part
     from pvnet_data.generation.physics import PlacementFailed
 
     real, calls = part.settle, []

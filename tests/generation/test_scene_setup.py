@@ -1,0 +1,174 @@
+"""A scene's set-up as steps (pvnet_data.generation.scene_setup), each checked
+without a renderer: the objects chosen, where they stand (upright: no
+pybullet), the errors that name the spec's field, the camera drawn and the
+scene's params, each against what it must be worked out another way."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+import yaml
+
+from pvnet_data.assets.models import spec_models
+from pvnet_data.assets.synthetic import procedural_background
+from pvnet_data.errors import SpecError
+from pvnet_data.generation import scene_setup
+from pvnet_data.generation.physics import SettledScene, collision_shape
+from pvnet_data.generation.scene_setup import (CEILING, PLACEMENT_ATTEMPTS, WALL_MARGIN_M, ChosenObject, Placement,
+                                               choose_objects, draw_camera, dress_scene, place_objects, placement_rng,
+                                               scene_params, spec_room, target_centres)
+from pvnet_data.spec import load_spec
+
+from conftest import tiny_spec_dict
+
+SCENES = {"count": 2, "views": 3, "instances": [2, 3], "distractors": {"primitives": [1, 2]},
+          "room": {"size_m": 1.0, "height_m": 1.0}, "spawn_size_m": 0.4, "placement": "upright",
+          "cameras": {"distance_m": [0.35, 0.5], "elevation_deg": [35, 80], "min_distance_m": 0.15}}
+
+
+def _spec(tmp_path, **scenes):
+    spec = tiny_spec_dict(tmp_path / "out", **{"renders.count": 0})
+    spec["scenes"] = {**SCENES, **scenes}
+    (tmp_path / "spec.yaml").write_text(yaml.safe_dump(spec))
+    return load_spec(tmp_path / "spec.yaml")
+
+
+def _box(name="box") -> ChosenObject:
+    return ChosenObject(trimesh.creation.box((0.1, 0.06, 0.04)), name, kept=False)
+
+
+def test_the_objects_chosen_are_the_specs_then_the_primitives(tmp_path):
+    spec = _spec(tmp_path)
+    models = spec_models(spec)
+    for seed in range(5):
+        chosen = choose_objects(np.random.default_rng(seed), spec.scenes, models, [])
+        targets = [c for c in chosen if c.model is not None]
+        assert 2 <= len(targets) <= 3 and 1 <= len(chosen) - len(targets) <= 2
+        assert chosen[:len(targets)] == tuple(targets)  # the targets first, then the primitives
+        assert all(c.kept and c.obj_id == models[0].info.obj_id and c.mesh is models[0].mesh for c in targets)
+        assert all(not c.kept and c.obj_id is None and c.name in ("box", "cylinder", "sphere", "cone")
+                   for c in chosen[len(targets):])
+        again = choose_objects(np.random.default_rng(seed), spec.scenes, models, [])
+        assert [c.name for c in again] == [c.name for c in chosen]
+
+
+def test_upright_objects_stand_on_the_floor_inside_the_spawn_square(tmp_path):
+    spec = _spec(tmp_path)
+    chosen = tuple(_box(f"box{i}") for i in range(4))
+    shapes = [collision_shape(c.mesh, c.name) for c in chosen]
+    placement = place_objects(chosen, shapes, np.random.default_rng(0), spec.scenes, spec.source, spec.seed, 0)
+    assert placement.attempts == 1 and placement.at_rest and placement.T_world_from_obj.shape == (4, 4, 4)
+    for c, T, hull in zip(chosen, placement.T_world_from_obj, placement.hulls_world):
+        corners = np.asarray(c.mesh.vertices) @ T[:3, :3].T + T[:3, 3]  # the box's own corners, placed
+        assert np.allclose(np.sort(hull, axis=0), np.sort(corners, axis=0))
+        assert hull[:, 2].min() == pytest.approx(0.0, abs=1e-12)
+        assert np.all(np.abs(hull[:, :2]) <= spec.scenes.spawn_side_m / 2 + 1e-12)
+
+
+def test_objects_that_cannot_fit_name_the_specs_own_field(tmp_path):
+    """The physics' room names the spec's settings itself: the error is the
+    spec file's, its field ``scenes.room.size_m``, with the scene's count."""
+    spec = _spec(tmp_path, placement="drop", room={"size_m": 0.3, "height_m": 1.0}, spawn_size_m=0.3)
+    chosen = tuple(ChosenObject(trimesh.creation.box((0.1, 0.1, 0.1)), f"b{i}", kept=False) for i in range(40))
+    shapes = [collision_shape(c.mesh, c.name) for c in chosen]
+    with pytest.raises(SpecError, match=r"scenes\.room\.size_m: 40 objects cover .* \(scene 5: 40 objects;") as e:
+        place_objects(chosen, shapes, np.random.default_rng(0), spec.scenes, spec.source, spec.seed, 5)
+    assert (e.value.file, e.value.field) == (spec.source, "scenes.room.size_m")
+    room = spec_room(spec.scenes)
+    assert (room.size_m, room.spawn_size_m, room.size_field, room.spawn_field) == (
+        0.3, 0.3, "scenes.room.size_m", "scenes.spawn_size_m")
+
+
+def test_a_placement_that_cannot_be_used_is_drawn_again_from_its_own_generator(tmp_path, monkeypatch):
+    spec = _spec(tmp_path, placement="drop")
+    chosen = (_box(),)
+    shapes = [collision_shape(chosen[0].mesh, "box")]
+    seen = []
+
+    def settle(shapes, room, rng, mode, min_gap_m):  # still moving, then through the ceiling, then at rest
+        seen.append(rng.random())
+        T = np.eye(4)[None].copy()
+        T[0, 2, 3] = 5.0 if len(seen) == 2 else 0.02
+        return SettledScene(T, 10 * len(seen), len(seen) > 1)
+
+    monkeypatch.setattr(scene_setup, "settle", settle)
+    placement = place_objects(chosen, shapes, np.random.default_rng(1), spec.scenes, spec.source, spec.seed, 4)
+    assert placement.attempts == 3 and placement.steps == 30
+    expected = [np.random.default_rng(1).random()] + [placement_rng(spec.seed, 4, a).random() for a in (1, 2)]
+    assert seen == expected
+    monkeypatch.setattr(scene_setup, "settle", lambda *a, **k: SettledScene(5.0 + np.eye(4)[None], 7, True))
+    with pytest.raises(SpecError, match=rf"scenes\.room\.height_m: scene 4: none of {PLACEMENT_ATTEMPTS} placements "
+                                        rf"of its 1 objects could be used \({CEILING}: {PLACEMENT_ATTEMPTS}\)"):
+        place_objects(chosen, shapes, np.random.default_rng(1), spec.scenes, spec.source, spec.seed, 4)
+
+
+@pytest.fixture(scope="module")
+def placed(tmp_path_factory):
+    """Three instances of the spec's object standing in the room: ``(spec, chosen, placement)``."""
+    spec = _spec(tmp_path_factory.mktemp("placed"))
+    model = spec_models(spec)[0]
+    chosen = tuple(ChosenObject(model.mesh, model.info.name, model) for _ in range(3))
+    shapes = [collision_shape(model.mesh, model.info.name)] * 3
+    return spec, chosen, place_objects(chosen, shapes, np.random.default_rng(2), spec.scenes, spec.source, spec.seed, 0)
+
+
+def test_a_camera_looks_at_a_targets_centre_from_its_shell(placed):
+    spec, chosen, placement = placed
+    sc = spec.scenes
+    targets, centres = target_centres(chosen, placement.T_world_from_obj)
+    assert targets == (0, 1, 2)
+    for k, T in enumerate(placement.T_world_from_obj):
+        np.testing.assert_allclose(centres[k], T[:3, :3] @ chosen[k].model.info.center_3d + T[:3, 3])
+    rng, drawn, refused = np.random.default_rng(3), 0, set()
+    for _ in range(200):
+        camera, why = draw_camera(rng, sc, targets, centres, placement.hulls_world)
+        if camera is None:
+            refused.add(why)
+            continue
+        drawn += 1
+        assert np.allclose(camera.poi, centres[targets.index(camera.target)])
+        el, az = np.radians(camera.elevation_deg), np.radians(camera.azimuth_deg)
+        where = camera.poi + camera.distance_m * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az),
+                                                           np.sin(el)])
+        R, t = camera.R_cam_from_world, camera.t_cam_from_world
+        np.testing.assert_allclose(-R.T @ t, where, atol=1e-12)  # the camera where it was drawn
+        np.testing.assert_allclose(R @ camera.poi + t, [0.0, 0.0, camera.distance_m], atol=1e-12)  # poi ahead
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        assert sc.cameras.distance_m[0] <= camera.distance_m <= sc.cameras.distance_m[1]
+        assert np.all(np.abs(where[:2]) <= sc.room.size_m / 2 - WALL_MARGIN_M)
+        assert min(np.linalg.norm(h - where, axis=1).min() for h in placement.hulls_world) >= sc.cameras.min_distance_m
+        assert camera.params()["target"] == camera.target
+    assert drawn > 50
+
+
+def test_a_camera_outside_the_room_or_too_near_is_refused(placed, tmp_path):
+    _, chosen, placement = placed  # standing within 0.2 m of the room's centre
+    targets, centres = target_centres(chosen, placement.T_world_from_obj)
+    far = _spec(tmp_path, room={"size_m": 0.5, "height_m": 1.0}, spawn_size_m=0.4,
+                cameras={"distance_m": [2.0, 2.0], "elevation_deg": [10, 20], "min_distance_m": 0.0})
+    assert draw_camera(np.random.default_rng(0), far.scenes, targets, centres, placement.hulls_world) == (
+        None, "outside the room")
+    near = _spec(tmp_path, cameras={"distance_m": [0.3, 0.3], "elevation_deg": [60, 60], "min_distance_m": 0.6})
+    assert draw_camera(np.random.default_rng(0), near.scenes, targets, centres, placement.hulls_world) == (
+        None, "too near an object")
+
+
+def test_the_scene_params_say_what_was_drawn(placed):
+    spec, chosen, placement = placed
+    _, centres = target_centres(chosen, placement.T_world_from_obj)
+
+    class Textures:
+        def sample(self, rng, width, height):
+            return procedural_background(rng, width, height), "procedural"
+
+    scene, texture = dress_scene(np.random.default_rng(4), spec.scenes, (7, 0), chosen, placement, centres, Textures())
+    params = scene_params(0, scene, texture, placement)
+    assert (params["scene"], params["texture"], params["placement_attempts"]) == (0, "procedural", 1)
+    assert len(scene.surfaces) == 6 and params["ambient"] == float(scene.ambient[0])
+    for o, c, T, p in zip(scene.objects, chosen, placement.T_world_from_obj, params["objects"]):
+        assert o.mesh is c.mesh and np.array_equal(o.T_world_from_obj, T) and o.obj_id == c.obj_id
+        assert p == {"name": c.name, "obj_id": c.obj_id, "T_world_from_obj": T.tolist(),
+                     "color_scale": list(o.material.color_scale), "roughness": o.material.roughness,
+                     "metallic": o.material.metallic}
+    assert isinstance(placement, Placement) and len(params["lights"]) == len(scene.lights)
