@@ -87,7 +87,7 @@ class Placement:
     attempts: int
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class CameraDraw:
     """A view's camera as drawn: ``R_cam_from_world`` (3, 3) and
     ``t_cam_from_world`` (3,) metres, OpenCV axes; looking at ``poi`` (3,),
