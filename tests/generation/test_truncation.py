@@ -1,6 +1,7 @@
 """Truncation: every kept sample holds its in-window fraction of the *whole*
 projected silhouette within the range (measured by ray casting), with exact
-shifted intrinsics; samples that cannot reach it are skipped and counted."""
+shifted intrinsics; samples that cannot reach it are skipped and counted; the
+window arithmetic, pure, against counting."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import pytest
 
 from pvnet_data import open_dataset
 from pvnet_data.assets.models import load_model
-from pvnet_data.generation.truncation import TruncateSettings, truncate_dataset
+from pvnet_data.generation.truncation import TruncateSettings, in_window_fractions, truncate_dataset
 from pvnet_data.renderers import RendererFactory
 
 from conftest import DEMO_MESH
@@ -124,3 +125,13 @@ def test_stored_silhouettes_are_reused_only_where_exact(make_dataset, tmp_path, 
     assert reused == every
     assert n_reused < n_every
 
+
+def test_in_window_fractions_by_summed_area_table():
+    rng = np.random.default_rng(0)
+    sil = rng.random((13, 17)) > 0.5
+    frac, X0, Y0 = in_window_fractions(sil, 40, 30, 5, 4)
+    for (j, i) in [(0, 0), (3, 7), (frac.shape[0] - 1, frac.shape[1] - 1), (10, 2)]:
+        X, Y = X0 + i, Y0 + j
+        canvas = np.zeros((100, 100), bool)
+        canvas[30:43, 40:57] = sil
+        assert frac[j, i] == pytest.approx(canvas[Y:Y + 4, X:X + 5].sum() / sil.sum())

@@ -1,4 +1,6 @@
-"""View directions are uniform by area: statistical tests that a wrong sampler fails."""
+"""Sampling (pvnet_data.generation.sampling): view directions are uniform by
+area (statistical tests that a wrong sampler fails), and a sample's draws
+depend on its seed, part and index alone."""
 
 from __future__ import annotations
 
