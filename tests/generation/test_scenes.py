@@ -86,8 +86,11 @@ def test_cameras_keep_their_rules(scenes):
     ds = open_dataset(root)
     room, cams = spec.scenes.room, spec.scenes.cameras
     for i in range(len(ds)):
-        p = ds[i]["params"]
-        R, t = np.asarray(p["cam_R_w2c"]), np.asarray(p["cam_t_w2c"])
+        s = ds[i]
+        p, camera = s["params"], s["scene_camera"]  # the camera typed, kept in the params' keys of old
+        R, t = camera.R_cam_from_world, camera.t_cam_from_world
+        assert R.tolist() == p["cam_R_w2c"] and t.tolist() == p["cam_t_w2c"]
+        assert camera.view_redraws == p["view_redraws"] == sum(p["redrawn_because"].values())
         centre = -R.T @ t
         assert np.all(np.abs(centre[:2]) < room.size_m / 2) and 0 < centre[2] < room.height_m
         assert cams.distance_m[0] - 1e-9 <= np.linalg.norm(centre - np.asarray(p["poi"])) <= cams.distance_m[1] + 1e-9
