@@ -13,7 +13,7 @@ from pvnet_data.assets.models import load_model
 from pvnet_data.errors import PvnetDataError
 from pvnet_data.generation.renderer import RenderResult
 from pvnet_data.generation.tiles import TILE_SIZES, render_object, render_tile, spec_renderer, whole_silhouette
-from pvnet_data.geometry import look_at_R_cam_from_obj, shift_K
+from pvnet_data.geometry import shift_K
 
 W, H = 160, 120
 K = np.array([[150.0, 0.0, 79.5], [0.0, 150.0, 59.5], [0.0, 0.0, 1.0]])
