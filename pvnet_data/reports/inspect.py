@@ -8,6 +8,7 @@ import numpy as np
 
 from pvnet_data.errors import DatasetError
 from pvnet_data.store.dataset import open_dataset
+from pvnet_data.store.sample import SceneCamera
 
 __all__ = ["inspect_dataset", "summarize"]
 
@@ -89,7 +90,8 @@ def summarize(path: str | Path, verify: bool = True) -> tuple[str, list[str]]:
             visib.extend(table["visib_fract"].tolist())
             if entry.kind == "scene":  # views drawn again: out of the room, too near an object, no target seen
                 for p in reader.params():
-                    redraws += int(p.get("view_redraws", 0))
+                    camera = SceneCamera.from_params(p)
+                    redraws += (camera.view_redraws or 0) if camera is not None else 0
                     placements[int(p.get("scene", -1))] = int(p.get("placement_attempts", 1))
         state = "complete" if entry.complete else f"INCOMPLETE ({len(files)} of {_n(entry.num_shards, 'shard')} made)"
         if damaged:

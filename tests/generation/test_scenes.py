@@ -97,6 +97,10 @@ def test_cameras_keep_their_rules(scenes):
         for o in p["objects"]:  # no object's centre nearer than the minimum (its hull is checked in the part)
             assert np.linalg.norm(np.asarray(o["T_world_from_obj"])[:3, 3] - centre) >= cams.min_distance_m
         assert p["view"] == i % spec.scenes.views and p["scene"] == i // spec.scenes.views
+    from pvnet_data.reports.inspect import inspect_dataset
+
+    redrawn = sum(ds[i]["scene_camera"].view_redraws for i in range(len(ds)))  # inspect counts the typed field
+    assert f"{redrawn} view{'s' if redrawn != 1 else ''} drawn again" in inspect_dataset(root)
 
 
 def test_the_same_shards_whatever_the_workers(scenes, tmp_path):
