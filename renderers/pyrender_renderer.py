@@ -20,6 +20,13 @@ Light nodes are kept from one render to the next (their pose, colour and
 intensity set in place) instead of being removed and added each time; pyrender
 sums at most two lights per pixel here in either order, which is exact.
 
+What it translates: the render values of :mod:`pvnet_data.generation.renderer`
+into pyrender's terms, computing none of them again: a
+:class:`~pvnet_data.generation.renderer.Camera` (K, its depth range) into the
+``IntrinsicsCamera`` (:func:`renderers.pyrender_scene.set_intrinsics`), the
+object lamps into point light nodes, a material's
+:class:`~pvnet_data.generation.materials.Factors` into the primitives' factors.
+
 Shading: ``pbr`` (the default) is pyrender's own metallic-roughness fragment
 shader; ``phong`` (``PyrenderRenderer(gl, "phong")``) swaps in
 ``shaders/phong.frag`` (:data:`renderers.pyrender_adapter.PHONG_SHADER`), a
