@@ -39,7 +39,9 @@ class Dataset(Sequence):
     Each item is a dict: ``rgb`` (H, W, 3) uint8, ``depth`` (H, W) float32
     metres or None, ``mask`` (H, W) uint16 (0 background, i+1 for the i-th
     instance's visible pixels), ``K`` (3, 3), ``kind``, ``id``, ``index``,
-    ``params`` (how it was made) and ``instances`` (per instance ``obj_id``,
+    ``params`` (how it was made), ``scene_camera`` (a view of a placed scene:
+    its :class:`~pvnet_data.store.sample.SceneCamera`, else None) and
+    ``instances`` (per instance ``obj_id``,
     ``R``, ``t``, ``K``, ``keypoints_2d``, ``visib_fract``, ``px_count_all``,
     ``px_count_visib``, ``bbox_obj``, ``bbox_visib``).
     """
