@@ -1,58 +1,27 @@
-"""Exports that the reference tools read as they are: BOP (bop_toolkit) and
-clean-pvnet (custom and LINEMOD layouts). Ground truth is computed another way:
+"""Exports that the reference tools read as they are: BOP (bop_toolkit), and
+what every export shares (refusals, failed writes, symmetries; clean-pvnet's
+own layouts are test_linemod.py's). Ground truth is computed another way:
 ray casting through the pixel centres each format's convention puts, OpenCV's
 projection, a hand-written PLY reader, HDF5 read directly."""
 
 from __future__ import annotations
 
 import json
-import logging
 
 import cv2
-import h5py
 import numpy as np
 import pytest
 import trimesh
 
-from pvnet_data_app import cli
-from pvnet_data import (DatasetError, OutputError, PvnetDataError, export_bop, export_clean_pvnet, export_linemod,
-                        open_dataset)
-from pvnet_data.assets.models import load_model
+from pvnet_data import DatasetError, OutputError, PvnetDataError, export_bop, export_clean_pvnet, open_dataset
 from pvnet_data.renderers import RendererFactory
 
-from conftest import DEMO_MESH, LINEMOD_K, composite_changes
+from conftest import composite_changes
+from formats.conftest import RENDERS
 from raycast import raycast
 
 pytestmark = pytest.mark.gl
 FACTORY = RendererFactory("osmesa", 1)
-# The same data set as test_import_export's (built once per session).
-RENDERS = {"renders": {"count": 5, "viewpoints": {"distance_m": [0.3, 0.5], "center_jitter_px": 30}},
-           "objects.0.symmetries": {"discrete": [[-1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]]}}
-
-
-@pytest.fixture(scope="module")
-def renders(make_dataset):
-    return make_dataset("io", **RENDERS)
-
-
-@pytest.fixture(scope="module")
-def composites(make_dataset):
-    return make_dataset("comp", **composite_changes()) / "composites"
-
-
-@pytest.fixture(scope="module")
-def mesh():
-    return load_model(DEMO_MESH, "m").mesh
-
-
-@pytest.fixture(scope="module")
-def bop_renders(renders, tmp_path_factory):
-    return export_bop(renders, tmp_path_factory.mktemp("bop") / "r", FACTORY, split="test", progress=False)
-
-
-@pytest.fixture(scope="module")
-def bop_composites(composites, tmp_path_factory):
-    return export_bop(composites, tmp_path_factory.mktemp("bop") / "c", FACTORY, progress=False)
 
 
 def _json(path):
@@ -64,6 +33,7 @@ def _read_mask(path):
 
 
 # --- BOP ---------------------------------------------------------------------------
+
 
 def test_bop_K_puts_pixel_centres_where_bops_renderer_samples(renders, bop_renders, mesh):
     """BOP's renderer samples pixel (u, v) at (u + 0.5, v + 0.5) of the K it reads:
@@ -79,24 +49,6 @@ def test_bop_K_puts_pixel_centres_where_bops_renderer_samples(renders, bop_rende
         exported = _read_mask(bop_renders / "test" / "000001" / "mask" / f"{s['index']:06d}_000000.png")
         assert np.count_nonzero(hit ^ exported) <= max(2, 0.002 * hit.sum())
         assert np.count_nonzero(exported ^ (s["mask"] == 1)) == 0
-
-
-def test_bop_round_trip_inverts_the_convention(bop_renders, renders, tmp_path):
-    ours = open_dataset(renders)
-    back = open_dataset(cli_import(bop_renders, tmp_path / "back", "corner") / "test")
-    as_is = open_dataset(cli_import(bop_renders, tmp_path / "as-is", "opencv") / "test")
-    for a, b, c in zip(ours, back, as_is):
-        np.testing.assert_allclose(b["K"], a["K"], atol=1e-12)
-        np.testing.assert_allclose(c["K"][:2, 2], a["K"][:2, 2] + 0.5, atol=1e-12)
-        assert np.array_equal(b["mask"] > 0, a["mask"] > 0)
-        np.testing.assert_allclose(b["instances"][0]["keypoints_2d"], a["instances"][0]["keypoints_2d"], atol=1e-9)
-
-
-def cli_import(src, out, convention):
-    rc = cli.main(["import", "bop", str(src), "--split", "test", "--out", str(out), "--workers", "1", "--quiet",
-                   "--gl", "osmesa", "--pixel-convention", convention])
-    assert rc == 0
-    return out
 
 
 def test_boxes_are_bops_max_minus_min(renders, bop_renders):
@@ -255,119 +207,6 @@ def test_read_mask_is_the_samples_mask_without_its_images(composites):
         assert all(np.array_equal(a["R"], b["R"]) for a, b in zip(instances, s["instances"]))
 
 
-def test_import_warns_and_counts_overlapping_masks(bop_composites, tmp_path, caplog):
-    import shutil
-
-    src = tmp_path / "bop"
-    shutil.copytree(bop_composites, src)
-    scene = src / "train" / "000001"
-    gt = _json(scene / "scene_gt.json")
-    im = next(k for k, v in gt.items() if len(v) >= 2)
-    a, b = (scene / "mask_visib" / f"{int(im):06d}_{g:06d}.png" for g in (0, 1))
-    first = _read_mask(a)
-    cv2.imwrite(str(b), ((_read_mask(b) | first) * 255).astype(np.uint8))  # the second claims the first's pixels
-    with caplog.at_level(logging.WARNING):
-        rc = cli.main(["import", "bop", str(src), "--split", "train", "--out", str(tmp_path / "in"), "--workers", "1",
-                       "--quiet", "--gl", "osmesa"])
-    assert rc == 0
-    ds = open_dataset(tmp_path / "in" / "train")
-    counts = [x["params"]["mask_visib_overlap_px"] for x in ds]
-    total = sum(counts)
-    assert any(f"in {sum(c > 0 for c in counts)} of {len(ds)} images" in r.message and f"({total} pixels" in r.message
-               for r in caplog.records if "overlap" in r.message)
-    s = next(x for x in ds if x["params"]["source"].endswith(f"{int(im):06d}"))
-    assert s["params"]["mask_visib_overlap_px"] >= first.sum()  # and BOP's 15 mm rule may add touching rims
-    assert np.array_equal(s["mask"] == 1, first)  # the earlier instance keeps its pixels
-
-
-# --- clean-pvnet ---------------------------------------------------------------------
-
-def _parse_ascii_ply(path):
-    lines = path.read_text().splitlines()
-    assert lines[0] == "ply" and lines[1] == "format ascii 1.0"
-    end = lines.index("end_header")
-    n = next(int(x.split()[-1]) for x in lines if x.startswith("element vertex"))
-    props = [x.split()[-1] for x in lines[:end] if x.startswith("property") and "list" not in x]
-    rows = np.array([[float(v) for v in line.split()] for line in lines[end + 1:end + 1 + n]])
-    return dict(zip(props, rows.T))
-
-
-@pytest.fixture(scope="module")
-def mixed(make_dataset):
-    """Composites with 1 to 3 instances of the one object: some images hold one."""
-    return make_dataset("comp13", **composite_changes(instances=[1, 3])) / "composites"
-
-
-@pytest.fixture(scope="module")
-def custom_export(mixed, tmp_path_factory):
-    return export_clean_pvnet(mixed, tmp_path_factory.mktemp("cpv") / "custom", progress=False)
-
-
-def test_custom_model_is_ascii_with_our_geometry(mixed, custom_export):
-    ply = _parse_ascii_ply(custom_export / "model.ply")
-    ours = trimesh.load(open_dataset(mixed).objects[1]["model_path"], process=False)
-    np.testing.assert_allclose(np.stack([ply["x"], ply["y"], ply["z"]], 1), ours.vertices, atol=1e-7)
-    assert {"nx", "red"} <= set(ply)
-
-
-def test_custom_writes_our_keypoints_and_cocos_annotations(mixed, custom_export):
-    ds = open_dataset(mixed)
-    o = ds.objects[1]
-    np.testing.assert_allclose(np.loadtxt(custom_export / "fps.txt"), o["keypoints_3d"][:-1], atol=1e-12)
-    coco = _json(custom_export / "train.json")
-    index = _json(custom_export / "index.json")["exported"]
-    by_id = {ds[i]["id"]: i for i in range(len(ds))}
-    assert len(coco["images"]) == len(coco["annotations"]) == len(index)
-    for img, ann, e in zip(coco["images"], coco["annotations"], index):
-        s = ds[by_id[e["sample"]]]
-        inst = s["instances"][e["instance"]]
-        rvec, _ = cv2.Rodrigues(inst["R"])
-        fps_2d, _ = cv2.projectPoints(o["keypoints_3d"][:-1], rvec, inst["t"], inst["K"], None)
-        np.testing.assert_allclose(ann["fps_2d"], fps_2d[:, 0], atol=1e-6)
-        np.testing.assert_allclose(ann["corner_3d"], o["corners_3d"], atol=1e-12)
-        np.testing.assert_allclose(np.asarray(ann["pose"]), np.concatenate([inst["R"], inst["t"][:, None]], 1))
-        assert img["file_name"] == f"data/custom/{e['file']}" and ann["cls"] == "cat" and ann["type"] == "real"
-        mask = _read_mask(custom_export / e["mask"])
-        assert np.array_equal(mask, s["mask"] == e["instance"] + 1)
-
-
-def test_custom_skips_images_with_several_instances_of_the_object(mixed, custom_export):
-    ds = open_dataset(mixed)
-    index = _json(custom_export / "index.json")
-    counts = {s["id"]: sum(i["obj_id"] == 1 for i in s["instances"]) for s in ds}
-    assert {e["sample"] for e in index["exported"]} == {k for k, n in counts.items() if n == 1}
-    assert {e["sample"] for e in index["skipped"]} == {k for k, n in counts.items() if n > 1}
-    assert index["skipped"] and index["exported"]  # 1 to 3 instances of the one object
-
-
-def test_custom_copies_stored_image_bytes(make_dataset, tmp_path):
-    jpg = make_dataset("io-jpg", **RENDERS, **{"output.image_format": "jpg"})
-    out = export_clean_pvnet(jpg, tmp_path / "c", progress=False)
-    png = export_clean_pvnet(make_dataset("io", **RENDERS), tmp_path / "p", progress=False)
-    with h5py.File(jpg / "renders" / "shard-00000.h5", "r") as f:
-        stored = bytes(np.asarray(f["rgb"][0], np.uint8))
-    assert (out / "rgb" / "0.jpg").read_bytes() == stored
-    assert (png / "rgb" / "0.png").is_file() and not (png / "rgb" / "0.jpg").exists()
-
-
-def test_linemod_layout_and_its_refusals(make_dataset, renders, tmp_path):
-    with pytest.raises(PvnetDataError, match="LINEMOD's"):
-        export_linemod(renders, tmp_path / "k", progress=False)
-    assert not (tmp_path / "k").exists()
-    lm = make_dataset("lm", camera={"width": 640, "height": 480, "K": LINEMOD_K},
-                      renders={"count": 3, "viewpoints": {"distance_m": [0.5, 0.7]}})
-    with pytest.raises(PvnetDataError, match="--class"):
-        export_linemod(lm, tmp_path / "c", cls="bunny", progress=False)
-    out = export_linemod(lm, tmp_path / "lm", progress=False)
-    d = out / "duck"
-    assert sorted(p.name for p in d.iterdir()) == ["JPEGImages", "duck.ply", "farthest.txt", "mask", "pose",
-                                                  "symmetry.json", "train.txt"]
-    assert (d / "train.txt").read_text().splitlines()[0] == "data/linemod/duck/JPEGImages/000000.jpg"
-    mask = cv2.imread(str(d / "mask" / "0000.png"), cv2.IMREAD_UNCHANGED)
-    assert mask.ndim == 3  # clean-pvnet reads its first channel
-    np.testing.assert_allclose(np.loadtxt(d / "farthest.txt"), open_dataset(lm).objects[1]["keypoints_3d"][:-1])
-
-
 def test_symmetries_are_exported(make_dataset, tmp_path):
     sym = {"discrete": [[-1, 0, 0, 0.01, 0, -1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]], "continuous": []}
     root = make_dataset("sym", **{**RENDERS, "objects.0.symmetries": sym, "objects.0.symmetric": True})
@@ -378,3 +217,25 @@ def test_symmetries_are_exported(make_dataset, tmp_path):
     custom = _json(export_clean_pvnet(root, tmp_path / "c", progress=False) / "symmetry.json")
     assert custom["symmetric"] is True
     np.testing.assert_allclose(custom["symmetries_discrete"][0], sym["discrete"][0])
+
+
+def test_bop_depth_clips_instead_of_wrapping(make_dataset, tmp_path):
+    """BOP stores depth in uint16 steps of 0.1 mm: 65535 is 6.5535 m. An object
+    centred 6.55 m away (a long lens keeps it large) has its front within the
+    range and its back beyond it: the back must read 65535, not wrap around."""
+    root = make_dataset("far", camera={"width": 160, "height": 120,
+                                       "K": [[2000.0, 0, 80.3], [0, 2000.0, 60.6], [0, 0, 1]]},
+                        renders={"count": 2, "viewpoints": {"distance_m": [6.55, 6.55], "center_jitter_px": 0}})
+    out = export_bop(root, tmp_path / "bop", FACTORY, progress=False)
+    limit = 65535 * 1e-4  # metres
+    beyond = within = 0
+    for s in open_dataset(root):
+        d = cv2.imread(str(out / "train" / "000001" / "depth" / f"{s['index']:06d}.png"), cv2.IMREAD_UNCHANGED)
+        assert d.dtype == np.uint16 and d.shape == s["depth"].shape
+        far, near = s["depth"] > limit, (s["depth"] > 0) & (s["depth"] <= limit)
+        np.testing.assert_array_equal(d[far], 65535)  # clipped at the top of the range
+        np.testing.assert_allclose(d[near], np.round(s["depth"][near] * 1e4), atol=1)  # 0.1 mm steps below it
+        assert (d[s["depth"] == 0] == 0).all()
+        beyond += int(far.sum())
+        within += int(near.sum())
+    assert beyond > 20 and within > 20, (beyond, within)  # both sides of the limit occur
