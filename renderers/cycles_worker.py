@@ -207,14 +207,21 @@ class Worlds:
         nt.links.new(add.outputs["Shader"], out.inputs[0])
         self.worlds = {"ambient": plain, "environment": env}
         self.env_image = None
+        self.ambient = None  # the colour of the ambient world when it is the scene's world (see set)
         scene.world = plain
 
     def set(self, ambient, strength: float = 0.0, image=None) -> None:
+        """The ambient world only when it changes (as :meth:`Worker._show`: a value set updates the world)."""
         if image is None:
+            colour = tuple(float(c) for c in ambient)
+            if colour == self.ambient:
+                return
             self.scene.world = self.worlds["ambient"]
-            self.ambient_node.inputs["Color"].default_value = (*ambient, 1.0)
+            self.ambient_node.inputs["Color"].default_value = (*colour, 1.0)
             self.ambient_node.inputs["Strength"].default_value = 1.0
+            self.ambient = colour
             return
+        self.ambient = None
         self.scene.world = self.worlds["environment"]
         self.env_ambient.inputs["Color"].default_value = (*ambient, 1.0)
         self.env_light.inputs["Strength"].default_value = float(strength)
@@ -362,10 +369,17 @@ class Worker:
         self.scene.camera = cam
         self.cam = cam
         self.worlds = Worlds(bpy, self.scene)
+        self.shown = None
 
     def _show(self, *names: str) -> None:
+        """Only the collections ``names`` rendered, set when they change: setting ``exclude`` (or the world's
+        colour), even to the value it has, updates Blender's depsgraph, and Cycles rebuilds the BVH of the
+        scene it keeps between views (20 to 35 ms a view of a room)."""
+        if names == self.shown:
+            return
         for child in self.bpy.context.view_layer.layer_collection.children:
             child.exclude = child.name not in names
+        self.shown = names
 
     def init(self, h: dict, a: dict) -> None:
         self.film.configure(h)

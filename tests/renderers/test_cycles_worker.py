@@ -6,6 +6,8 @@ that names it. Needs Blender (marker cycles) and pyrender (to read meshes)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import trimesh
@@ -90,6 +92,39 @@ def test_scene_views_number_the_objects_and_do_not_depend_on_what_came_before(wo
     assert set(np.unique(first["index"])) == {0, 1, 2}  # the room 0, objects j + 1
     view(b)  # another scene in between, other objects and lamps
     np.testing.assert_array_equal(view(a)["rgba"], first["rgba"])
+
+
+def test_a_scene_view_after_an_object_render_has_the_scenes_ambient_light(worker):
+    """The worker sets the view layer's collections and the ambient world only when they change (so that
+    Cycles keeps its BVH between a scene's views): an object render in another ambient light, between two
+    views of a scene, must not leave its light on the scene's next view, and another ambient must show."""
+    from pvnet_data.renderers.cycles_messages import (object_message, object_seed, own_factors, render_message,
+                                                      render_scene_message, scene_message, scene_seed)
+
+    # No room: its walls keep the world's light out of a scene (only the sun's reaches in: docs/cycles.md)
+    a, bright = (dataclasses.replace(_scene(("ambient", k)), surfaces=()) for k in range(2))
+    bright.ambient[:] = 0.8
+    R, t = _look([0.6, -0.8, 0.7], 1.4, np.array([0.1, 0.1, 0.1]))
+    camera = Camera.of(K, W, H, R, t, a.clip_range)
+    box = trimesh.creation.box((0.1, 0.08, 0.06))
+    worker.call(*object_message(3, box))
+    R2, t2 = _look([0.5, -0.4, 0.7], 0.3)
+    obj_camera = Camera.of(K, W, H, R2, t2, ObjectExtent.of(box).clip_range(R2, t2))
+    lighting = Lighting((PointLight(np.array([0.1, -0.1, 0.0]), np.ones(3), 1.0),), np.full(3, 0.7))
+
+    def view(scene):
+        return worker.call(*render_scene_message(camera, scene_seed(SETTINGS, scene, camera)))[1]["rgba"]
+
+    worker.call(*scene_message(a))
+    first, again = view(a), view(a)  # a further view: the same camera, Cycles' scene kept
+    worker.call(*render_message(3, obj_camera, object_lamps(lighting, R2, t2), lighting,
+                                object_seed(SETTINGS, 3, obj_camera), own_factors(box)))
+    after = view(a)  # the placed scene shown again, in its own ambient light
+    worker.call(*scene_message(bright))
+    lit = view(bright)
+    np.testing.assert_array_equal(again, first)
+    np.testing.assert_array_equal(after, first)
+    assert lit[..., :3].mean() > 1.2 * first[..., :3].mean()
 
 
 def test_an_unknown_request_is_an_error_that_names_it(worker):
