@@ -1,7 +1,8 @@
 """What the format tests share, made once per session (tests read them and
 write elsewhere): a data set of renders of the symmetric demo object and one of
 composites, with their BOP exports (test_exports.py, test_bop.py, test_linemod.py,
-test_real.py); one of renders and composites with JPEG colour, its
+test_real.py); composites of cut instances, each with its own K (test_coco.py,
+test_yolo.py); one of renders and composites with JPEG colour, its
 BOP-webdataset export and its scenewise BOP export (test_bop_webdataset.py,
 test_bop_webdataset_import.py); and LINEMOD written as clean-pvnet ships it."""
 
@@ -74,6 +75,15 @@ def bop_composites(composites, tmp_path_factory):
     from pvnet_data.renderers import RendererFactory
 
     return export_bop(composites, tmp_path_factory.mktemp("bop") / "c", RendererFactory("osmesa", 1), progress=False)
+
+
+@pytest.fixture(scope="session")
+def cut_composites(make_dataset):
+    """Composites of instances cut from renders, scaled: each with its own K
+    (test_coco.py and test_yolo.py export them as they are)."""
+    source = make_dataset("cutsrc", **{"renders.count": 6}) / "renders"
+    return make_dataset("cut", **composite_changes(source=str(source), count=6, source_min_visib_fract=0.5,
+                                                   occlusion="random")) / "composites"
 
 
 def _write_linemod(root, cls="cat", n=4):

@@ -144,6 +144,8 @@ def test_min_visib_leaves_out_and_counts(composites, tmp_path, capsys):
     (["--min-visib", "1.5"], "--min-visib: expected a visible fraction from 0 to 1, got 1.5"),
     (["--task", "segment"], "--task: taken by --format yolo only, not coco"),
 ])
+
+
 def test_bad_options_are_refused_before_the_first_byte(composites, tmp_path, capsys, args, said):
     out = tmp_path / "c"
     assert cli.main(["export", str(composites), "--format", "coco", "--out", str(out), *args]) == 2
@@ -246,19 +248,12 @@ def test_instances_without_visible_pixels_or_below_min_visib_are_left_out_and_co
     assert (chosen.written, chosen.below, chosen.empty, chosen.images, chosen.without) == (1, 1, 1, 2, 1)
 
 
-def cut_composites(make_dataset):
-    """Composites of instances cut from renders, scaled: each with its own K."""
-    source = make_dataset("cutsrc", **{"renders.count": 6}) / "renders"
-    return make_dataset("cut", **composite_changes(source=str(source), count=6, source_min_visib_fract=0.5,
-                                                   occlusion="random")) / "composites"
-
-
 @pytest.mark.gl
-def test_cut_composites_with_their_own_K_are_exported_as_they_are(make_dataset, tmp_path):
+def test_cut_composites_with_their_own_K_are_exported_as_they_are(cut_composites, tmp_path):
     from pvnet_data import export_bop
     from pvnet_data.renderers import RendererFactory
 
-    cut = cut_composites(make_dataset)
+    cut = cut_composites
     ds = open_dataset(cut)
     table, image_K = ds.instance_table(), np.stack([ds[i]["K"] for i in range(len(ds))])
     assert not np.allclose(table["K"], image_K[table["sample"]])  # BOP could not hold them

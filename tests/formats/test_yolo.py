@@ -112,6 +112,8 @@ def test_bbox_with_segment_is_refused_before_the_first_byte(composites, tmp_path
 
 @pytest.mark.skipif(not HAS_ULTRALYTICS, reason="Ultralytics is not installed (pip install ultralytics: it pulls "
                                                 "opencv-python and torch, so it is no dependency of ours)")
+
+
 @pytest.mark.parametrize("task", ["detect", "segment"])
 def test_ultralytics_own_checks_accept_it(composites, tmp_path, task):
     from ultralytics.data import YOLODataset
@@ -124,10 +126,8 @@ def test_ultralytics_own_checks_accept_it(composites, tmp_path, task):
 
 
 @pytest.mark.gl
-def test_cut_composites_with_their_own_K_are_exported_as_they_are(make_dataset, tmp_path):
-    from test_coco import cut_composites
-
-    done = export_yolo(cut_composites(make_dataset), tmp_path / "y", progress=False)
+def test_cut_composites_with_their_own_K_are_exported_as_they_are(cut_composites, tmp_path):
+    done = export_yolo(cut_composites, tmp_path / "y", progress=False)
     assert done.written == sum(len(f.read_text().splitlines()) for f in (tmp_path / "y" / "labels").iterdir()) > 0
 
 
