@@ -21,8 +21,6 @@ from raycast import raycast
 
 FACTORY = RendererFactory("osmesa", 1)
 
-pytestmark = pytest.mark.gl
-
 
 @pytest.fixture(scope="module")
 def source(make_dataset, tmp_path_factory):
@@ -32,6 +30,7 @@ def source(make_dataset, tmp_path_factory):
     return src, tmp_path_factory.mktemp("trunc-out")
 
 
+@pytest.mark.gl
 def test_fractions_hold_the_range_measured_by_raycasting(source):
     src, tmp = source
     out = truncate_dataset(TruncateSettings(src, tmp / "t", (0.4, 0.6), (96, 80), seed=3, shard_size=4), FACTORY,
@@ -65,6 +64,7 @@ def test_fractions_hold_the_range_measured_by_raycasting(source):
     assert outside  # keypoints outside the crop are kept, not clipped
 
 
+@pytest.mark.gl
 def test_unreachable_samples_are_skipped_and_counted(source):
     src, tmp = source
     out = truncate_dataset(TruncateSettings(src, tmp / "tiny", (0.4, 0.6), (8, 8), shard_size=4), FACTORY,
@@ -75,6 +75,7 @@ def test_unreachable_samples_are_skipped_and_counted(source):
     assert len(open_dataset(out)) == 0
 
 
+@pytest.mark.gl
 def test_deterministic_and_resumable(source):
     src, tmp = source
     settings = TruncateSettings(src, tmp / "d1", (0.4, 0.6), (96, 80), seed=5, shard_size=3)
@@ -93,6 +94,7 @@ def test_deterministic_and_resumable(source):
     assert m["source"]["path"] == str(src) and m["truncation"]["visible"] == [0.4, 0.6]
 
 
+@pytest.mark.gl
 def test_stored_silhouettes_are_reused_only_where_exact(make_dataset, tmp_path, monkeypatch):
     """A wholly visible instance of a render or rendered composite takes its
     whole silhouette from its stored mask instead of a render: the truncated
