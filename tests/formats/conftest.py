@@ -1,6 +1,6 @@
 """What the format tests share, made once per session (tests read them and
 write elsewhere): a data set of renders of the symmetric demo object and one of
-composites, with their BOP exports (test_exports.py, test_bop.py, test_linemod.py,
+composites, with their BOP exports (test_bop_export.py, test_bop.py, test_linemod.py,
 test_real.py); composites of cut instances, each with its own K (test_coco.py,
 test_yolo.py); one of renders and composites with JPEG colour, its
 BOP-webdataset export and its scenewise BOP export (test_bop_webdataset.py,

@@ -1,4 +1,4 @@
-"""Exports that the reference tools read as they are: BOP (bop_toolkit), and
+"""The BOP export (pvnet_data.formats.bop_export), as bop_toolkit reads it, and
 what every export shares (refusals, failed writes, symmetries; clean-pvnet's
 own layouts are test_linemod.py's). Ground truth is computed another way:
 ray casting through the pixel centres each format's convention puts, OpenCV's
