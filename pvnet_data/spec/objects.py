@@ -46,6 +46,9 @@ class SymmetrySpec(_Frozen):
             T = np.asarray(m, float).reshape(4, 4)
             if not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-4) or not np.allclose(T[3], [0, 0, 0, 1]):
                 raise ValueError("expected a rigid transform: an orthonormal rotation and a last row 0 0 0 1")
+            if np.linalg.det(T[:3, :3]) < 0:
+                raise ValueError("expected a rotation (determinant +1), got a reflection (determinant -1): a "
+                                 "symmetry turns the object onto itself, a mirror image is no pose")
         return mats
 
 

@@ -232,7 +232,8 @@ class ShardReader:
                 raise DatasetError(self.path, f"cannot open this shard ({exc})") from None
             version = self._file.attrs.get("format_version")
             if version is None or int(version) not in READABLE_VERSIONS:
-                raise DatasetError(self.path, f"format_version: expected one of {READABLE_VERSIONS}, got {version!r} "
+                shown = version.item() if isinstance(version, np.generic) else version  # 99, not np.int64(99)
+                raise DatasetError(self.path, f"format_version: expected one of {READABLE_VERSIONS}, got {shown!r} "
                                               "(made by a newer pvnet-data?)")
             self._pid = os.getpid()
             self._instances = self._columns = None

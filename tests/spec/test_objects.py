@@ -22,6 +22,8 @@ from pvnet_data.spec import ContinuousSymmetry, SymmetrySpec
      "expected 16 numbers (a 4x4 row-major transform), got 3"),
     ("objects.0.symmetries={discrete: [[2, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]]}",
      "objects[0].symmetries.discrete", "expected a rigid transform"),
+    ("objects.0.symmetries={discrete: [[-1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]]}",
+     "objects[0].symmetries.discrete", "expected a rotation (determinant +1), got a reflection"),
     ("objects.0.symmetries={continuous: [{axis: [0, 0, 0]}]}", "objects[0].symmetries.continuous[0].axis",
      "expected a non-zero axis"),
     ("keypoints.count=0", "keypoints.count", "greater than or equal to 1"),

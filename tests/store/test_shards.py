@@ -94,7 +94,7 @@ def test_a_newer_format_is_refused_and_format_1_boxes_are_converted(tmp_path):
     newer = tmp_path / "newer.h5"
     with h5py.File(newer, "w") as f:
         f.attrs.update({"format": SHARD_FORMAT, "format_version": 99, "count": 0})
-    with pytest.raises(DatasetError, match=r"format_version: expected one of \(1, 2\), got (np\.int64\()?99"):
+    with pytest.raises(DatasetError, match=r"format_version: expected one of \(1, 2\), got 99 "):
         len(ShardReader(newer))
     old = tmp_path / "old.h5"
     with h5py.File(old, "w") as f:
