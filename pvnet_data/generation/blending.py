@@ -49,7 +49,8 @@ def paste(canvas: np.ndarray, layer: Placed, silhouette: np.ndarray, mode: str, 
     sil = np.zeros(region.shape[:2], np.float32)
     sy, sx = slice(y - y0, y - y0 + h), slice(x - x0, x - x0 + w)
     sil[sy, sx] = silhouette
-    obj[sy, sx] = rgb * silhouette[..., None]
+    sil8 = np.ascontiguousarray(silhouette, bool).view(np.uint8)  # 0 or 1
+    obj[sy, sx] = rgb * cv2.merge((sil8, sil8, sil8))  # rgb off the silhouette zeroed, as rgb * silhouette
     params: dict = {"mode": mode}
     if mode == "gaussian":
         alpha = cv2.GaussianBlur(sil, (5, 5), 2.0)
@@ -66,15 +67,25 @@ def paste(canvas: np.ndarray, layer: Placed, silhouette: np.ndarray, mode: str, 
         params.update(length=length, angle_deg=angle)
     else:
         raise ValueError(f"unknown blending mode {mode!r}")
-    # Blurred premultiplied colour over the background: soft edges without dark halos.
-    out = obj + (1.0 - alpha[..., None]) * region
-    canvas[y0:y1, x0:x1] = np.clip(out + 0.5, 0, 255).astype(np.uint8)
+    # Blurred premultiplied colour over the background: soft edges without dark halos:
+    # clip(obj + (1 - alpha) * region + 0.5, 0, 255) truncated to uint8, each
+    # float32 operation as written, on arrays of one shape (numpy's broadcast of
+    # a channel axis of 1 is several times slower) and in place.
+    inv = 1.0 - alpha
+    out = cv2.merge((inv, inv, inv))
+    out *= region
+    out += obj
+    out += 0.5
+    np.clip(out, 0, 255, out=out)
+    canvas[y0:y1, x0:x1] = out.astype(np.uint8)
     return params
 
 
 def _reflect(index: np.ndarray, size: int) -> np.ndarray:
-    """OpenCV's BORDER_REFLECT (``fedcba|abcdef|fedcba``) of integer ``index`` into [0, size)."""
-    return np.array([cv2.borderInterpolate(int(i), size, cv2.BORDER_REFLECT) for i in index], np.intp)
+    """OpenCV's BORDER_REFLECT (``fedcba|abcdef|fedcba``) of integer ``index``
+    into [0, size): the pattern repeats every ``2 size``, mirrored in its second half."""
+    j = np.mod(np.asarray(index, np.intp), 2 * size)
+    return np.where(j < size, j, 2 * size - 1 - j)
 
 
 def _poisson(canvas, rgb, silhouette, x, y) -> dict:

@@ -179,7 +179,7 @@ class CompositeContext:
         obj = None
         if entry is not None:
             R, t = pose_from_view(entry.direction, inplane, entry.distance_m, model.info.center_3d, K, center_px)
-            obj = turn_camera(entry.rgb, entry.depth, K, R @ entry.R.T, W, H)
+            obj = turn_camera(entry.rgb, entry.depth, K, R @ entry.R.T, W, H, entry.extent)
             params.update(elevation_deg=entry.elevation_deg, azimuth_deg=entry.azimuth_deg,
                           distance_m=entry.distance_m)
         if obj is None:  # too near to tile or to turn: a fresh render in its place

@@ -63,7 +63,7 @@ MIN_DEPTH_RATIO = 0.1
 
 
 def turn_camera(rgb: Placed, depth: Placed, K: np.ndarray, R_turn: np.ndarray, width: int,
-                height: int) -> ObjectRender | None:
+                height: int, extent: tuple[int, int, int, int] | None = None) -> ObjectRender | None:
     """A rendered tile or a crop of one (``rgb`` (h, w, 3) uint8, its ring of
     one pixel around the silhouette filled with object colours by
     :func:`extend_edges`, and ``depth`` (h, w) float32 metres, 0 off the object,
@@ -72,15 +72,16 @@ def turn_camera(rgb: Placed, depth: Placed, K: np.ndarray, R_turn: np.ndarray, w
     placed in a ``width`` x ``height`` image of the same K, with the whole
     silhouette's count and box. None when the turn would graze the object
     (a corner of its box nearer than :data:`MIN_DEPTH_RATIO` of its depth, or
-    behind the camera), stretch it past the largest tile, or the tile is empty."""
+    behind the camera), stretch it past the largest tile, or the tile is empty.
+    ``extent``: the silhouette's ``pixel_extent`` in the crop, when the caller
+    has it (a pool entry keeps it for all its uses)."""
     K = np.asarray(K, np.float64)
     (fx, skew, cx), (_, fy, cy) = K[0], K[1]
     K_inv = np.array([[1.0 / fx, -skew / (fx * fy), (skew * cy - cx * fy) / (fx * fy)],
                       [0.0, 1.0 / fy, -cy / fy], [0.0, 0.0, 1.0]])
     H = K @ R_turn @ K_inv  # old pixel -> new pixel
     H_inv = K @ R_turn.T @ K_inv  # unnormalized: its third row gives each new pixel's depth scale
-    sil = depth.crop > 0
-    x, y, w, h = pixel_extent(sil)
+    x, y, w, h = pixel_extent(depth.crop > 0) if extent is None else extent
     if w <= 0:
         return None
     lo, hi, scale = warp_box(H, depth.x + x, depth.y + y, w, h)
@@ -92,7 +93,7 @@ def turn_camera(rgb: Placed, depth: Placed, K: np.ndarray, R_turn: np.ndarray, w
     if max(bw, bh) > TILE_SIZES[-1]:  # stretched past any tile: render it instead
         return None
     box = (int(lo[0]), int(lo[1]), bw, bh)
-    x, y, w, h = _with_ring(x, y, w, h, sil.shape)  # for the colour's bilinear taps
+    x, y, w, h = _with_ring(x, y, w, h, depth.crop.shape)  # for the colour's bilinear taps
     window = np.s_[y:y + h, x:x + w]
     z = warp_placed(Placed(depth.crop[window], depth.x + x, depth.y + y), box, cv2.INTER_NEAREST,
                     src_from_dst=H_inv).crop
@@ -105,7 +106,8 @@ def turn_camera(rgb: Placed, depth: Placed, K: np.ndarray, R_turn: np.ndarray, w
     # (extend_edges), so no background is mixed in at the rim.
     out = warp_placed(Placed(rgb.crop[window], rgb.x + x, rgb.y + y), box, cv2.INTER_LINEAR,
                       src_from_dst=H_inv, border=cv2.BORDER_REPLICATE).crop
-    out *= on[..., None]
+    on8 = on.view(np.uint8)  # 0 or 1
+    out *= cv2.merge((on8, on8, on8))  # off the object zeroed (a same-shape product: numpy's broadcast is slower)
     whole = Placed(on, box[0], box[1])
     return ObjectRender.from_depth(Placed(out, box[0], box[1]).inside(width, height),
                                    Placed(z, box[0], box[1]).inside(width, height), whole.count, whole.bbox())
@@ -149,6 +151,7 @@ class PoolEntry:
     azimuth_deg: float
     distance_m: float
     lighting: Lighting  # in the frame of the camera it was rendered from
+    extent: tuple[int, int, int, int] | None = None  # the silhouette's pixel_extent in the crop, for turn_camera
 
 
 class InstancePool:
@@ -222,4 +225,4 @@ class InstancePool:
         box = np.s_[y:y + h, x:x + w]
         return PoolEntry(Placed(extend_edges(out.rgb[box], sil[box]), x0 + x, y0 + y),
                          Placed(out.depth[box], x0 + x, y0 + y), R, t, d[0], float(el[0]), float(az[0]), distance,
-                         lighting)
+                         lighting, tuple(pixel_extent(sil[box])))

@@ -58,3 +58,53 @@ def test_motion_kernel():
     k = motion_kernel(7, 0.0)
     assert k.shape == (7, 7) and k.sum() == pytest.approx(1.0)
     assert k[3].sum() > 0.9  # horizontal line
+
+
+def _alpha_paste_by_formula(canvas, rgb, sil, x, y, mode, rng):
+    """The soft modes written out as the formula, with fresh arrays at every step:
+    ``clip(blur(obj) + (1 - blur(sil)) * background + 0.5, 0, 255)`` truncated,
+    over the patch grown by PAD."""
+    from pvnet_data.generation.blending import PAD
+    h, w = sil.shape
+    H, W = canvas.shape[:2]
+    x0, y0, x1, y1 = max(0, x - PAD), max(0, y - PAD), min(W, x + w + PAD), min(H, y + h + PAD)
+    region = canvas[y0:y1, x0:x1].astype(np.float32)
+    obj = np.zeros_like(region)
+    alpha = np.zeros(region.shape[:2], np.float32)
+    alpha[y - y0:y - y0 + h, x - x0:x - x0 + w] = sil
+    obj[y - y0:y - y0 + h, x - x0:x - x0 + w] = rgb * sil[..., None]
+    if mode == "gaussian":
+        alpha, obj = cv2.GaussianBlur(alpha, (5, 5), 2.0), cv2.GaussianBlur(obj, (5, 5), 2.0)
+    elif mode == "box":
+        alpha, obj = cv2.blur(alpha, (3, 3)), cv2.blur(obj, (3, 3))
+    else:
+        k = motion_kernel(int(rng.choice([3, 5, 7, 9])), float(rng.uniform(0.0, 180.0)))
+        alpha = cv2.filter2D(alpha, -1, k, borderType=cv2.BORDER_CONSTANT)
+        obj = cv2.filter2D(obj, -1, k, borderType=cv2.BORDER_CONSTANT)
+    out = canvas.copy()
+    out[y0:y1, x0:x1] = np.clip(obj + (1.0 - alpha[..., None]) * region + 0.5, 0, 255).astype(np.uint8)
+    return out
+
+
+@pytest.mark.parametrize("mode", ["gaussian", "box", "motion"])
+@pytest.mark.parametrize("x,y", [(30, 20), (0, 0), (125, 95)])
+def test_soft_modes_are_the_formula_bit_for_bit(mode, x, y):
+    """The in-place arithmetic of paste gives the formula's bytes exactly, on
+    random colours, at the canvas's corners too (the patch clipped)."""
+    rng = np.random.default_rng(3)
+    canvas = rng.integers(0, 256, (120, 160, 3)).astype(np.uint8)
+    sil = ellipse(25, 35)
+    rgb = rng.integers(0, 256, (25, 35, 3)).astype(np.uint8)
+    expected = _alpha_paste_by_formula(canvas, rgb, sil, x, y, mode, np.random.default_rng(5))
+    paste(canvas, Placed(rgb, x, y), sil, mode, np.random.default_rng(5))
+    assert np.array_equal(canvas, expected)
+
+
+def test_reflect_is_opencvs_border_reflect():
+    """The canvas's reflected rows and columns are OpenCV's own BORDER_REFLECT,
+    also more than one size away."""
+    from pvnet_data.generation.blending import _reflect
+    for size in (1, 2, 5, 240):
+        index = np.arange(-3 * size - 4, 3 * size + 4)
+        expected = [cv2.borderInterpolate(int(i), size, cv2.BORDER_REFLECT) for i in index]
+        assert _reflect(index, size).tolist() == expected

@@ -318,3 +318,20 @@ def test_only_freshly_rendered_masks_count_as_whole_silhouettes():
              "train": NS(kind="real", meta={"layout": "bop"})}
     assert exact_mask_parts(NS(manifest=NS(parts=parts))) == {
         "renders": True, "composites": True, "pooled": False, "cut": False, "train": False}
+
+
+@pytest.mark.parametrize("axis,angle", [([0.2, 1.0, 0.1], 12.0), ([1.0, -0.3, 0.4], 25.0)])
+def test_turn_with_the_entrys_extent_is_the_turn_without(axis, angle):
+    """A pool entry hands turn_camera its silhouette's extent once worked out;
+    the turn is the same to the byte as the one that finds it (a disc cut off
+    by the tile's edge too, whose extent touches the crop's border)."""
+    from pvnet_data.geometry import pixel_extent
+    R_turn = rotation_about_axis(np.asarray(axis, float) / np.linalg.norm(axis), np.radians(angle))
+    for centre in ((150.0, 110.0), (102.0, 70.0)):
+        rgb, depth = _disc_tile(100, 60, 96, centre, 30.0, 0.5)
+        args = (Placed(rgb, 100, 60), Placed(depth, 100, 60), K, R_turn, 320, 240)
+        a = turn_camera(*args)
+        b = turn_camera(*args, extent=tuple(pixel_extent(depth > 0)))
+        assert a is not None and (a.px_count_all, a.bbox_obj) == (b.px_count_all, b.bbox_obj)
+        for pa, pb in ((a.rgb, b.rgb), (a.depth, b.depth), (a.silhouette, b.silhouette)):
+            assert (pa.x, pa.y) == (pb.x, pb.y) and np.array_equal(pa.crop, pb.crop)
