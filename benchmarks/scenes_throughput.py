@@ -24,7 +24,7 @@ memory over a long loop of scenes; all in one run, on this machine.
    is then cached). The physics alone is timed by wrapping ``settle`` as the
    scenes module calls it (and collision shapes by wrapping
    ``collision_shape``); a view's scene render (``render_scene``) and whole
-   silhouettes (``render_object``) the same way. A scene's first view also
+   silhouettes (``whole_silhouettes``) the same way. A scene's first view also
    uploads its meshes and textures to OpenGL: it is shown apart. The share of
    an image's time that is set-up at V views is ``setup / (setup + V * view)``.
 3. **Memory.** In a fresh process of its own (as a worker), one
@@ -183,9 +183,9 @@ def setup_vs_views(args) -> dict:
 
     spec = load_spec(SCENES, [f"scenes.count={args.setup_scenes + 1}", f"scenes.views={args.setup_views}",
                               *args.scenes_set])
-    settle, shapes, whole = Timer(scenes_mod.settle), Timer(scenes_mod.collision_shape), Timer(scenes_mod.render_object)
-    originals = (scenes_mod.settle, scenes_mod.collision_shape, scenes_mod.render_object)
-    scenes_mod.settle, scenes_mod.collision_shape, scenes_mod.render_object = settle, shapes, whole
+    settle, shapes, whole = Timer(scenes_mod.settle), Timer(scenes_mod.collision_shape), Timer(scenes_mod.whole_silhouettes)
+    originals = (scenes_mod.settle, scenes_mod.collision_shape, scenes_mod.whole_silhouettes)
+    scenes_mod.settle, scenes_mod.collision_shape, scenes_mod.whole_silhouettes = settle, shapes, whole
     try:
         t0 = time.perf_counter()
         ctx = scenes_mod.scene_context(spec, RendererFactory.for_spec(spec, args.gl, 1))
@@ -222,7 +222,7 @@ def setup_vs_views(args) -> dict:
                   f"{statistics.mean(v['ms'] for v in row['views']):.0f} ms", file=sys.stderr)
         gl = gl_renderer()
     finally:
-        scenes_mod.settle, scenes_mod.collision_shape, scenes_mod.render_object = originals
+        scenes_mod.settle, scenes_mod.collision_shape, scenes_mod.whole_silhouettes = originals
     mean = statistics.mean
     views_all = [v for r in rows for v in r["views"]]
     later = [v for r in rows for v in r["views"][1:]] or views_all
@@ -294,7 +294,7 @@ def report(m: dict, tp: dict | None, sv: dict | None, mem: dict | None, args) ->
         print(f"{'  first view of a scene (its meshes, textures to OpenGL)':<62} {sv['first_view_ms']:9.1f} ms")
         print(f"{'  later views':<62} {sv['later_view_ms']:9.1f} ms")
         print(f"{'  of which the scene render (render_scene)':<62} {sv['render_scene_ms']:9.1f} ms")
-        print(f"{'  of which whole silhouettes (render_object)':<62} {sv['whole_ms']:9.1f} ms")
+        print(f"{'  of which whole silhouettes (whole_silhouettes)':<62} {sv['whole_ms']:9.1f} ms")
         print(f"{'  redraws a view':<62} {sv['redraws']:9.2f}     ({sv['skipped']} skipped)")
         for n, sh in sv["share"].items():
             print(f"{f'at views={n}: set-up share of an image (physics share)':<62} {100 * sh['setup']:8.1f} %  "

@@ -260,6 +260,10 @@ class CyclesRenderer:
         labels.rgb = _straight_srgb(rgba, labels.depth > 0)
         return labels
 
+    def render_scene_silhouette(self, scene, j, R, t, K, width, height):
+        """Whole silhouettes are geometry: pyrender's, in the context of the scene's labels."""
+        return self.geometry.render_scene_silhouette(scene, j, R, t, K, width, height)
+
     def close(self) -> None:
         self.geometry.close()
         self.process.close()

@@ -32,15 +32,41 @@ nothing in pyrender; no other module of pvnet-data touches pyrender's private na
    :func:`with_bounds` computes them from the primitives, as pyrender would,
    into the mesh's ``_bounds``, which the property returns when it is set.
 
+4. **Shadow maps kept** (:func:`kept_shadow_maps`). ``Renderer.render``
+   draws every shadow-casting light's shadow map again
+   (``_shadow_mapping_pass``, into the light's ``shadow_texture``) on every
+   render with a ``SHADOWS_*`` flag, then the forward pass samples those
+   textures. A directional or spot light's map depends on the scene's meshes
+   (their poses and the scene's bounds, which fit the directional lights'
+   shadow cameras: ``_get_light_cam_matrices``) and the light, never on the
+   camera; while :func:`kept_shadow_maps` is open, the pass is a no-op for
+   that renderer (an attribute of the instance shadows the class's method),
+   so the forward pass samples the maps the last render drew. Whoever keeps
+   them decides when they are still the scene's (:mod:`renderers.pyrender_scene`).
+5. **Colour without depth, a region** (:func:`render_colour`,
+   :func:`render_depth_region`). On OSMesa ``OffscreenRenderer.render`` reads
+   both buffers back after every render; a pass whose depth is not wanted
+   reads its colour alone (``Renderer.render``, then ``read_color_buf``), and
+   a pass may draw into the viewport's lower-left ``w x h`` corner of a
+   larger context, exactly as a context of that size would draw it (pyrender
+   computes the projection and the viewport from ``Renderer.viewport_width``
+   and ``viewport_height``), and read that corner back.
+
 What this relies on in the installed pyrender is checked by
-``tests/renderers/test_renderer_registry.py::test_the_pyrender_internals_the_adapter_relies_on``
+``tests/renderers/test_pyrender_adapter.py::test_the_pyrender_internals_the_adapter_relies_on``
 (which fails when a pyrender release renames or reshapes any of it):
-``OffscreenRenderer._renderer``; ``Renderer._program_cache``;
+``OffscreenRenderer._renderer`` and ``_platform`` (``make_current``,
+``make_uncurrent``, ``supports_framebuffers``); ``Renderer._program_cache``;
 ``Renderer._configure_main_framebuffer`` calling the module global
 ``glRenderbufferStorageMultisample``; ``ShaderProgramCache.get_program``'s
 signature, its ``_program_cache`` dict (which ``clear()`` deletes) and
 ``shader_dir``; ``ShaderProgram(vertex_shader, fragment_shader,
-geometry_shader, defines)`` taking shader file paths; ``Mesh._bounds``.
+geometry_shader, defines)`` taking shader file paths; ``Mesh._bounds``;
+``Renderer.render`` calling ``self._shadow_mapping_pass(scene, light_node,
+flags)`` and the forward pass binding ``light.shadow_texture``;
+``Renderer.read_color_buf`` and ``read_depth_buf`` reading the viewport's
+size from the lower-left corner, and ``viewport_width``, ``viewport_height``
+setting the size the next render draws at.
 """
 
 from __future__ import annotations
@@ -54,7 +80,8 @@ import numpy as np
 import pyrender.renderer as _pyrender_renderer
 from pyrender.shader_program import ShaderProgram, ShaderProgramCache
 
-__all__ = ["PHONG_SHADER", "ProgramCache", "adapt", "with_bounds"]
+__all__ = ["PHONG_SHADER", "ProgramCache", "adapt", "with_bounds", "kept_shadow_maps", "render_colour",
+           "render_depth_region"]
 
 #: The ``phong`` fragment shader, shipped as package data: pyrender's inputs and
 #: uniforms (so that its vertex shader and uniform binding serve unchanged),
@@ -133,3 +160,63 @@ def with_bounds(mesh):
     hi = np.max([p.bounds[1] for p in mesh.primitives], axis=0)
     mesh._bounds = np.array([lo, hi])
     return mesh
+
+
+def _no_shadow_map(scene, light_node, flags) -> None:
+    """``Renderer._shadow_mapping_pass`` while maps are kept: the light's map is left as it is."""
+
+
+@contextmanager
+def kept_shadow_maps(offscreen):
+    """While open, renders of ``offscreen`` (a ``pyrender.OffscreenRenderer``)
+    draw no shadow map: the forward pass samples each light's
+    ``shadow_texture`` as the last render with shadows drew it (point 4 of
+    the module docstring). The caller makes sure those maps are this scene's."""
+    renderer = offscreen._renderer
+    renderer._shadow_mapping_pass = _no_shadow_map  # the instance's: other renderers keep pyrender's pass
+    try:
+        yield
+    finally:
+        del renderer._shadow_mapping_pass
+
+
+def render_colour(offscreen, scene, flags, seg_node_map=None) -> np.ndarray:
+    """The colour buffer, (h, w, 3) uint8, of one render of ``scene`` by
+    ``offscreen``, without reading its depth back on OSMesa (point 5 of the
+    module docstring); where pyrender renders into framebuffers, which it
+    reads in one go, its own render's colour."""
+    platform = offscreen._platform
+    if platform.supports_framebuffers():
+        return offscreen.render(scene, flags, seg_node_map)[0]
+    renderer = offscreen._renderer
+    platform.make_current()
+    try:
+        renderer.viewport_width, renderer.viewport_height = offscreen.viewport_width, offscreen.viewport_height
+        renderer.point_size = offscreen.point_size
+        renderer.render(scene, flags, seg_node_map)
+        return renderer.read_color_buf()
+    finally:
+        platform.make_uncurrent()
+
+
+def render_depth_region(offscreen, scene, width: int, height: int) -> np.ndarray | None:
+    """The depth, (height, width) float32 (0 where nothing is), of a
+    depth-only render of ``scene`` drawn into the lower-left ``width x
+    height`` corner of ``offscreen``'s viewport, exactly as a context of that
+    size draws it (point 5); None where pyrender renders into framebuffers
+    (EGL: a context of that size draws it) or the corner does not fit."""
+    platform = offscreen._platform
+    if platform.supports_framebuffers() or width > offscreen.viewport_width or height > offscreen.viewport_height:
+        return None
+    import pyrender
+
+    renderer = offscreen._renderer
+    platform.make_current()
+    try:
+        renderer.viewport_width, renderer.viewport_height = int(width), int(height)
+        renderer.point_size = offscreen.point_size
+        renderer.render(scene, pyrender.RenderFlags.DEPTH_ONLY)
+        return renderer.read_depth_buf()
+    finally:
+        renderer.viewport_width, renderer.viewport_height = offscreen.viewport_width, offscreen.viewport_height
+        platform.make_uncurrent()

@@ -201,6 +201,29 @@ class PyrenderRenderer:
         backend that draws the colour itself (the Cycles backend)."""
         return self._scene_context(width, height).render(scene, R_cam_from_world, t_cam_from_world, K, colour=False)
 
+    def render_scene_silhouette(self, scene, j, R, t, K, width, height):
+        """The depth of ``scene.objects[j]`` alone at ``R``, ``t`` (camera from
+        object) under ``K``, a ``width`` x ``height`` image: what
+        ``render(obj_id, R, t, K, width, height, None)`` gives, pixel for
+        pixel, drawn in the context that holds the scene (no context switch,
+        no mesh of its own: :meth:`renderers.pyrender_scene.SceneGLContext.silhouette`);
+        a :class:`~pvnet_data.generation.renderer.RenderResult` without colour,
+        or None where it cannot be drawn there (then ``render`` draws it): the
+        object is no added object's mesh, the scene is in no context, the
+        image is larger than the scene's."""
+        obj = scene.objects[j]
+        if obj.obj_id is None or self._meshes.get(obj.obj_id) is not obj.mesh:
+            return None
+        ctx = next((c for c in self._scene_contexts.values() if c.built is not None and c.built.key == scene.key),
+                   None)
+        if ctx is None:
+            return None
+        R = np.asarray(R, np.float64)
+        t = np.asarray(t, np.float64).reshape(3)
+        camera = Camera.of(K, width, height, R, t, self._extents[obj.obj_id].clip_range(R, t))  # as render's
+        depth = ctx.silhouette(scene, j, camera)
+        return None if depth is None else RenderResult(None, depth)
+
     def _scene_context(self, width, height) -> SceneGLContext:
         size = (int(width), int(height))
         ctx = self._scene_contexts.get(size)

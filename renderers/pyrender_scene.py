@@ -13,10 +13,32 @@ The camera is exactly K (as for single objects: principal point + 0.5 for
 pyrender's window coordinates), single-sampled (the adapter), so every pixel
 is sampled at its centre. The index image is pyrender's segmentation pass:
 each object drawn flat in a colour that encodes ``j + 1``, the room in
-black, read back as bytes: exact, no blending.
+black, read back as bytes: exact, no blending; no lighting, textures or
+shadows, and its colour alone is read back (the depth is the colour pass's).
+
+A view costs what it must:
+
+* **Shadow maps drawn once a scene.** Only the camera moves between a
+  scene's views, and a directional or spot light's shadow map does not depend
+  on it, so the first colour render of a scene draws the maps and later ones
+  keep them (:func:`renderers.pyrender_adapter.kept_shadow_maps`) while the
+  scene's nodes are as they were then (:func:`_shadow_state`: the build, each
+  mesh node's pose and visibility, each light's pose and cone); any change,
+  or a new scene, draws them again. The pixels are those of maps drawn
+  afresh (``tests/renderers/test_pyrender_scene.py``). The lights are kept
+  from one scene to the next (their colour, intensity and cone set in place),
+  so that their 2048 x 2048 shadow textures are allocated once a context,
+  and the room's lit surfaces share one texture, uploaded once a scene.
+* **Whole silhouettes in the scene's context** (:meth:`SceneGLContext.silhouette`):
+  a target alone, depth only, drawn into a corner of the scene's viewport as
+  a tile context of that size draws it (its own pose made the identity, the
+  camera put in its frame, its own depth range: the same transforms, so the
+  same pixels), without switching to another OpenGL context per object.
 """
 
 from __future__ import annotations
+
+import itertools
 
 import numpy as np
 import pyrender
@@ -26,9 +48,11 @@ from pvnet_data.generation.renderer import Camera
 from pvnet_data.generation.scene import Scene, SceneRender
 from pvnet_data.geometry import camera_pose_gl_in_obj
 
-from .pyrender_adapter import adapt, with_bounds
+from .pyrender_adapter import adapt, kept_shadow_maps, render_colour, render_depth_region, with_bounds
 
 __all__ = ["SceneGLContext", "set_intrinsics"]
+
+_BUILDS = itertools.count()
 
 
 def set_intrinsics(camera: "pyrender.IntrinsicsCamera", of: Camera) -> None:
@@ -46,16 +70,20 @@ def _index_color(j: int) -> np.ndarray:
     return np.array([k & 255, (k >> 8) & 255, (k >> 16) & 255], np.uint8)
 
 
-def _surface_mesh(surface) -> pyrender.Mesh:
+def _surface_mesh(surface, textures: dict) -> pyrender.Mesh:
+    """A room surface; ``textures`` holds the scene's pyrender textures by
+    image (``id`` of its array), so that surfaces of one image share one."""
     m = surface.mesh
     if surface.emissive:
         material = pyrender.MetallicRoughnessMaterial(baseColorFactor=[0.0, 0.0, 0.0, 1.0], emissiveFactor=surface.glow,
                                                       metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True)
         uv = None
     else:
-        sampler = pyrender.Sampler(wrapS=pyrender.constants.GLTF.REPEAT, wrapT=pyrender.constants.GLTF.REPEAT)
-        texture = pyrender.Texture(source=np.ascontiguousarray(surface.texture), source_channels="RGB",
-                                   sampler=sampler)
+        texture = textures.get(id(surface.texture))
+        if texture is None:
+            sampler = pyrender.Sampler(wrapS=pyrender.constants.GLTF.REPEAT, wrapT=pyrender.constants.GLTF.REPEAT)
+            texture = textures[id(surface.texture)] = pyrender.Texture(
+                source=np.ascontiguousarray(surface.texture), source_channels="RGB", sampler=sampler)
         f = surface.factors
         material = pyrender.MetallicRoughnessMaterial(baseColorTexture=texture, baseColorFactor=f.base_color,
                                                       metallicFactor=f.metallic, roughnessFactor=f.roughness,
@@ -79,33 +107,64 @@ def _object_mesh(obj) -> pyrender.Mesh:
     return with_bounds(mesh)
 
 
-class _Built:
-    """One scene as pyrender holds it."""
+def _light(light, spare: dict) -> pyrender.Light:
+    """A pyrender light for ``light`` (a :class:`~pvnet_data.generation.scene.SceneLight`):
+    one of ``spare`` (by kind, from the last scene; its shadow texture kept)
+    set in place, or a new one."""
+    color, intensity = np.asarray(light.color, np.float64), float(light.intensity)
+    kept = spare.get(light.kind)
+    made = kept.pop() if kept else (pyrender.DirectionalLight() if light.kind == "directional" else pyrender.SpotLight())
+    made.color, made.intensity = color, intensity
+    if light.kind != "directional":
+        made.outerConeAngle = light.cone_rad  # first: pyrender checks the inner angle against the outer
+        made.innerConeAngle = 0.8 * light.cone_rad
+    return made
 
-    def __init__(self, scene: Scene):
+
+class _Built:
+    """One scene as pyrender holds it; ``lights`` of an earlier build are used again."""
+
+    def __init__(self, scene: Scene, lights: dict):
         self.key = scene.key
+        self.serial = next(_BUILDS)  # tells builds apart for the kept shadow maps (ids of freed objects recur)
         self.pr = pyrender.Scene(bg_color=[0.0, 0.0, 0.0, 0.0], ambient_light=np.asarray(scene.ambient, np.float64))
         self.clip_range = scene.clip_range
         self.camera = pyrender.IntrinsicsCamera(1.0, 1.0, 0.0, 0.0, *self.clip_range)
         self.camera_node = self.pr.add(self.camera, pose=np.eye(4))
         self.seg = {}
+        self.object_nodes = []
         for j, obj in enumerate(scene.objects):
             node = self.pr.add(_object_mesh(obj), pose=np.asarray(obj.T_world_from_obj, np.float64))
             self.seg[node] = _index_color(j)
+            self.object_nodes.append(node)
+        textures: dict = {}
         for surface in scene.surfaces:
-            node = self.pr.add(_surface_mesh(surface), pose=np.eye(4))
+            node = self.pr.add(_surface_mesh(surface, textures), pose=np.eye(4))
             self.seg[node] = np.zeros(3, np.uint8)
-        for light in scene.lights:
-            color, intensity = np.asarray(light.color, np.float64), float(light.intensity)
-            if light.kind == "directional":
-                made = pyrender.DirectionalLight(color=color, intensity=intensity)
-            else:
-                made = pyrender.SpotLight(color=color, intensity=intensity, innerConeAngle=0.8 * light.cone_rad,
-                                          outerConeAngle=light.cone_rad)
+        self.lights = [_light(light, lights) for light in scene.lights]
+        for light, made in zip(scene.lights, self.lights):
             self.pr.add(made, pose=light.T_world_from_light)
         self.flags = pyrender.RenderFlags.NONE
         if scene.shadows:
             self.flags |= pyrender.RenderFlags.SHADOWS_DIRECTIONAL | pyrender.RenderFlags.SHADOWS_SPOT
+        self.shadows_of = None  # the _shadow_state the lights' shadow maps were drawn in, None: not drawn
+
+    def spare_lights(self) -> dict:
+        """This build's lights by kind, for the next build."""
+        spare: dict = {}
+        for light in reversed(self.lights):
+            spare.setdefault("directional" if isinstance(light, pyrender.DirectionalLight) else "spot", []).append(light)
+        return spare
+
+
+def _shadow_state(b: _Built) -> tuple:
+    """What a directional or spot light's shadow map depends on: the build, each
+    mesh node's pose and visibility (the meshes and the scene's bounds follow)
+    and each light's pose and cone. Every node is a child of the scene's root,
+    so its matrix is its pose. The camera is not in it."""
+    meshes = tuple((id(n), n.matrix.tobytes(), bool(n.mesh.is_visible)) for n in b.pr.mesh_nodes)
+    lights = tuple((id(n), n.matrix.tobytes(), getattr(n.light, "outerConeAngle", None)) for n in b.pr.light_nodes)
+    return b.serial, meshes, lights
 
 
 class SceneGLContext:
@@ -115,26 +174,69 @@ class SceneGLContext:
         self.offscreen = pyrender.OffscreenRenderer(width, height)
         adapt(self.offscreen, shading)
         self.built: _Built | None = None
+        self.keep_shadow_maps = True  # False: every colour render draws them afresh (the tests' reference)
+
+    def _build(self, scene: Scene) -> _Built:
+        if self.built is None or self.built.key != scene.key:
+            lights = {} if self.built is None else self.built.spare_lights()
+            self.built = _Built(scene, lights)  # the old scene's meshes leave the GL context at this scene's first draw
+        return self.built
+
+    def _colour(self, b: _Built):
+        """Colour and depth of the view the camera is set to; the shadow maps
+        kept while :func:`_shadow_state` is what they were drawn in."""
+        shadows = bool(b.flags & (pyrender.RenderFlags.SHADOWS_DIRECTIONAL | pyrender.RenderFlags.SHADOWS_SPOT))
+        state = _shadow_state(b) if shadows else None
+        if shadows and self.keep_shadow_maps and b.shadows_of == state:
+            with kept_shadow_maps(self.offscreen):
+                return self.offscreen.render(b.pr, flags=b.flags)
+        b.shadows_of = None  # until this render has drawn them
+        out = self.offscreen.render(b.pr, flags=b.flags)
+        b.shadows_of = state
+        return out
 
     def render(self, scene: Scene, R_cam_from_world, t_cam_from_world, K, colour: bool = True) -> SceneRender:
         """Colour, depth and ids; ``colour=False`` skips the colour pass (the
         labels only, for a backend that draws the colour itself): ``rgb`` is None."""
-        if self.built is None or self.built.key != scene.key:
-            self.built = _Built(scene)  # the old scene's meshes leave the GL context at this scene's first draw
-        b = self.built
+        b = self._build(scene)
         camera = Camera.of(K, self.offscreen.viewport_width, self.offscreen.viewport_height, R_cam_from_world,
                            t_cam_from_world, b.clip_range)
         set_intrinsics(b.camera, camera)
         b.pr.set_pose(b.camera_node, camera_pose_gl_in_obj(camera.R, camera.t))
         color = None
         if colour:
-            color, depth = self.offscreen.render(b.pr, flags=b.flags)
+            color, depth = self._colour(b)
             color = np.ascontiguousarray(color[..., :3])
-        seg, seg_depth = self.offscreen.render(b.pr, flags=pyrender.RenderFlags.SEG, seg_node_map=b.seg)
+            seg = render_colour(self.offscreen, b.pr, pyrender.RenderFlags.SEG, b.seg)
+        else:
+            seg, depth = self.offscreen.render(b.pr, flags=pyrender.RenderFlags.SEG, seg_node_map=b.seg)
         seg = np.asarray(seg[..., :3], np.int32)
         ids = seg[..., 0] | (seg[..., 1] << 8) | (seg[..., 2] << 16)
-        depth = depth if colour else seg_depth
         return SceneRender(color, np.ascontiguousarray(depth, dtype=np.float32), ids)
+
+    def silhouette(self, scene: Scene, j: int, camera: Camera) -> np.ndarray | None:
+        """The depth, (h, w) float32, of ``scene.objects[j]`` alone seen by
+        ``camera`` (its pose the object's camera-from-object, its image the
+        tile's; module docstring), drawn in this context as a context of the
+        tile's size draws it; None where that cannot be done here (the tile
+        larger than this viewport, or framebuffers: EGL)."""
+        b = self._build(scene)
+        node = b.object_nodes[j]
+        pose, near_far = node.matrix, (b.camera.znear, b.camera.zfar)
+        visible = [(n, n.mesh.is_visible) for n in b.pr.mesh_nodes]
+        try:
+            for n, _ in visible:
+                n.mesh.is_visible = n is node
+            b.pr.set_pose(node, np.eye(4))
+            set_intrinsics(b.camera, camera)
+            b.pr.set_pose(b.camera_node, camera_pose_gl_in_obj(camera.R, camera.t))
+            depth = render_depth_region(self.offscreen, b.pr, camera.width, camera.height)
+        finally:
+            for n, was in visible:
+                n.mesh.is_visible = was
+            b.pr.set_pose(node, pose)  # the same array: the kept shadow maps are still the scene's
+            b.camera.znear, b.camera.zfar = near_far
+        return None if depth is None else np.ascontiguousarray(depth, dtype=np.float32)
 
     def delete(self) -> None:
         self.built = None

@@ -152,6 +152,15 @@ class Renderer(Protocol):
         ``T_cam_from_world``: colour, depth and the exact instance-index image,
         no antialiasing; a backend may keep what it uploaded for ``scene.key``."""
 
+    def render_scene_silhouette(self, scene: Scene, j: int, R: np.ndarray, t: np.ndarray, K: np.ndarray,
+                                width: int, height: int) -> Optional[RenderResult]:
+        """The depth-only render of ``scene.objects[j]`` alone at (R, t) (camera
+        from object) under K, whose silhouette is ``render(obj_id, R, t, K, width,
+        height, None)``'s pixel for pixel, drawn with what the backend holds for
+        the scene it last drew (no context or upload of its own); None where it
+        cannot (the caller then calls ``render``): whole silhouettes of a
+        scene's targets (:func:`pvnet_data.generation.tiles.whole_silhouettes`)."""
+
     def close(self) -> None:
         """Free the OpenGL context."""
 

@@ -51,7 +51,7 @@ from pvnet_data.generation.scene_setup import (ChosenObject, Placement, choose_o
                                                place_objects, scene_params, target_centres)
 from pvnet_data.generation.scenes_checks import check_scenes
 from pvnet_data.generation.scene import Scene
-from pvnet_data.generation.tiles import render_object, spec_renderer
+from pvnet_data.generation.tiles import spec_renderer, whole_silhouettes
 from pvnet_data.geometry import make_T
 from pvnet_data.placed import Placed
 from pvnet_data.store.files import listing_digest
@@ -181,25 +181,28 @@ class SceneContext:
 
     def _annotate(self, ids, R, t, K, setup: SetUp):
         """The instance mask and annotations of the targets that show, and
-        which of the scene's objects each instance is (its index in ``objects``)."""
+        which of the scene's objects each instance is (its index in ``objects``):
+        whole silhouettes drawn for the targets that show only, all at once
+        (:func:`~pvnet_data.generation.tiles.whole_silhouettes`)."""
         W, H = self.spec.camera.width, self.spec.camera.height
         T_cam_from_world = make_T(R, t)
         mask = np.zeros((H, W), np.uint16)
-        instances, objects = [], []
+        shown = []
         for j in setup.targets:
-            model = setup.chosen[j].model
             visible = ids == j + 1
-            shown = int(np.count_nonzero(visible))
-            if shown == 0:
-                continue
-            T = T_cam_from_world @ setup.scene.objects[j].T_world_from_obj
-            whole = render_object(self.renderer, model, T[:3, :3], T[:3, 3], K, W, H, None)
-            px_all = max(whole.px_count_all, shown)
-            if shown < self.sc.min_visib_fract * px_all:
+            count = int(np.count_nonzero(visible))
+            if count:
+                T = T_cam_from_world @ setup.scene.objects[j].T_world_from_obj
+                shown.append((j, setup.chosen[j].model, T[:3, :3], T[:3, 3], visible, count))
+        wholes = whole_silhouettes(self.renderer, setup.scene, [s[:4] for s in shown], K, W, H)
+        instances, objects = [], []
+        for (j, model, R_obj, t_obj, visible, count), (px_count_all, bbox_obj) in zip(shown, wholes):
+            px_all = max(px_count_all, count)
+            if count < self.sc.min_visib_fract * px_all:
                 continue
             mask[visible] = len(instances) + 1
-            instances.append(instance_annotation(model.info.obj_id, T[:3, :3], T[:3, 3], K, model.info.keypoints_3d,
-                                                 visible, px_all, whole.bbox_obj))
+            instances.append(instance_annotation(model.info.obj_id, R_obj, t_obj, K, model.info.keypoints_3d,
+                                                 visible, px_all, bbox_obj))
             objects.append(j)
         return mask, instances, objects
 

@@ -19,7 +19,8 @@ from pvnet_data.generation.annotations import projected_window
 from pvnet_data.geometry import bop_bbox, shift_K
 from pvnet_data.placed import Placed
 
-__all__ = ["TILE_SIZES", "ObjectRender", "spec_renderer", "render_tile", "whole_silhouette", "render_object"]
+__all__ = ["TILE_SIZES", "ObjectRender", "spec_renderer", "tile_window", "render_tile", "whole_silhouette",
+           "render_object", "whole_silhouettes"]
 
 #: Square tile sizes for window rendering; a larger window renders the full image.
 TILE_SIZES = (64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048)
@@ -74,20 +75,29 @@ def spec_renderer(renderer_factory, spec):
     return renderer_factory()
 
 
-def render_tile(renderer, model: ObjectModel, R, t, K, lighting, material=None):
-    """Render ``model`` into the square tile that holds its whole projection:
-    ``(RenderResult, x0, y0)`` with the tile's top-left pixel at (x0, y0) of the
-    image of K (possibly outside it); None when the projection is unbounded
-    (a point at or behind the camera) or larger than the largest tile."""
-    K = np.asarray(K, np.float64)
-    window = projected_window(model.hull_vertices, K, R, t)
+def tile_window(model: ObjectModel, R, t, K) -> tuple[int, int, int] | None:
+    """``(tile, x0, y0)``: the side of the square tile that holds ``model``'s
+    whole projection at (R, t) under K, and its top-left pixel in the image of
+    K (possibly outside it); None when the projection is unbounded (a point at
+    or behind the camera) or larger than the largest tile."""
+    window = projected_window(model.hull_vertices, np.asarray(K, np.float64), R, t)
     if window is None:
         return None
     tile = next((s for s in TILE_SIZES if s >= max(window[2], window[3])), None)
     if tile is None:
         return None
-    x0 = window[0] - (tile - window[2]) // 2
-    y0 = window[1] - (tile - window[3]) // 2
+    return tile, window[0] - (tile - window[2]) // 2, window[1] - (tile - window[3]) // 2
+
+
+def render_tile(renderer, model: ObjectModel, R, t, K, lighting, material=None):
+    """Render ``model`` into its tile (:func:`tile_window`): ``(RenderResult,
+    x0, y0)`` with the tile's top-left pixel at (x0, y0) of the image of K;
+    None when it has no tile."""
+    K = np.asarray(K, np.float64)
+    window = tile_window(model, R, t, K)
+    if window is None:
+        return None
+    tile, x0, y0 = window
     return renderer.render(model.info.obj_id, R, t, shift_K(K, x0, y0), tile, tile, lighting, material), x0, y0
 
 
@@ -122,3 +132,28 @@ def render_object(renderer, model: ObjectModel, R, t, K, width: int, height: int
     else:
         rgb = Placed(np.zeros(depth.crop.shape + (3,), np.uint8), depth.x, depth.y, depth.shape)
     return ObjectRender.from_depth(rgb, depth, whole.count, whole.bbox())
+
+
+def whole_silhouettes(renderer, scene, targets, K, width: int, height: int) -> list[tuple[int, list]]:
+    """``(px_count_all, bbox_obj)`` of each of a scene's ``targets``, ``(j,
+    model, R, t)``: ``scene.objects[j]``, an instance of ``model`` at (R, t)
+    (camera from object) under K in a ``width`` x ``height`` view; the same
+    numbers as :func:`render_object`'s depth-only render of it alone. A
+    renderer that can draw an object of the scene it holds in that scene's
+    own context (``render_scene_silhouette``, which gives the tile's depth
+    or None) draws each target's tile there, one context for all of them;
+    otherwise, or where it gives None, :func:`render_object` draws it."""
+    K = np.asarray(K, np.float64)
+    in_scene = getattr(renderer, "render_scene_silhouette", None)
+    out = []
+    for j, model, R, t in targets:
+        window = tile_window(model, R, t, K) if in_scene is not None else None
+        got = None if window is None else in_scene(scene, j, R, t, shift_K(K, window[1], window[2]), window[0],
+                                                   window[0])
+        if got is None:
+            whole = render_object(renderer, model, R, t, K, width, height, None)
+            out.append((whole.px_count_all, whole.bbox_obj))
+        else:
+            silhouette = Placed(got.mask, window[1], window[2])
+            out.append((silhouette.count, silhouette.bbox()))
+    return out

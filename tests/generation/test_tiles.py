@@ -12,7 +12,8 @@ import trimesh
 from pvnet_data.assets.models import load_model
 from pvnet_data.errors import PvnetDataError
 from pvnet_data.generation.renderer import RenderResult
-from pvnet_data.generation.tiles import TILE_SIZES, render_object, render_tile, spec_renderer, whole_silhouette
+from pvnet_data.generation.tiles import (TILE_SIZES, render_object, render_tile, spec_renderer, whole_silhouette,
+                                        whole_silhouettes)
 from pvnet_data.geometry import shift_K
 
 W, H = 160, 120
@@ -83,6 +84,40 @@ def test_no_tile_for_an_unbounded_projection(sphere):
     out = render_object(caster, sphere, R, t, K, W, H, lighting=None)  # the full frame instead
     assert caster.calls[-1][:2] == (W, H) and out.silhouette.shape == (H, W)
     assert out.px_count_all == out.silhouette.count  # as far as the image sees it
+
+
+class SceneSphereCaster(SphereCaster):
+    """The caster with a scene's own silhouettes: the sphere drawn as ``render``
+    draws it (asked for the tile's K and size), except for objects it says it
+    cannot draw there (None: the caller falls back to ``render``)."""
+
+    def __init__(self, cannot=()):
+        super().__init__()
+        self.cannot, self.in_scene = set(cannot), []
+
+    def render_scene_silhouette(self, scene, j, R, t, K, width, height):
+        if j in self.cannot:
+            return None
+        self.in_scene.append((j, width, height, np.array(K)))
+        return SphereCaster.render(self, 3, R, t, K, width, height, None)
+
+
+def test_whole_silhouettes_in_the_scene_are_those_of_renders_alone(sphere):
+    """The numbers of whole_silhouettes, through the scene's own silhouettes or
+    falling back to render_object, are render_object's: in the image, reaching
+    out of it, and without a tile (the camera inside the hull)."""
+    poses = [_pose([0.03, -0.02, 0.6]), _pose([-0.27, 0.0, 0.6]), _pose([0.0, 0.0, 0.02]), _pose([0.1, 0.05, 0.4])]
+    targets = [(j, sphere, R, t) for j, (R, t) in enumerate(poses)]
+    want = [(o.px_count_all, o.bbox_obj) for o in (render_object(SphereCaster(), sphere, R, t, K, W, H, None)
+                                                   for R, t in poses)]
+    caster = SceneSphereCaster(cannot={3})
+    assert whole_silhouettes(caster, "the scene", targets, K, W, H) == want
+    assert [c[0] for c in caster.in_scene] == [0, 1]  # 2 has no tile, 3 the renderer cannot draw in the scene
+    assert len(caster.calls) == 4 and caster.calls[2][:2] == (W, H)  # all draws: 0, 1 in the scene, 2 in full, 3 by tile
+    j, tile, _, K_tile = caster.in_scene[1]
+    assert tile in TILE_SIZES and np.array_equal(K_tile, shift_K(K, *render_tile(SphereCaster(), sphere, *poses[1], K,
+                                                                                  None)[1:]))
+    assert whole_silhouettes(SphereCaster(), "the scene", targets, K, W, H) == want  # no scene silhouettes at all
 
 
 def test_the_factory_must_be_made_for_the_spec():

@@ -63,6 +63,23 @@ def test_the_pyrender_internals_the_adapter_relies_on():
     assert _params(ShaderProgram.__init__) == [
         ("self", inspect.Parameter.empty), ("vertex_shader", inspect.Parameter.empty),
         ("fragment_shader", inspect.Parameter.empty), ("geometry_shader", None), ("defines", None)], version
+    # 4. kept shadow maps: render calls the pass through self, once per light node; the
+    # lighting binds the light's shadow_texture, whose camera is the scene's and the light's only.
+    assert "_shadow_mapping_pass" in _code_names(pr.Renderer.render), version
+    assert _params(pr.Renderer._shadow_mapping_pass) == [
+        ("self", inspect.Parameter.empty), ("scene", inspect.Parameter.empty),
+        ("light_node", inspect.Parameter.empty), ("flags", inspect.Parameter.empty)], version
+    assert "shadow_texture" in _code_names(pr.Renderer._bind_lighting), version
+    assert "main_camera_node" not in _code_names(pr.Renderer._get_light_cam_matrices), version
+    assert {"centroid", "scale"} <= _code_names(pr.Renderer._get_light_cam_matrices), version
+    # 5. colour without depth, a region: the readers read the renderer's viewport from (0, 0);
+    # the OffscreenRenderer's platform makes its context current.
+    for reader in (pr.Renderer.read_color_buf, pr.Renderer.read_depth_buf):
+        assert _params(reader) == [("self", inspect.Parameter.empty)], version
+        assert {"viewport_width", "viewport_height", "glReadPixels"} <= _code_names(reader), version
+    assert isinstance(pr.Renderer.viewport_width, property) and pr.Renderer.viewport_width.fset is not None, version
+    assert {"_platform", "make_current", "make_uncurrent", "supports_framebuffers"} <= _code_names(
+        pyrender.OffscreenRenderer.render), version
 
 
 def test_the_adapter_renders_single_sampled_and_patches_pyrender_only_while_it_runs():
@@ -100,6 +117,25 @@ def test_the_adapter_renders_single_sampled_and_patches_pyrender_only_while_it_r
         GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, 0)
     finally:
         renderer.close()
+
+
+def test_kept_shadow_maps_skip_the_pass_for_that_renderer_only_while_open():
+    create_renderer("osmesa", 1).close()  # the OpenGL platform, before pyrender loads OpenGL
+    import pyrender
+
+    from pvnet_data.renderers.pyrender_adapter import kept_shadow_maps
+
+    a, b = pyrender.OffscreenRenderer(8, 8), pyrender.OffscreenRenderer(8, 8)
+    try:
+        pass_of = type(a._renderer)._shadow_mapping_pass
+        with kept_shadow_maps(a):
+            assert a._renderer._shadow_mapping_pass(None, None, 0) is None  # a no-op, even for no scene
+            assert b._renderer._shadow_mapping_pass.__func__ is pass_of
+        assert "_shadow_mapping_pass" not in vars(a._renderer)
+        assert a._renderer._shadow_mapping_pass.__func__ is pass_of
+    finally:
+        a.delete()
+        b.delete()
 
 
 def test_a_mesh_gets_the_bounds_of_all_its_primitives():
