@@ -5,6 +5,8 @@ renders measured in the same run as the reference.
     .venv/bin/python benchmarks/composite_throughput.py [--count 200] [--workers 2] [--gl osmesa] [--repeat 3]
 
 Rows: renders (the demo recipe's renders part, the reference, 1.0x); composites
+of the speed issue's bar (issue #31: 2 to 4 instances, 0 to 2 distractors,
+every blending mode), fresh and from an instance pool; composites
 of the recipe's own mix, 1 to 4 instances and 0 to 2 distractors (the speed
 issue's setting; the distractors are a sphere of 5,120 triangles and a box,
 written by the benchmark), with every blending mode drawn at random, fresh and
@@ -18,7 +20,7 @@ then, for 3 to 5 instances, one blending mode each, and all modes with
 keeping 40 to 60 % of the object. Each repetition measures every row in turn;
 each ratio is against the renders of its own repetition, and the median over
 the repetitions is printed. ``render_throughput.py --composites N`` runs the
-quick set (renders, the five composite rows of all modes, truncation) in its
+quick set (renders, the seven composite rows of all modes, truncation) in its
 own run.
 """
 
@@ -39,14 +41,18 @@ ALL = "[none, gaussian, box, motion, poisson]"
 POOL = "composites.pool={uses: 8, block: 64}"
 RECIPE_MIX = ["composites.instances=[1, 4]", "composites.distractors.count=[0, 2]"]  # + distractors.dir
 HEAVY = ["composites.instances=[3, 5]"]
-#: (label, overrides) of the composite rows; the first five are the quick set.
-ROWS = [("1-4 instances + 0-2 distractors, all modes at random", RECIPE_MIX + [f"composites.blending={ALL}"]),
+BAR_MIX = ["composites.instances=[2, 4]", "composites.distractors.count=[0, 2]"]  # issue #31's bar
+#: (label, overrides) of the composite rows; the first QUICK are the quick set.
+ROWS = [("2-4 instances + 0-2 distractors, all modes (issue #31's bar)", BAR_MIX + [f"composites.blending={ALL}"]),
+        ("2-4 instances + 0-2 distractors, all modes, pool of 8 uses", BAR_MIX + [f"composites.blending={ALL}", POOL]),
+        ("1-4 instances + 0-2 distractors, all modes at random", RECIPE_MIX + [f"composites.blending={ALL}"]),
         ("1-4 instances + 0-2 distractors, all modes, pool of 8 uses",
          RECIPE_MIX + [f"composites.blending={ALL}", POOL]),
         ("1-4 instances, no distractors (demo.yaml as shipped), pool of 8 uses",
          ["composites.instances=[1, 4]", f"composites.blending={ALL}", POOL]),
         ("3-5 instances, all modes at random", HEAVY + [f"composites.blending={ALL}"]),
         ("3-5 instances, all modes, pool of 8 uses", HEAVY + [f"composites.blending={ALL}", POOL])]
+QUICK = 7
 ROWS += [(f"3-5 instances, {m}", HEAVY + [f"composites.blending=[{m}]"])
          for m in ("none", "gaussian", "box", "motion", "poisson")]
 ROWS += [("3-5 instances, all modes, shading phong", HEAVY + [f"composites.blending={ALL}", "renders.shading=phong"])]
@@ -86,9 +92,11 @@ def composite_rows(count: int, workers: int, gl: str, tmp: Path, quick: bool = F
     renders = load_spec(recipe, base + [f"output.dir={tmp / 'renders'}", "composites.count=0"])
     timed("renders (reference)", lambda: render_dataset(renders, factory, workers, progress=False), count)
     distractors = write_distractors(tmp / "distractors")
-    for label, extra in ROWS[:5] if quick else ROWS:
+    for label, extra in ROWS[:QUICK] if quick else ROWS:
         if any(e.startswith("composites.distractors") for e in extra):
             extra = extra + [f"composites.distractors.dir={distractors}"]
+        if not any(e.startswith("composites.pool") for e in extra):  # fresh, whatever the recipe's default
+            extra = extra + ["composites.pool=null"]
         name = "c-" + "".join(c if c.isalnum() else "_" for c in label)
         spec = load_spec(recipe, [f"output.shard_size={shard}", "renders.count=0", f"composites.count={count}",
                                   *extra, f"output.dir={tmp / name}"])
@@ -130,7 +138,7 @@ def main() -> None:
     ap.add_argument("--gl", default="osmesa")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--quick", action="store_true",
-                    help="renders, the five composite rows of all modes (fresh and pooled), truncation only")
+                    help="renders, the seven composite rows of all modes (fresh and pooled), truncation only")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:

@@ -109,8 +109,11 @@ def _poisson(canvas, rgb, silhouette, x, y) -> dict:
     bx, by, bw, bh = cv2.boundingRect(mask)
     # The box's top-left in the canvas (it may lie outside: reflected pixels are cloned into, then dropped).
     X, Y = x - border + bx, y - border + by
-    rows, cols = _reflect(np.arange(Y, Y + bh), H), _reflect(np.arange(X, X + bw), W)
-    dst = np.ascontiguousarray(canvas[rows[:, None], cols[None, :]])
+    if X >= 0 and Y >= 0 and X + bw <= W and Y + bh <= H:  # inside the canvas: no reflected pixel
+        dst = canvas[Y:Y + bh, X:X + bw].copy()
+    else:
+        rows, cols = _reflect(np.arange(Y, Y + bh), H), _reflect(np.arange(X, X + bw), W)
+        dst = np.ascontiguousarray(canvas[rows[:, None], cols[None, :]])
     out = cv2.seamlessClone(src, dst, mask, (bw // 2, bh // 2), cv2.NORMAL_CLONE)
     hit = overlap(X, Y, bw, bh, W, H)
     if hit is not None:

@@ -108,3 +108,28 @@ def test_reflect_is_opencvs_border_reflect():
         index = np.arange(-3 * size - 4, 3 * size + 4)
         expected = [cv2.borderInterpolate(int(i), size, cv2.BORDER_REFLECT) for i in index]
         assert _reflect(index, size).tolist() == expected
+
+
+@pytest.mark.parametrize("x,y", [(60, 40), (2, 50), (0, 0), (130, 95)])
+def test_poisson_is_cloning_into_the_reflected_canvas(x, y):
+    """Poisson pasting equals OpenCV's seamless cloning into the whole canvas
+    padded by reflection, cropped back (the paste clones into the window under
+    the mask's box only, sliced from the canvas inside it, reflected at its
+    borders)."""
+    from pvnet_data.generation.blending import PAD
+    rng = np.random.default_rng(7)
+    canvas = cv2.GaussianBlur(rng.integers(0, 256, (120, 160, 3)).astype(np.uint8), (7, 7), 3.0)
+    sil = ellipse(25, 30)
+    rgb = rng.integers(0, 256, (25, 30, 3)).astype(np.uint8)
+    P, border = 48, PAD + 2
+    padded = cv2.copyMakeBorder(canvas, P, P, P, P, cv2.BORDER_REFLECT)
+    src = np.zeros((25 + 2 * border, 30 + 2 * border, 3), np.uint8)
+    src[border:border + 25, border:border + 30] = rgb
+    mask = np.zeros(src.shape[:2], np.uint8)
+    mask[border:border + 25, border:border + 30] = sil * 255
+    mask = cv2.dilate(mask, np.ones((3, 3), np.uint8))
+    bx, by, bw, bh = cv2.boundingRect(mask)
+    centre = (x - border + bx + P + bw // 2, y - border + by + P + bh // 2)
+    expected = cv2.seamlessClone(src, padded, mask, centre, cv2.NORMAL_CLONE)[P:P + 120, P:P + 160]
+    paste(canvas, Placed(rgb, x, y), sil, "poisson", rng)
+    assert np.array_equal(canvas, expected)
