@@ -50,7 +50,8 @@ nothing in pyrender; no other module of pvnet-data touches pyrender's private na
    a pass may draw into the viewport's lower-left ``w x h`` corner of a
    larger context, exactly as a context of that size would draw it (pyrender
    computes the projection and the viewport from ``Renderer.viewport_width``
-   and ``viewport_height``), and read that corner back.
+   and ``viewport_height``), its clear kept to that corner by a scissor box,
+   and read that corner back.
 
 What this relies on in the installed pyrender is checked by
 ``tests/renderers/test_pyrender_adapter.py::test_the_pyrender_internals_the_adapter_relies_on``
@@ -204,19 +205,25 @@ def render_depth_region(offscreen, scene, width: int, height: int) -> np.ndarray
     depth-only render of ``scene`` drawn into the lower-left ``width x
     height`` corner of ``offscreen``'s viewport, exactly as a context of that
     size draws it (point 5); None where pyrender renders into framebuffers
-    (EGL: a context of that size draws it) or the corner does not fit."""
+    (EGL: a context of that size draws it) or the corner does not fit. A
+    scissor box on the corner keeps the clear to it (pyrender clears the
+    whole buffer, and the rest is left as it was; every render clears it)."""
     platform = offscreen._platform
     if platform.supports_framebuffers() or width > offscreen.viewport_width or height > offscreen.viewport_height:
         return None
     import pyrender
+    from OpenGL import GL
 
     renderer = offscreen._renderer
     platform.make_current()
     try:
         renderer.viewport_width, renderer.viewport_height = int(width), int(height)
         renderer.point_size = offscreen.point_size
+        GL.glScissor(0, 0, int(width), int(height))
+        GL.glEnable(GL.GL_SCISSOR_TEST)  # pyrender never enables it: disabled again below
         renderer.render(scene, pyrender.RenderFlags.DEPTH_ONLY)
         return renderer.read_depth_buf()
     finally:
+        GL.glDisable(GL.GL_SCISSOR_TEST)
         renderer.viewport_width, renderer.viewport_height = offscreen.viewport_width, offscreen.viewport_height
         platform.make_uncurrent()
