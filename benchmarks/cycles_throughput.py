@@ -7,7 +7,7 @@ loop, and where one image's time goes. Run by hand (not a test):
         [--quick] [--parts 1,2,3] [--samples 16,50] [--size 640x480] [--images 4] [--repeat 3] [--no-tile]
         [--scene-views 2] [--scene-size 320x240] [--mem-images 500] [--mem-size 160x120] [--mem-samples 1]
         [--share-images 4] [--share-small 1] [--threads 2] [--plain-output png|exr] [--plain-persistent 1]
-        [--json FILE]
+        [--scene-share-views 3] [--candidate-views 4] [--candidates NAMES] [--json FILE]
 
 (3 to 5 minutes with the defaults on this project's 2-core machine; figures in
 docs/benchmarks.md, "Cycles backend".)
@@ -66,6 +66,15 @@ builders of ``renderers/cycles_messages.py``), and the same ``init``.
    baseline's parts (set-up, sync, path tracing, write, read back) come with
    part 1, from the same ``render_stats`` handler.
 
+4. **A view of a placed scene** (``_cycles_scene_views.py``), at each
+   ``--samples`` and ``--scene-size``: where a further view's time goes
+   (``--scene-share-views``; Blender's phases from Cycles' status messages,
+   the film's read-back, the answer, pyrender's labels), and candidate
+   settings (light tree, tiles, compositing, persistent data between views)
+   against the default, view by view in one run (``--candidate-views``,
+   ``--candidates``), each film compared bit for bit with the default's.
+   Not in the default ``--parts``: ``--parts 4``.
+
 ``--quick`` runs all parts at tiny sizes (a smoke test, about a minute); its
 figures mean nothing.
 
@@ -91,6 +100,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _cycles_common import Poses, gl_renderer, machine  # noqa: E402
 from _cycles_memory_shares import PARTS, memory, memory_in_child, shares  # noqa: E402
 from _cycles_per_image import per_image, per_scene_image  # noqa: E402
+from _cycles_scene_views import candidates, report_scene, scene_shares  # noqa: E402
 
 
 # --- the report ----------------------------------------------------------------------------------
@@ -165,7 +175,7 @@ def report(m: dict, tp: list, sc: list, mem: dict | None, sh: list, args) -> Non
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="all parts at tiny sizes (a smoke test)")
-    ap.add_argument("--parts", default="1,2,3", help="which parts to run, e.g. 1,3")
+    ap.add_argument("--parts", default="1,2,3", help="which parts to run, e.g. 1,3 (4: a scene's views)")
     ap.add_argument("--samples", default="16,50", help="1, 3: sample counts, comma-separated")
     ap.add_argument("--size", default="640x480", help="1, 3: image size WxH (K scaled from LINEMOD's 640x480)")
     ap.add_argument("--images", type=int, default=4, help="1: images per side and repetition")
@@ -187,6 +197,11 @@ def main() -> None:
     ap.add_argument("--share-images", type=int, default=4, help="3: images timed per sample count")
     ap.add_argument("--share-small", type=int, default=1, choices=(0, 1),
                     help="3: also at --mem-size and --mem-samples (the fixed costs of an image)")
+    ap.add_argument("--scene-share-views", type=int, default=3,
+                    help="4: further views of a scene timed per sample count (4a, at --scene-size)")
+    ap.add_argument("--candidate-views", type=int, default=4, help="4: views per candidate setting (4b)")
+    ap.add_argument("--candidates", default="",
+                    help="4: only the candidates whose names contain one of these (comma-separated)")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
     ap.add_argument("--mem-child", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -194,6 +209,7 @@ def main() -> None:
         args.size, args.images, args.repeat, args.samples = "160x120", 2, 2, "2,4"
         args.mem_images, args.mem_size, args.share_images = min(args.mem_images, 30), "64x48", 2
         args.scene_views, args.scene_size = min(args.scene_views, 2), "160x120"
+        args.scene_share_views, args.candidate_views = min(args.scene_share_views, 1), min(args.candidate_views, 1)
     if args.mem_child is not None:  # part 2 in a fresh process, as a worker
         args.mem_child.write_text(json.dumps(memory(args)))
         return
@@ -201,7 +217,7 @@ def main() -> None:
     samples = [int(s) for s in args.samples.split(",") if s.strip()]
     m = machine()
     t_start = time.perf_counter()
-    tp, sc, mem, sh = [], [], None, []
+    tp, sc, mem, sh, ssh, cands = [], [], None, [], [], []
     poses = Poses(args.size)
     with tempfile.TemporaryDirectory(prefix="cycles-bench-", dir="/dev/shm" if os.path.isdir("/dev/shm") else None) \
             as tmp:
@@ -215,6 +231,11 @@ def main() -> None:
                 sh.append(shares(args, poses, s, Path(tmp)))
             if args.share_small:  # the fixed costs, at the memory loop's size and samples
                 sh.append(shares(args, Poses(args.mem_size), args.mem_samples, Path(tmp)))
+        if 4 in parts:
+            chosen = [c.strip() for c in args.candidates.split(",") if c.strip()]
+            for s in samples:
+                ssh.append(scene_shares(args, s, Path(tmp)))
+                cands.append(candidates(args, s, Path(tmp), chosen))
     if 2 in parts:
         mem = memory_in_child(args)
     m["gl"] = next((r["gl"] for r in tp if r.get("gl")), None) or gl_renderer()
@@ -222,11 +243,13 @@ def main() -> None:
     m["loadavg_end"] = os.getloadavg()
     m["elapsed_s"] = time.perf_counter() - t_start
     report(m, tp, sc, mem, sh, args)
+    report_scene(ssh, cands)
     print("\n(command: PVNET_DATA_BLENDER_PYTHON=... python benchmarks/cycles_throughput.py "
           + " ".join(sys.argv[1:]) + ")")
     if args.json:
         args.json.write_text(json.dumps({"machine": m, "per_image": tp, "scene": sc, "memory": mem, "shares": sh,
-                                         "argv": sys.argv[1:]}, indent=1, default=str))
+                                         "scene_shares": ssh, "candidates": cands, "argv": sys.argv[1:]},
+                                        indent=1, default=str))
 
 
 if __name__ == "__main__":
