@@ -4,6 +4,8 @@ renders measured in the same run as the reference.
 
     .venv/bin/python benchmarks/composite_throughput.py [--count 200] [--workers 2] [--gl osmesa] [--repeat 3]
 
+    .venv/bin/python benchmarks/composite_throughput.py --stages 150   # where a composite's time goes
+
 Rows: renders (the demo recipe's renders part, the reference, 1.0x); composites
 of the speed issue's bar (issue #31: 2 to 4 instances, 0 to 2 distractors,
 every blending mode), fresh and from an instance pool; composites
@@ -111,6 +113,88 @@ def composite_rows(count: int, workers: int, gl: str, tmp: Path, quick: bool = F
     return rows
 
 
+def _timer(totals: dict, calls: dict, obj, name: str, label, undo: list) -> None:
+    """Wrap ``obj.name`` so that its time adds to ``totals[label]`` (``label`` a
+    string, or a function of the call's arguments that gives one); ``undo``
+    gets what puts it back."""
+    fn = getattr(obj, name)
+    undo.append((obj, name, fn))
+
+    def timed(*args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            key = label(args) if callable(label) else label
+            totals[key] = totals.get(key, 0.0) + time.perf_counter() - t0
+            calls[key] = calls.get(key, 0) + 1
+
+    setattr(obj, name, timed)
+
+
+def stage_rows(count: int, gl: str, pool: bool, tmp: Path) -> dict:
+    """Where a composite's time goes, in one process: ``count`` composites of
+    issue #31's bar (fresh or from a pool of 8 uses), each stage timed by
+    wrapping it, against the renders of the same spec; each set's shard
+    writing (encoding) timed apart."""
+    import pvnet_data.generation.composites as comp
+    from pvnet_data.generation.renders import render_context
+    from pvnet_data.spec import load_spec
+    from pvnet_data.store.shards import write_shard
+    from renderers import RendererFactory
+
+    over = BAR_MIX + [f"composites.blending={ALL}", f"composites.distractors.dir={write_distractors(tmp / 'd')}",
+                      f"composites.count={count}", f"renders.count={count}", POOL if pool else "composites.pool=null"]
+    spec = load_spec(REPO / "recipes" / "demo.yaml", over)
+    totals, calls, undo = {}, {}, []
+    ctx = comp.composite_context(spec, RendererFactory.for_spec(spec, gl, 1))
+    rctx = render_context(spec, RendererFactory.for_spec(spec, gl, 1))
+    for i in range(2):  # warm: contexts of the common tile sizes
+        ctx.make_sample(i), rctx.make_sample(i)
+    if ctx.pool is not None:
+        ctx.pool = comp.InstancePool(spec, ctx.renderer, ctx.models, ctx.distractors)  # entries rendered anew
+        _timer(totals, calls, ctx.pool, "_render", "pool renders", undo)
+    _timer(totals, calls, comp, "render_object",
+           lambda a: "instance renders" if a[1].info.obj_id < comp.DISTRACTOR_ID_BASE else "distractor renders", undo)
+    for name, label in (("turn_camera", "pool turns (warp)"), ("occlude_by_depth", "occlusion"),
+                        ("instance_annotation", "annotation"), ("add_keypoint_flags", "annotation"),
+                        ("pose_from_view", "poses")):
+        _timer(totals, calls, comp, name, label, undo)
+    _timer(totals, calls, comp, "paste", lambda a: "blending, poisson" if a[3] == "poisson" else "blending, others",
+           undo)
+    _timer(totals, calls, ctx.backgrounds, "sample", "background", undo)
+    try:
+        t0 = time.perf_counter()
+        made = [ctx.make_sample(i) for i in range(count)]
+        seconds = time.perf_counter() - t0
+    finally:
+        for obj, name, fn in reversed(undo):
+            setattr(obj, name, fn)
+    t0 = time.perf_counter()
+    renders = [rctx.make_sample(i) for i in range(count)]
+    render_seconds = time.perf_counter() - t0
+    attrs = {"part": "bench", "spec_hash": "bench", "num_keypoints": len(ctx.models[0].info.keypoints_3d)}  # K + 1 rows
+    encode = []
+    for name, samples in (("c", made), ("r", renders)):
+        t0 = time.perf_counter()
+        write_shard(tmp / f"{name}.h5", samples, dict(attrs))
+        encode.append(time.perf_counter() - t0)
+    return {"seconds": seconds, "render_seconds": render_seconds, "encode": encode, "totals": totals,
+            "calls": calls, "count": count}
+
+
+def print_stages(st: dict, pool: bool) -> None:
+    n, sec, (enc_c, enc_r) = st["count"], st["seconds"], st["encode"]
+    ratio = (st["render_seconds"] + enc_r) / (sec + enc_c)
+    print(f"{'pool of 8 uses' if pool else 'fresh'}: a composite {sec / n * 1e3:.1f} ms + its shard "
+          f"{enc_c / n * 1e3:.1f} ms, a render {st['render_seconds'] / n * 1e3:.1f} ms + {enc_r / n * 1e3:.1f} ms: "
+          f"composites {ratio:.2f}x renders")
+    rest = sec - sum(st["totals"].values())
+    for key, value in sorted(st["totals"].items(), key=lambda kv: -kv[1]) + [("the rest", rest)]:
+        each = f"({st['calls'][key] / n:.2f} a composite)" if key in st["calls"] else ""
+        print(f"  {key:<22} {value / n * 1e3:6.2f} ms {100 * value / sec:5.1f} % {each}")
+
+
 def summarize(reps: list[list[dict]]) -> list[dict]:
     """The median of each row's img/s and ratio over the repetitions."""
     out = []
@@ -140,7 +224,15 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true",
                     help="renders, the seven composite rows of all modes (fresh and pooled), truncation only")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--stages", type=int, default=0, metavar="N",
+                    help="instead: where the time of N composites of issue #31's bar goes, fresh and pooled, "
+                         "in one process (each stage timed by wrapping it), against renders of the same spec")
     args = ap.parse_args()
+    if args.stages:
+        with tempfile.TemporaryDirectory() as tmp:
+            for pool in (False, True):
+                print_stages(stage_rows(args.stages, args.gl, pool, Path(tmp)), pool)
+        return
     with tempfile.TemporaryDirectory() as tmp:
         reps = [composite_rows(args.count, args.workers, args.gl, Path(tmp) / f"rep-{k}", args.quick)
                 for k in range(args.repeat)]
