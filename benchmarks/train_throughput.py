@@ -16,6 +16,16 @@ its targets on the device first, as ``Trainer.run_step`` does.
     .venv/bin/python benchmarks/train_throughput.py [--data out/demo] [--batch-size 4] [--device cpu]
 
 Make the data first: `pvnet-data render recipes/demo.yaml`.
+
+``--against TREE`` times training instead, as ``benchmarks/learns.py`` trains
+(its data, settings, ``train()`` then ``resume()``), with TREE's code (a git
+worktree of another commit) against this tree's, each run in its own process,
+alternating A B A B (``benchmarks/_train_ab.py``)::
+
+    git worktree add /tmp/train_old 94a943b
+    .venv/bin/python benchmarks/train_throughput.py --against /tmp/train_old --reps 4 [--epochs 1] [--chunks 2]
+    .venv/bin/python benchmarks/train_throughput.py --against /tmp/train_old --reps 2 \
+        --learns "--epochs 2 --chunks 2 --train-renders 48 --held-renders 16"   # learns.py's phases, small
 """
 
 from __future__ import annotations
@@ -25,6 +35,8 @@ import json
 import sys
 import time
 from pathlib import Path
+
+__all__ = ["main", "throughput"]
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -40,16 +52,43 @@ def main() -> None:
     ap.add_argument("--json", type=Path)
     ap.add_argument("--sizes", default="480x640,256x256", help="HxW,... to measure")
     ap.add_argument("--no-train", action="store_true", help="measure loading only")
+    ab = ap.add_argument_group("--against: training time of two trees, alternating")
+    ab.add_argument("--against", type=Path, help="the other tree (A; this one is B)")
+    ab.add_argument("--reps", type=int, default=4)
+    ab.add_argument("--work", type=Path, default=Path("/tmp/train_ab"), help="data and run folders")
+    ab.add_argument("--size", default="64x80")
+    ab.add_argument("--epochs", type=int, default=1, help="epochs per chunk (learns.py: 10)")
+    ab.add_argument("--chunks", type=int, default=2, help="train(), then resume() for each further chunk")
+    ab.add_argument("--steps-per-epoch", type=int)
+    ab.add_argument("--learns", help="run each tree's benchmarks/learns.py whole with these arguments (quoted), "
+                                     "its phases in turns, instead of the training alone")
     args = ap.parse_args()
+    if args.against is not None:
+        sys.path.insert(0, str(REPO / "benchmarks"))
+        from _train_ab import compare
 
+        if "--batch-size" not in sys.argv:
+            args.batch_size = 8  # learns.py's
+        if "--workers" not in sys.argv:
+            args.workers = 1
+        result = compare(args)
+        if args.json:
+            args.json.write_text(json.dumps(result, indent=1))
+        return
+    rows = throughput(args)
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+
+
+def throughput(args) -> list:
+    """Loading (and, without ``--no-train``, training) images per second at each size."""
     import torch
 
     from pvnet_data import open_dataset
     from pvnet_data.pvnet.data import PVNetData, class_table
     from pvnet_data.pvnet.loader import make_loader
-    from pvnet_data.pvnet.model import PVNet, normalize
+    from pvnet_data.pvnet.model import PVNet
     from pvnet_data.pvnet.targets import batch_targets
-    from pvnet_data.pvnet.train import pvnet_loss
     from pvnet_data.spec import AugmentSpec
 
     dev = torch.device(args.device)
@@ -96,31 +135,42 @@ def main() -> None:
                          "load_and_targets_img_per_s": load_targets, "targets_device": str(dev),
                          "workers": args.workers, "batch_size": args.batch_size})
             continue
-        model = PVNet(classes.num_classes, classes.num_keypoints).to(dev)
-        opt = torch.optim.Adam(model.parameters(), 1e-3)
-
-        def step(b):  # as Trainer.run_step: the targets made on the device, then forward and backward
-            t = batch_targets(b, dev)
-            seg, vertex = model(normalize(b["image"].to(dev)))
-            loss, _, _ = pvnet_loss(seg, vertex, t["label"], t["vertex"])
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            if dev.type == "cuda":
-                torch.cuda.synchronize()
-
-        step(batches[0])
-        t0 = time.perf_counter()
-        for b in batches:
-            step(b)
-        train = args.batches * args.batch_size / (time.perf_counter() - t0)
+        train = _train_rate(PVNet(classes.num_classes, classes.num_keypoints).to(dev), batches, dev, args)
         rows.append({"size": f"{hw[0]}x{hw[1]}", "train_img_per_s": train, "load_img_per_s": load,
-                     "reference_load_img_per_s": ref, "loading_keeps_up": load >= train, "workers": args.workers, "device": str(dev),
-                     "threads": torch.get_num_threads(), "batch_size": args.batch_size})
+                     "reference_load_img_per_s": ref, "loading_keeps_up": load >= train, "workers": args.workers,
+                     "device": str(dev), "threads": torch.get_num_threads(), "batch_size": args.batch_size})
         print(f"{hw[0]}x{hw[1]}: training {train:.2f} img/s, loading {load:.2f} img/s with {args.workers} workers "
               f"({'keeps up' if load >= train else 'does NOT keep up'})")
-    if args.json:
-        args.json.write_text(json.dumps(rows, indent=1))
+    return rows
+
+
+def _train_rate(model, batches, dev, args) -> float:
+    """Training images per second over ``batches`` (after one warm-up step), as
+    ``Trainer.run_step`` trains: the targets made on the device, then forward,
+    backward and Adam's step."""
+    import torch
+
+    from pvnet_data.pvnet.model import normalize
+    from pvnet_data.pvnet.targets import batch_targets
+    from pvnet_data.pvnet.train import pvnet_loss
+
+    opt = torch.optim.Adam(model.parameters(), 1e-3)
+
+    def step(b):
+        t = batch_targets(b, dev)
+        seg, vertex = model(normalize(b["image"].to(dev)))
+        loss, _, _ = pvnet_loss(seg, vertex, t["label"], t["vertex"])
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if dev.type == "cuda":
+            torch.cuda.synchronize()
+
+    step(batches[0])
+    t0 = time.perf_counter()
+    for b in batches:
+        step(b)
+    return args.batches * args.batch_size / (time.perf_counter() - t0)
 
 
 if __name__ == "__main__":

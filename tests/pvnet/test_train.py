@@ -93,3 +93,32 @@ def test_resume_changes_only_epochs_and_workers(tiny_data, tmp_path):
     assert after["train"]["epochs"] == 2 and after["train"]["workers"] == 1
     assert load_model(run)[0] is not None
     assert torch.load(run / "checkpoint.pt", weights_only=True)["epoch"] == 1
+
+
+def test_a_cpu_run_trains_the_plain_float32_path():
+    # On a CPU, bfloat16 autocast and channels-last convolutions are slower than the
+    # plain path (benchmarks/train_throughput.py --against): a run takes them only on
+    # CUDA, whatever train.amp says, and its step autocasts nothing.
+    import numpy as np
+
+    from pvnet_data.pvnet.data import ClassTable
+    from pvnet_data.pvnet.train import Dist, Trainer, _build_model
+
+    classes = ClassTable((1,), (np.zeros((9, 3)),), (0.1,), ("obj",))
+    cpu = torch.device("cpu")
+    model, optimizer, scheduler, scaler, amp_dtype = _build_model(TrainSpec(amp=True), classes, cpu)
+    assert amp_dtype is None and not scaler.is_enabled()
+    conv = model.backbone.conv1.weight
+    assert conv.dtype == torch.float32 and conv.is_contiguous()
+    assert not conv.is_contiguous(memory_format=torch.channels_last)
+    trainer = Trainer(model, optimizer, scheduler, scaler, None, TrainSpec(), cpu, Dist(), [], amp_dtype=amp_dtype,
+                      progress=False)
+    assert trainer.channels_last is False
+    seen = []
+    model.register_forward_hook(lambda m, i, o: seen.append((torch.is_autocast_enabled("cpu"), o[0].dtype)))
+    batch = {"image": torch.zeros(1, 32, 32, 3, dtype=torch.uint8), "mask": torch.zeros(1, 32, 32, dtype=torch.uint8),
+             "label": torch.zeros(1, 32, 32, dtype=torch.uint8),
+             "instance_keypoints": torch.full((1, 1, 9, 2), float("nan"), dtype=torch.float64),
+             "keypoints": torch.full((1, 9, 2), float("nan")), "class": torch.tensor([-1])}
+    trainer.run_step(batch)
+    assert seen == [(False, torch.float32)]
