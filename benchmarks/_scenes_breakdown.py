@@ -34,7 +34,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-__all__ = ["breakdown", "report_breakdown", "STEPS"]
+__all__ = ["breakdown", "plain_breakdown", "report_breakdown", "STEPS"]
 
 STEPS = ("shadow maps", "colour", "labels", "silhouettes", "read-back", "uploads", "encoding", "shard writing",
          "set-up", "other")
@@ -95,7 +95,8 @@ def _hooks():
     hooks = [(R, "_shadow_mapping_pass", "shadow maps", True, None), (R, "_forward_pass", None, True, _forward_step),
              (R, "read_color_buf", "read-back", False, None), (R, "read_depth_buf", "read-back", False, None),
              (R, "_read_main_framebuffer", "read-back", False, None), (R, "_update_context", "uploads", True, None),
-             (shards, "encode_image", "encoding", False, None), (executors, "write_shard", "shard writing", False, None),
+             (shards, "encode_image", "encoding", False, None),
+             (executors, "write_shard", "shard writing", False, None),
              (scenes.SceneContext, "setup", "set-up", False, None)]
     for name in ("render_object", "whole_silhouettes"):
         if hasattr(scenes, name):
@@ -104,6 +105,40 @@ def _hooks():
         if hasattr(adapter, name):
             hooks.append((adapter, name, "read-back", False, None))
     return hooks
+
+
+def _pyrender_hooks():
+    """The hooks of :func:`_hooks` that are pyrender's own (for a loop that has no pvnet-data)."""
+    import pyrender.renderer as prr
+
+    R = prr.Renderer
+    return [(R, "_shadow_mapping_pass", "shadow maps", True, None), (R, "_forward_pass", None, True, _forward_step),
+            (R, "read_color_buf", "read-back", False, None), (R, "read_depth_buf", "read-back", False, None),
+            (R, "_read_main_framebuffer", "read-back", False, None), (R, "_update_context", "uploads", True, None)]
+
+
+def plain_breakdown(loop, out_dir: Path) -> dict:
+    """The steps' seconds of ``loop(out_dir)`` (the plain pyrender loop: it
+    returns the views it wrote), pyrender's steps only; the rest, its
+    encoding and files among it, is "other"."""
+    import os
+
+    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+    clock = _Clock()
+    saved = []
+    for owner, attr, step, finish, pick in _pyrender_hooks():
+        saved.append((owner, attr, getattr(owner, attr)))
+        setattr(owner, attr, clock.wrap(saved[-1][2], step, finish, pick))
+    try:
+        t0 = time.perf_counter()
+        views = loop(out_dir)
+        total = time.perf_counter() - t0
+    finally:
+        for owner, attr, original in reversed(saved):
+            setattr(owner, attr, original)
+    seconds = dict(clock.seconds)
+    seconds["other"] = total - sum(v for k, v in seconds.items() if k != "other")
+    return {"total_s": total, "views": views, "seconds": seconds}
 
 
 def breakdown(recipe: Path, overrides: list[str], gl: str, out_dir: Path) -> dict:
@@ -141,7 +176,8 @@ def report_breakdown(rows: dict) -> None:
 
     labels = list(rows)
     print(f"\nwhere a view's time goes, ms a view (median of {len(next(iter(rows.values())))}; "
-          f"{next(iter(rows.values()))[0]['views']} views, end to end into shards, 1 worker)")
+          f"{next(iter(rows.values()))[0]['views']} views, 1 worker; ours end to end into shards, the plain loop "
+          "into files)")
     print(f"{'step':<16}" + "".join(f"{label:>16}" for label in labels))
     for step in (*STEPS, "total"):
         cells = []
@@ -149,3 +185,8 @@ def report_breakdown(rows: dict) -> None:
             per = [(r["total_s"] if step == "total" else r["seconds"][step]) / r["views"] for r in rows[label]]
             cells.append(f"{1e3 * statistics.median(per):16.1f}")
         print(f"{step:<16}" + "".join(cells))
+    if "plain loop" in rows and "after" in rows:
+        plain = statistics.median(r["total_s"] / r["views"] for r in rows["plain loop"])
+        colour = statistics.median(r["seconds"]["colour"] / r["views"] for r in rows["after"])
+        print(f"the plain loop's view over our colour pass (the same pass, pixel for pixel): {plain / colour:.2f}x, "
+              "the most ours can be against the loop while its colour stays as it is")

@@ -22,14 +22,21 @@ and where a scene view's time goes; all in one run, on this machine.
    depth (``SHADOWS_DIRECTIONAL | SHADOWS_SPOT``), then a ``SEG`` pass of
    the instances, and files written: the colour as JPEG, depth as a 16-bit
    PNG in millimetres, the instance ids as PNG (OpenCV). No physics, no
-   annotations beyond the id image, no whole silhouettes.
+   annotations beyond the id image, no whole silhouettes. Each side has its
+   own llvmpipe threads: the CLI asks for 1 a worker (``LP_NUM_THREADS``),
+   pyrender alone gets Mesa's default, every CPU; ``--lp-threads N`` gives
+   both N.
 2. **Where a view's time goes** (``--breakdown``): ``benchmarks/
    _scenes_breakdown.py``'s timers on ``render_dataset`` of the same recipe in
    a process of its own: shadow maps, colour, labels, silhouettes, read-back,
    uploads, encoding, shard writing, set-up, other, in ms a view. With
    ``--base CHECKOUT`` (a checkout of the code before a change, run with this
    venv's packages) the same is measured for it, alternating with this
-   checkout's, so that the two columns are before and after.
+   checkout's, so that the two columns are before and after; the plain loop's
+   own (pyrender's steps; its encoding and files are "other") is a third.
+   No view of ours can cost less than its colour pass, which is the loop's
+   too, pixel for pixel: the loop's total over that pass bounds what ours
+   can be against it.
 """
 
 from __future__ import annotations
@@ -171,6 +178,8 @@ def _timed(cmd: list[str], env: dict) -> float:
 def against_plain(args, tmp: Path) -> dict:
     w, h = (int(x) for x in args.size.split("x"))
     env = {**os.environ, "PYOPENGL_PLATFORM": "osmesa"}
+    if args.lp_threads:  # both sides' llvmpipe threads (pvnet-data's CLI asks for 1 a worker, pyrender alone all CPUs)
+        env["LP_NUM_THREADS"] = str(args.lp_threads)
     cli = [str(Path(sys.executable).with_name("pvnet-data")), "render", str(SCENES), "--set",
            f"scenes.count={args.scenes}", "--set", f"scenes.views={args.views}", "--workers", "1", "--quiet"]
     loop = [sys.executable, str(Path(__file__).resolve()), "--loop", "--scenes", str(args.scenes),
@@ -215,12 +224,27 @@ def _child_breakdown(args, checkout: Path, out: Path) -> dict:
     return json.loads(run.stdout.strip().splitlines()[-1])
 
 
+def _plain_child(args, out: Path) -> dict:
+    code = ("import sys, json; from pathlib import Path; sys.path.insert(0, sys.argv[1])\n"
+            "from _scenes_breakdown import plain_breakdown\nfrom scenes_plain_pyrender import plain_loop\n"
+            "n, v = int(sys.argv[3]), int(sys.argv[4])\n"
+            "r = plain_breakdown(lambda out: plain_loop(out, n, v, 640, 480), Path(sys.argv[2]))\n"
+            "print(json.dumps(r))\n")
+    run = subprocess.run([sys.executable, "-c", code, str(Path(__file__).resolve().parent), str(out),
+                          str(args.scenes), str(args.views)], capture_output=True, text=True, cwd=out.parent)
+    if run.returncode != 0:
+        raise SystemExit(f"the plain loop's breakdown failed:\n{run.stderr[-3000:]}")
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
 def breakdowns(args, tmp: Path) -> dict:
     sides = {"after": REPO} if args.base is None else {"before": args.base, "after": REPO}
-    rows: dict = {k: [] for k in sides}
+    rows: dict = {k: [] for k in (*sides, "plain loop")}
     for rep in range(args.repeat):
-        for label in (list(sides) if rep % 2 == 0 else list(sides)[::-1]):
-            rows[label].append(_child_breakdown(args, sides[label], tmp / f"bd-{label}{rep}"))
+        for label in (list(sides) + ["plain loop"] if rep % 2 == 0 else ["plain loop"] + list(sides)[::-1]):
+            out = tmp / f"bd-{label.replace(' ', '-')}{rep}"
+            rows[label].append(_plain_child(args, out) if label == "plain loop" else
+                               _child_breakdown(args, sides[label], out))
             print(f"  breakdown {label} {rep + 1}/{args.repeat}: {rows[label][-1]['total_s']:.1f} s", file=sys.stderr)
     return rows
 
@@ -233,6 +257,9 @@ def main() -> None:
     ap.add_argument("--size", default="640x480", help="the loop's image size (the recipe's is 640x480)")
     ap.add_argument("--parts", default="1", help="1: against the plain loop; 2: the breakdown (or --breakdown)")
     ap.add_argument("--breakdown", action="store_true", help="also part 2")
+    ap.add_argument("--lp-threads", type=int, default=None,
+                    help="1: LP_NUM_THREADS for both sides (default: each its own: the CLI 1 a worker, the loop "
+                         "Mesa's, every CPU)")
     ap.add_argument("--base", type=Path, default=None, help="2: a checkout of the code before, measured too")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--loop", action="store_true", help=argparse.SUPPRESS)

@@ -113,7 +113,10 @@ def _light(light, spare: dict) -> pyrender.Light:
     set in place, or a new one."""
     color, intensity = np.asarray(light.color, np.float64), float(light.intensity)
     kept = spare.get(light.kind)
-    made = kept.pop() if kept else (pyrender.DirectionalLight() if light.kind == "directional" else pyrender.SpotLight())
+    if kept:
+        made = kept.pop()
+    else:
+        made = pyrender.DirectionalLight() if light.kind == "directional" else pyrender.SpotLight()
     made.color, made.intensity = color, intensity
     if light.kind != "directional":
         made.outerConeAngle = light.cone_rad  # first: pyrender checks the inner angle against the outer
@@ -153,7 +156,8 @@ class _Built:
         """This build's lights by kind, for the next build."""
         spare: dict = {}
         for light in reversed(self.lights):
-            spare.setdefault("directional" if isinstance(light, pyrender.DirectionalLight) else "spot", []).append(light)
+            kind = "directional" if isinstance(light, pyrender.DirectionalLight) else "spot"
+            spare.setdefault(kind, []).append(light)
         return spare
 
 
@@ -234,7 +238,7 @@ class SceneGLContext:
         finally:
             for n, was in visible:
                 n.mesh.is_visible = was
-            b.pr.set_pose(node, pose)  # the same array: the kept shadow maps are still the scene's
+            b.pr.set_pose(node, pose)  # its pose again, bit for bit: the kept shadow maps are still the scene's
             b.camera.znear, b.camera.zfar = near_far
         return None if depth is None else np.ascontiguousarray(depth, dtype=np.float32)
 

@@ -113,7 +113,7 @@ def test_whole_silhouettes_in_the_scene_are_those_of_renders_alone(sphere):
     caster = SceneSphereCaster(cannot={3})
     assert whole_silhouettes(caster, "the scene", targets, K, W, H) == want
     assert [c[0] for c in caster.in_scene] == [0, 1]  # 2 has no tile, 3 the renderer cannot draw in the scene
-    assert len(caster.calls) == 4 and caster.calls[2][:2] == (W, H)  # all draws: 0, 1 in the scene, 2 in full, 3 by tile
+    assert len(caster.calls) == 4 and caster.calls[2][:2] == (W, H)  # draws: 0, 1 in the scene, 2 in full, 3 tiled
     j, tile, _, K_tile = caster.in_scene[1]
     assert tile in TILE_SIZES and np.array_equal(K_tile, shift_K(K, *render_tile(SphereCaster(), sphere, *poses[1], K,
                                                                                   None)[1:]))
