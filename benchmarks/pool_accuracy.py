@@ -5,13 +5,15 @@
 For ``--count`` pasted instances of the demo recipe (640x480, LINEMOD's K, the
 composites' views and lights), each a pool entry turned to a random roll and a
 random place in the middle 80 % of the image (composites use all of it, so
-the largest turns, towards the corners, are left out here) (``pvnet_data.generation.instance_pool.turn_camera``), the object is also
+the largest turns, towards the corners, are left out here)
+(``pvnet_data.generation.instance_pool.turn_camera``), the object is also
 rendered afresh at the pasted pose, with the entry's lights turned with the
 camera, and the two are compared inside the image: silhouette IoU and the
 share of differing pixels that lie on the rendered silhouette's rim; depth on
 the pixels both cover, away from the rim; colour on the pixels both cover,
-away from the rim. Prints medians and worst cases; ``--figure`` writes a few
-examples side by side (pasted, rendered, 4x their difference). Also times
+away from the rim; the whole silhouette's pixel count (``px_count_all``,
+which ``visib_fract`` divides by). Prints medians and worst cases; ``--figure``
+writes a few examples side by side (pasted, rendered, 4x their difference). Also times
 ``turn_camera`` against the colour render it replaces, in the same run.
 """
 
@@ -45,13 +47,13 @@ def main() -> None:
     from pvnet_data.spec import load_spec
 
     spec = load_spec(REPO / "recipes" / "demo.yaml", ["renders.count=0", "composites.pool={uses: 8, block: 64}"])
-    ctx = composite_context(spec, RendererFactory(args.gl, 1))
+    ctx = composite_context(spec, RendererFactory.for_spec(spec, args.gl, 1))
     model, K = ctx.models[0], np.asarray(spec.camera.K, np.float64)
     W, H = spec.camera.width, spec.camera.height
     vp, comp = spec.renders.viewpoints, spec.composites
     rng = np.random.default_rng(0)
     kernel = np.ones((3, 3), np.uint8)
-    stats = {k: [] for k in ("iou", "off_rim", "depth_med", "depth_p95", "colour")}
+    stats = {k: [] for k in ("iou", "off_rim", "depth_med", "depth_p95", "colour", "px_all")}
     examples, t_turn, t_render, refused = [], 0.0, 0.0, 0
     for k in range(args.count):
         entry = ctx.pool.entry(k // 32, model, k % 32)
@@ -63,7 +65,7 @@ def main() -> None:
         R, t = pose_from_view(entry.direction, inplane, entry.distance_m, model.info.center_3d, K, center)
         R_turn = R @ entry.R.T
         t0 = time.perf_counter()
-        pasted = turn_camera(entry.rgb, entry.depth, entry.x0, entry.y0, K, R_turn, W, H)
+        pasted = turn_camera(entry.rgb, entry.depth, K, R_turn, W, H, entry.extent)
         t1 = time.perf_counter()
         if pasted is None:  # a grazing turn: composites render such an instance afresh
             refused += 1
@@ -86,6 +88,7 @@ def main() -> None:
         differ = a ^ b
         stats["iou"].append(np.count_nonzero(a & b) / max(1, np.count_nonzero(a | b)))
         stats["off_rim"].append(np.count_nonzero(differ & ~rim) / max(1, np.count_nonzero(b)))
+        stats["px_all"].append(abs(pasted.px_count_all - rendered.px_count_all) / max(1, rendered.px_count_all))
         dz = np.abs(a_z[inner] - b_z[inner]) * 1000
         stats["depth_med"].append(float(np.median(dz)) if dz.size else 0.0)
         stats["depth_p95"].append(float(np.quantile(dz, 0.95)) if dz.size else 0.0)
@@ -104,6 +107,8 @@ def main() -> None:
     print(f"  silhouette IoU: median {np.median(s['iou']):.4f}, worst {s['iou'].min():.4f}")
     print(f"  differing pixels off the rendered rim, per rendered pixel: median {np.median(s['off_rim']):.5f}, "
           f"worst {s['off_rim'].max():.5f}")
+    print(f"  whole silhouette (px_count_all, which visib_fract divides by): relative difference median "
+          f"{np.median(s['px_all']):.4f}, worst {s['px_all'].max():.4f}")
     print(f"  depth, off the rim: median of medians {np.median(s['depth_med']):.3f} mm, "
           f"median of 95th percentiles {np.median(s['depth_p95']):.3f} mm, worst 95th {s['depth_p95'].max():.3f} mm")
     print(f"  colour, off the rim: mean abs difference median {np.median(s['colour']):.2f}, "
