@@ -8,6 +8,8 @@ test_bop_webdataset_import.py); and LINEMOD written as clean-pvnet ships it."""
 
 from __future__ import annotations
 
+import json
+
 import cv2
 import numpy as np
 import pytest
@@ -19,6 +21,15 @@ from conftest import DEMO_MESH, composite_changes
 RENDERS = {"renders": {"count": 5, "viewpoints": {"distance_m": [0.3, 0.5], "center_jitter_px": 30}},
            "objects.0.symmetries": {"discrete": [[-1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]]}}
 WDS_SOURCE = {**composite_changes(count=5), "renders.count": 4, "output.image_format": "jpg"}
+
+
+def read_json(path):
+    return json.loads(path.read_text())
+
+
+def read_mask(path):
+    """A BOP or LINEMOD mask image as a boolean array."""
+    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED) > 0
 
 
 @pytest.fixture(scope="session")

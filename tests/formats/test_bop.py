@@ -19,16 +19,10 @@ from pvnet_data.formats.common import ImportSettings
 from pvnet_data.formats.real import import_dataset
 from pvnet_data.renderers import RendererFactory
 
+from formats.conftest import read_json, read_mask
+
 pytestmark = pytest.mark.gl
 FACTORY = RendererFactory("osmesa", 1)
-
-
-def _json(path):
-    return json.loads(path.read_text())
-
-
-def _read_mask(path):
-    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED) > 0
 
 
 def test_bop_round_trip(renders, tmp_path):
@@ -79,11 +73,11 @@ def test_import_warns_and_counts_overlapping_masks(bop_composites, tmp_path, cap
     src = tmp_path / "bop"
     shutil.copytree(bop_composites, src)
     scene = src / "train" / "000001"
-    gt = _json(scene / "scene_gt.json")
+    gt = read_json(scene / "scene_gt.json")
     im = next(k for k, v in gt.items() if len(v) >= 2)
     a, b = (scene / "mask_visib" / f"{int(im):06d}_{g:06d}.png" for g in (0, 1))
-    first = _read_mask(a)
-    cv2.imwrite(str(b), ((_read_mask(b) | first) * 255).astype(np.uint8))  # the second claims the first's pixels
+    first = read_mask(a)
+    cv2.imwrite(str(b), ((read_mask(b) | first) * 255).astype(np.uint8))  # the second claims the first's pixels
     with caplog.at_level(logging.WARNING):
         rc = cli.main(["import", "bop", str(src), "--split", "train", "--out", str(tmp_path / "in"), "--workers", "1",
                        "--quiet", "--gl", "osmesa"])

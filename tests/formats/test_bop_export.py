@@ -17,19 +17,11 @@ from pvnet_data import DatasetError, OutputError, PvnetDataError, export_bop, ex
 from pvnet_data.renderers import RendererFactory
 
 from conftest import composite_changes
-from formats.conftest import RENDERS
+from formats.conftest import RENDERS, read_json, read_mask
 from raycast import raycast
 
 pytestmark = pytest.mark.gl
 FACTORY = RendererFactory("osmesa", 1)
-
-
-def _json(path):
-    return json.loads(path.read_text())
-
-
-def _read_mask(path):
-    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED) > 0
 
 
 # --- BOP ---------------------------------------------------------------------------
@@ -39,21 +31,21 @@ def test_bop_K_puts_pixel_centres_where_bops_renderer_samples(renders, bop_rende
     """BOP's renderer samples pixel (u, v) at (u + 0.5, v + 0.5) of the K it reads:
     ray casting there with the exported K must give the exported (and our) masks."""
     ds = open_dataset(renders)
-    cam = _json(bop_renders / "test" / "000001" / "scene_camera.json")
+    cam = read_json(bop_renders / "test" / "000001" / "scene_camera.json")
     for s in ds:
         K_file = np.reshape(cam[str(s["index"])]["cam_K"], (3, 3))
         np.testing.assert_allclose(K_file[:2, 2], s["K"][:2, 2] + 0.5, atol=1e-12)
         H, W = s["mask"].shape
         inst = s["instances"][0]
         hit, _ = raycast(mesh, inst["R"], inst["t"], K_file, W, H, x0=0.5, y0=0.5)
-        exported = _read_mask(bop_renders / "test" / "000001" / "mask" / f"{s['index']:06d}_000000.png")
+        exported = read_mask(bop_renders / "test" / "000001" / "mask" / f"{s['index']:06d}_000000.png")
         assert np.count_nonzero(hit ^ exported) <= max(2, 0.002 * hit.sum())
         assert np.count_nonzero(exported ^ (s["mask"] == 1)) == 0
 
 
 def test_boxes_are_bops_max_minus_min(renders, bop_renders):
     ds = open_dataset(renders)
-    info = _json(bop_renders / "test" / "000001" / "scene_gt_info.json")
+    info = read_json(bop_renders / "test" / "000001" / "scene_gt_info.json")
     for s in ds:
         ys, xs = np.nonzero(s["mask"] == 1)
         box = [xs.min(), ys.min(), xs.max() - xs.min(), ys.max() - ys.min()]
@@ -67,12 +59,12 @@ def test_boxes_are_bops_max_minus_min(renders, bop_renders):
 def test_px_count_valid_counts_occluded_pixels_with_depth(composites, bop_composites):
     ds = open_dataset(composites)
     scene = bop_composites / "train" / "000001"
-    info, differs = _json(scene / "scene_gt_info.json"), 0
+    info, differs = read_json(scene / "scene_gt_info.json"), 0
     for s in ds:
         depth = cv2.imread(str(scene / "depth" / f"{s['index']:06d}.png"), cv2.IMREAD_UNCHANGED)
         for g, entry in enumerate(info[str(s["index"])]):
-            full = _read_mask(scene / "mask" / f"{s['index']:06d}_{g:06d}.png")
-            visib = _read_mask(scene / "mask_visib" / f"{s['index']:06d}_{g:06d}.png")
+            full = read_mask(scene / "mask" / f"{s['index']:06d}_{g:06d}.png")
+            visib = read_mask(scene / "mask_visib" / f"{s['index']:06d}_{g:06d}.png")
             assert entry["px_count_valid"] == np.count_nonzero(full & (depth > 0))
             assert entry["px_count_visib"] == np.count_nonzero(visib)
             assert not np.any(visib & ~full)
@@ -85,14 +77,14 @@ def test_bop_writes_models_eval_masks_targets_and_per_part_cameras(renders, bop_
     for folder in ("models", "models_eval"):
         assert (bop_renders / folder / "models_info.json").is_file()
         assert (bop_renders / folder / "obj_000001.ply").is_file()
-    gt = _json(bop_renders / "test" / "000001" / "scene_gt.json")
-    t19 = _json(bop_renders / "test_targets_bop19.json")
-    t24 = _json(bop_renders / "test_targets_bop24.json")
+    gt = read_json(bop_renders / "test" / "000001" / "scene_gt.json")
+    t19 = read_json(bop_renders / "test_targets_bop19.json")
+    t24 = read_json(bop_renders / "test_targets_bop24.json")
     assert sorted((t["im_id"], t["obj_id"], t["inst_count"]) for t in t19) == \
         sorted((int(im), 1, len(v)) for im, v in gt.items())
     assert sorted(t["im_id"] for t in t24) == sorted(int(im) for im in gt)
     assert len(list((bop_renders / "test" / "000001" / "mask").glob("*.png"))) == len(ds)
-    cam, part = _json(bop_renders / "camera.json"), _json(bop_renders / "camera_renders.json")
+    cam, part = read_json(bop_renders / "camera.json"), read_json(bop_renders / "camera_renders.json")
     assert cam == part
     H, W = ds[0]["rgb"].shape[:2]
     assert (cam["width"], cam["height"]) == (W, H) and cam["cx"] == pytest.approx(ds[0]["K"][0, 2] + 0.5)
@@ -144,7 +136,7 @@ def test_bop_mask_visib_agrees_with_true_visibility(composites, bop_composites):
     extra = total = 0
     for s in ds:
         for g in range(len(s["instances"])):
-            visib = _read_mask(scene / "mask_visib" / f"{s['index']:06d}_{g:06d}.png")
+            visib = read_mask(scene / "mask_visib" / f"{s['index']:06d}_{g:06d}.png")
             ours = s["mask"] == g + 1
             assert not np.any(ours & ~visib)  # all that we call visible, BOP calls visible
             extra += np.count_nonzero(visib & ~ours)
@@ -211,10 +203,10 @@ def test_symmetries_are_exported(make_dataset, tmp_path):
     sym = {"discrete": [[-1, 0, 0, 0.01, 0, -1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]], "continuous": []}
     root = make_dataset("sym", **{**RENDERS, "objects.0.symmetries": sym, "objects.0.symmetric": True})
     bop = export_bop(root, tmp_path / "b", FACTORY, progress=False)
-    info = _json(bop / "models" / "models_info.json")["1"]
+    info = read_json(bop / "models" / "models_info.json")["1"]
     np.testing.assert_allclose(info["symmetries_discrete"][0], np.multiply(sym["discrete"][0],
                                [1, 1, 1, 1000, 1, 1, 1, 1000, 1, 1, 1, 1000, 1, 1, 1, 1]))
-    custom = _json(export_clean_pvnet(root, tmp_path / "c", progress=False) / "symmetry.json")
+    custom = read_json(export_clean_pvnet(root, tmp_path / "c", progress=False) / "symmetry.json")
     assert custom["symmetric"] is True
     np.testing.assert_allclose(custom["symmetries_discrete"][0], sym["discrete"][0])
 

@@ -20,18 +20,10 @@ from pvnet_data.formats.real import import_dataset
 from pvnet_data.renderers import RendererFactory
 
 from conftest import LINEMOD_K, composite_changes
-from formats.conftest import RENDERS
+from formats.conftest import RENDERS, read_json, read_mask
 
 pytestmark = pytest.mark.gl
 FACTORY = RendererFactory("osmesa", 1)
-
-
-def _json(path):
-    return json.loads(path.read_text())
-
-
-def _read_mask(path):
-    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED) > 0
 
 
 def _parse_ascii_ply(path):
@@ -66,8 +58,8 @@ def test_custom_writes_our_keypoints_and_cocos_annotations(mixed, custom_export)
     ds = open_dataset(mixed)
     o = ds.objects[1]
     np.testing.assert_allclose(np.loadtxt(custom_export / "fps.txt"), o["keypoints_3d"][:-1], atol=1e-12)
-    coco = _json(custom_export / "train.json")
-    index = _json(custom_export / "index.json")["exported"]
+    coco = read_json(custom_export / "train.json")
+    index = read_json(custom_export / "index.json")["exported"]
     by_id = {ds[i]["id"]: i for i in range(len(ds))}
     assert len(coco["images"]) == len(coco["annotations"]) == len(index)
     for img, ann, e in zip(coco["images"], coco["annotations"], index):
@@ -79,13 +71,13 @@ def test_custom_writes_our_keypoints_and_cocos_annotations(mixed, custom_export)
         np.testing.assert_allclose(ann["corner_3d"], o["corners_3d"], atol=1e-12)
         np.testing.assert_allclose(np.asarray(ann["pose"]), np.concatenate([inst["R"], inst["t"][:, None]], 1))
         assert img["file_name"] == f"data/custom/{e['file']}" and ann["cls"] == "cat" and ann["type"] == "real"
-        mask = _read_mask(custom_export / e["mask"])
+        mask = read_mask(custom_export / e["mask"])
         assert np.array_equal(mask, s["mask"] == e["instance"] + 1)
 
 
 def test_custom_skips_images_with_several_instances_of_the_object(mixed, custom_export):
     ds = open_dataset(mixed)
-    index = _json(custom_export / "index.json")
+    index = read_json(custom_export / "index.json")
     counts = {s["id"]: sum(i["obj_id"] == 1 for i in s["instances"]) for s in ds}
     assert {e["sample"] for e in index["exported"]} == {k for k, n in counts.items() if n == 1}
     assert {e["sample"] for e in index["skipped"]} == {k for k, n in counts.items() if n > 1}
