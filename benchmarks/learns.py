@@ -9,7 +9,11 @@ predicted and the true vectors (degrees, over object pixels), the keypoint error
 the diameter (whole images through voting and uncertainty-driven PnP). Writes
 RUN/learns.json and RUN/learns.png (the curves).
 
-    .venv/bin/python benchmarks/learns.py [--out /tmp/learns] [--epochs 12] [--chunks 3]
+    .venv/bin/python benchmarks/learns.py [--out /tmp/learns] [--epochs 12] [--chunks 3] [--quick]
+
+learns.json also has each phase's seconds (render, each chunk's training and
+measurement) and the load average at its end, and at the start: a run on a
+machine shared with other work says so.
 """
 
 from __future__ import annotations
@@ -20,6 +24,8 @@ import os
 import sys
 import time
 from pathlib import Path
+
+__all__ = ["make_spec", "vector_errors", "measure", "plot", "main"]
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -121,6 +127,63 @@ def plot(rows, path: Path) -> None:
     plt.close(fig)
 
 
+def _render_sets(args, hw) -> dict:
+    """The training and held-out renders (seeds 0 and 1); their part folders."""
+    from renderers import RendererFactory
+
+    from pvnet_data import render_dataset
+
+    sets = {}
+    for name, count, seed in (("train", args.train_renders, 0), ("held_out", args.held_renders, 1)):
+        spec = make_spec(args.out / "data" / name, count, seed, hw)
+        render_dataset(spec, RendererFactory("osmesa", 1), workers=1, progress=False, overwrite=True)
+        sets[name] = args.out / "data" / name / "renders"
+    return sets
+
+
+def _train_and_measure(args, hw, sets: dict, eval_sets: dict, phases: list) -> list:
+    """Train in ``args.chunks`` chunks (train(), then resume()), measuring after
+    each; the rows, and each phase's seconds and load average in ``phases``."""
+    from pvnet_data.pvnet.train import resume, train
+    from pvnet_data.spec import AugmentSpec, TrainSpec
+
+    run = args.out / "run"
+    if run.exists():
+        import shutil
+
+        shutil.rmtree(run)
+    spec = TrainSpec(epochs=max(1, args.epochs // args.chunks), batch_size=args.batch_size, lr=1e-3,
+                     lr_step_epochs=max(1, int(args.epochs * 0.75)), input_size=hw, val_every=10 ** 6,
+                     val_samples=args.measure, val_pose_samples=0, log_every=10, workers=args.workers,
+                     augment=AugmentSpec(crop_scale=(0.9, 1.1), rotate_p=0.5, rotate_deg=(-15, 15)))
+    rows = []
+    for c in range(args.chunks):
+        epochs = args.epochs * (c + 1) // args.chunks
+        t0 = time.perf_counter()
+        if c == 0:
+            train(spec.model_copy(update={"epochs": epochs}), [sets["train"]], [], run, device=args.device,
+                  progress=False)
+        else:
+            resume(run, {"epochs": epochs}, device=args.device, progress=False)
+        phases.append(_phase(f"train to epoch {epochs}", t0))
+        t0 = time.perf_counter()
+        row = {"epoch": epochs, **measure(run, eval_sets, args.device, args.measure, args.pose)}
+        phases.append(_phase(f"measure at epoch {epochs}", t0))
+        rows.append(row)
+        print(f"epoch {epochs}: " + "; ".join(
+            f"{k}: vote {v['vote_loss']:.4f}, angle {v['angle_deg']:.1f} deg, kp {v['kp_err_px']:.2f} px, "
+            f"ADD {100 * v['add_10']:.0f} %" for k, v in row.items() if k != "epoch"), flush=True)
+    return rows
+
+
+def _phase(name: str, t0: float) -> dict:
+    """A phase's seconds since ``t0`` and the load average at its end (is the machine idle?)."""
+    return {"phase": name, "s": time.perf_counter() - t0, "load_1min": os.getloadavg()[0]}
+
+
+QUICK = {"train_renders": 48, "held_renders": 16, "epochs": 2, "chunks": 2, "measure": 8, "pose": 4}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("/tmp/learns"))
@@ -134,57 +197,34 @@ def main() -> None:
     ap.add_argument("--measure", type=int, default=24, help="crops per set for loss, angle and keypoint error")
     ap.add_argument("--pose", type=int, default=16, help="whole images per set for ADD")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--quick", action="store_true", help="a smoke run of every phase (a few minutes): "
+                    + ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in QUICK.items()))
     args = ap.parse_args()
+    if args.quick:
+        vars(args).update(QUICK)
 
-    from renderers import RendererFactory
-
-    from pvnet_data import open_dataset, render_dataset
+    from pvnet_data import open_dataset
     from pvnet_data.pvnet.data import PVNetData, class_table
-    from pvnet_data.pvnet.train import resume, train
-    from pvnet_data.spec import AugmentSpec, TrainSpec
 
     hw = tuple(int(v) for v in args.size.split("x"))
+    load_start = os.getloadavg()
     t_start = time.perf_counter()
-    sets = {}
-    for name, count, seed in (("train", args.train_renders, 0), ("held_out", args.held_renders, 1)):
-        spec = make_spec(args.out / "data" / name, count, seed, hw)
-        render_dataset(spec, RendererFactory("osmesa", 1), workers=1, progress=False, overwrite=True)
-        sets[name] = args.out / "data" / name / "renders"
-    t_render = time.perf_counter() - t_start
+    sets = _render_sets(args, hw)
+    phases = [_phase("render", t_start)]
     ds = {k: open_dataset(p) for k, p in sets.items()}
     classes = class_table(list(ds.values()))
     eval_sets = {k: PVNetData([d], [(0, j) for j in range(len(d))], classes, hw, None) for k, d in ds.items()}
-
-    run = args.out / "run"
-    if run.exists():
-        import shutil
-
-        shutil.rmtree(run)
-    spec = TrainSpec(epochs=max(1, args.epochs // args.chunks), batch_size=args.batch_size, lr=1e-3,
-                     lr_step_epochs=max(1, int(args.epochs * 0.75)), input_size=hw, val_every=10 ** 6,
-                     val_samples=args.measure, val_pose_samples=0, log_every=10, workers=args.workers,
-                     augment=AugmentSpec(crop_scale=(0.9, 1.1), rotate_p=0.5, rotate_deg=(-15, 15)))
-    rows, t_train = [], 0.0
-    for c in range(args.chunks):
-        epochs = args.epochs * (c + 1) // args.chunks
-        t0 = time.perf_counter()
-        if c == 0:
-            train(spec.model_copy(update={"epochs": epochs}), [sets["train"]], [], run, device=args.device,
-                  progress=False)
-        else:
-            resume(run, {"epochs": epochs}, device=args.device, progress=False)
-        t_train += time.perf_counter() - t0
-        row = {"epoch": epochs, **measure(run, eval_sets, args.device, args.measure, args.pose)}
-        rows.append(row)
-        print(f"epoch {epochs}: " + "; ".join(
-            f"{k}: vote {v['vote_loss']:.4f}, angle {v['angle_deg']:.1f} deg, kp {v['kp_err_px']:.2f} px, "
-            f"ADD {100 * v['add_10']:.0f} %" for k, v in row.items() if k != "epoch"), flush=True)
-    result = {"rows": rows, "settings": {**vars(args), "out": str(args.out)}, "render_s": t_render,
-              "train_s": t_train, "total_s": time.perf_counter() - t_start, "cpus": os.cpu_count()}
+    rows = _train_and_measure(args, hw, sets, eval_sets, phases)
+    t_train = sum(p["s"] for p in phases if p["phase"].startswith("train"))
+    result = {"rows": rows, "settings": {**vars(args), "out": str(args.out)}, "render_s": phases[0]["s"],
+              "train_s": t_train, "measure_s": sum(p["s"] for p in phases if p["phase"].startswith("measure")),
+              "total_s": time.perf_counter() - t_start, "phases": phases, "load_average_start": load_start,
+              "load_average_end": os.getloadavg(), "cpus": os.cpu_count()}
     (args.out / "learns.json").write_text(json.dumps(result, indent=1))
     plot(rows, args.out / "learns.png")
-    print(f"wrote {args.out}/learns.json and learns.png in {result['total_s']:.0f} s "
-          f"(render {t_render:.0f} s, train {t_train:.0f} s)")
+    print(f"wrote {args.out}/learns.json and learns.png in {result['total_s']:.0f} s (render "
+          f"{result['render_s']:.0f} s, train {t_train:.0f} s, measure {result['measure_s']:.0f} s; load average "
+          f"{load_start[0]:.2f} at the start, {result['load_average_end'][0]:.2f} at the end)")
 
 
 if __name__ == "__main__":
