@@ -181,7 +181,7 @@ def _phase(name: str, t0: float) -> dict:
     return {"phase": name, "s": time.perf_counter() - t0, "load_1min": os.getloadavg()[0]}
 
 
-QUICK = {"train_renders": 48, "held_renders": 16, "epochs": 2, "chunks": 2, "measure": 8, "pose": 4}
+QUICK = {"train_renders": 48, "held_renders": 16, "epochs": 4, "chunks": 2, "measure": 8, "pose": 4}
 
 
 def main() -> None:
