@@ -8,6 +8,7 @@ import copy
 import importlib.util
 import json
 import os
+import signal
 import tempfile
 from pathlib import Path
 
@@ -17,6 +18,11 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 # The model-info cache (pvnet_data.assets.model_cache) of this test run: fresh, never the user's.
 os.environ["PVNET_DATA_CACHE"] = tempfile.mkdtemp(prefix="pvnet-data-test-cache-")
+# A suite started in the background of a shell without job control (`cmd &`, nohup, some CI runners)
+# inherits SIGINT ignored, and Python then installs no KeyboardInterrupt handler; the Ctrl-C tests
+# (in this process and in the commands they start, which would inherit it) need SIGINT delivered.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 DEMO_MESH = REPO / "recipes" / "assets" / "demo_object.obj"
 DEMO_OBJECT = {"id": 1, "name": "duck", "mesh": str(DEMO_MESH), "units": "m"}
 LINEMOD_K = [[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]]

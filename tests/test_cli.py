@@ -102,6 +102,7 @@ def test_truncate_command(write_spec, tmp_path):
 
 
 @pytest.mark.gl
+@pytest.mark.slow
 def test_import_export_commands(write_spec, tmp_path):
     spec = write_spec(**{"renders.count": 2})
     assert run("render", spec, "--workers", "1").returncode == 0

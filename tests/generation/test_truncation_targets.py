@@ -15,6 +15,7 @@ from pvnet_data.spec import load_spec
 from conftest import tiny_spec_dict
 
 
+@pytest.mark.slow
 def test_no_truncated_target_has_zero_visible_pixels(tmp_path):
     pytest.importorskip("embreex", reason="the ray-cast renderer needs embreex (the test extra)")
     from raycast import RaycastFactory

@@ -7,6 +7,7 @@ from __future__ import annotations
 import pytest
 
 torch = pytest.importorskip("torch", reason="model files are torch files (the train extra)")
+pytestmark = pytest.mark.torch  # deselected by the newest-releases run (.ci/run)
 
 from pvnet_data.errors import PvnetDataError  # noqa: E402
 from pvnet_data.pvnet.checkpoint import load_model  # noqa: E402

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch", reason="the training data are torch's (the train extra)")
+pytestmark = pytest.mark.torch  # deselected by the newest-releases run (.ci/run)
 
 from pvnet_data.errors import DatasetError  # noqa: E402
 from pvnet_data.geometry import project_points, rotation_about_axis  # noqa: E402

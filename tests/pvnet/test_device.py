@@ -7,6 +7,7 @@ from __future__ import annotations
 import pytest
 
 torch = pytest.importorskip("torch", reason="devices are torch's (the train extra)")
+pytestmark = pytest.mark.torch  # deselected by the newest-releases run (.ci/run)
 
 from pvnet_data.errors import PvnetDataError  # noqa: E402
 from pvnet_data.pvnet.device import default_device, resolve_device  # noqa: E402

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch", reason="the evaluator needs torch (the train extra)")
+pytestmark = pytest.mark.torch  # deselected by the newest-releases run (.ci/run)
 
 from pvnet_data import open_dataset  # noqa: E402
 from pvnet_data.pvnet.data import class_table  # noqa: E402

@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import pytest
 
 torch = pytest.importorskip("torch", reason="the hooks are the trainer's (the train extra)")
+pytestmark = pytest.mark.torch  # deselected by the newest-releases run (.ci/run)
 
 from pvnet_data.pvnet.hooks import Hook, MetricsLog, validation_line  # noqa: E402
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch", reason="the loader is torch's (the train extra)")
+pytestmark = pytest.mark.torch  # deselected by the newest-releases run (.ci/run)
 
 from pvnet_data.pvnet.loader import EpochBatches, epoch_order  # noqa: E402
 from pvnet_data.spec import AugmentSpec  # noqa: E402

@@ -6,6 +6,7 @@ from __future__ import annotations
 import pytest
 
 torch = pytest.importorskip("torch", reason="the model needs torch (the train extra)")
+pytestmark = pytest.mark.torch  # deselected by the newest-releases run (.ci/run)
 
 from pvnet_data.errors import PvnetDataError  # noqa: E402
 from pvnet_data.pvnet.model import PVNet, load_backbone_weights, normalize  # noqa: E402

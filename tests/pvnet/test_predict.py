@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch", reason="predicting needs torch (the train extra)")
+pytestmark = pytest.mark.torch  # deselected by the newest-releases run (.ci/run)
 
 from pvnet_data import metrics, open_dataset  # noqa: E402
 from pvnet_data.pvnet.data import PVNetData, class_table  # noqa: E402

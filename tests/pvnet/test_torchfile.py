@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 torch = pytest.importorskip("torch", reason="torch files need torch (the train extra)")
+pytestmark = pytest.mark.torch  # deselected by the newest-releases run (.ci/run)
 
 from pvnet_data.errors import PvnetDataError  # noqa: E402
 from pvnet_data.pvnet.torchfile import first_line, load_weights_only  # noqa: E402

@@ -9,6 +9,7 @@ import json
 import pytest
 
 torch = pytest.importorskip("torch", reason="training needs torch (the train extra)")
+pytestmark = pytest.mark.torch  # deselected by the newest-releases run (.ci/run)
 
 from pvnet_data.errors import PvnetDataError  # noqa: E402
 from pvnet_data.pvnet.checkpoint import load_model  # noqa: E402

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch", reason="the trainer needs torch (the train extra)")
+pytestmark = pytest.mark.torch  # deselected by the newest-releases run (.ci/run)
 
 from pvnet_data.pvnet.model import PVNet, normalize  # noqa: E402
 from pvnet_data.pvnet.trainer import pvnet_loss  # noqa: E402
