@@ -121,6 +121,7 @@ class BlenderProcess:
         self.blender_version = None
         self._answers = None
         self._log = None
+        self._pending = False  #: a request sent whose answer was not read (a call interrupted)
 
     @property
     def pid(self) -> int | None:
@@ -162,21 +163,27 @@ class BlenderProcess:
         """Send one request (starting the worker first if it is not running); its answer."""
         if self.proc is None:
             self._start()
+        self._pending = True
         try:
             write_message(self.proc.stdin, header, arrays)
         except (BrokenPipeError, OSError):
             raise PvnetDataError(f"cycles: the Blender worker is gone: {self._log_tail()}") from None
-        return self._receive(f"doing {header['op']!r}")
+        answer = self._receive(f"doing {header['op']!r}")
+        self._pending = False
+        return answer
 
     def close(self) -> None:
         if self.proc is None:
             return
         try:
+            if self._pending:  # a call cut short (Ctrl-C, a dead worker): its answer is never read, so no wait for it
+                raise OSError("a request is still open")
             write_message(self.proc.stdin, CLOSE)
             self.proc.stdin.close()
             self.proc.wait(timeout=10)
         except (OSError, subprocess.TimeoutExpired, ValueError):
             self.proc.kill()
+            self.proc.wait()
         self._answers.close()
         self._log.close()
         self.proc = None

@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import sys
 import traceback
 
@@ -421,6 +422,9 @@ class Worker:
 
 
 def main() -> int:
+    # Ctrl-C reaches the terminal's whole foreground group; it is pvnet-data's to handle (it stops and
+    # closes this worker), so that a render is never cut short here first and reported as a dead worker.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     answers = os.fdopen(int(sys.argv[1]), "wb")
     _quiet_stdout()
     requests = sys.stdin.buffer
