@@ -5,7 +5,8 @@ Blender's own environment (``bpy`` 5.0.1 and numpy < 2, see
 ``docs/design/cycles.md``): ``python cycles_worker.py FD`` reads requests from
 stdin and writes each answer to file descriptor FD, a pipe of its own, so that
 what Blender prints (``Fra:``, ``Saved:``) never mixes with the answers; its
-own stdout goes to stderr. It imports nothing of pvnet-data but
+own stdout goes to stderr. It ignores Ctrl-C: pvnet-data, which gets it too,
+stops and closes the worker. It imports nothing of pvnet-data but
 :mod:`cycles_protocol` (beside it), and knows nothing of specs: it gets
 geometry, materials, lights and an OpenCV camera, all in metres, and answers
 colour (linear, straight from Cycles' film) and the object-index pass, cut to
@@ -34,16 +35,13 @@ Requests (``op`` in the header):
 ``close``
     Exit.
 
-Every value comes derived (materials applied, lamp power in watts, the
-camera's depth range): the worker sets them in Blender and computes none.
-It is split by what each part holds: :class:`Film` (Cycles' settings, the
-render and reading it back), :class:`Worlds` (ambient and environment light),
-:class:`KeptObjects` (the object renders' meshes and point lamps),
-:class:`PlacedScene` (the placed scene), and :class:`Worker`, which owns them
-and answers the requests.
+Every value comes derived (materials applied, lamp power in watts, the camera's depth range): the
+worker sets them in Blender and computes none. It is split by what each part holds: :class:`Film`
+(Cycles' settings, the render and reading it back), :class:`Worlds` (ambient and environment light),
+:class:`KeptObjects` (the object renders' meshes and point lamps), :class:`PlacedScene` (the placed
+scene), and :class:`Worker`, which owns them and answers the requests.
 
-The camera is exactly the OpenCV K: see :func:`renderers.cycles_bpy.set_camera` and the derivation
-in ``docs/design/cycles.md``.
+The camera is exactly the OpenCV K: :func:`renderers.cycles_bpy.set_camera`, ``docs/design/cycles.md``.
 """
 
 from __future__ import annotations
@@ -422,9 +420,7 @@ class Worker:
 
 
 def main() -> int:
-    # Ctrl-C reaches the terminal's whole foreground group; it is pvnet-data's to handle (it stops and
-    # closes this worker), so that a render is never cut short here first and reported as a dead worker.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is pvnet-data's (module docstring)
     answers = os.fdopen(int(sys.argv[1]), "wb")
     _quiet_stdout()
     requests = sys.stdin.buffer
