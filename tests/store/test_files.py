@@ -50,7 +50,7 @@ def test_file_sha256_is_the_sha256_of_the_bytes(tmp_path):
     (tmp_path / "f").write_bytes(data)
     assert file_sha256(tmp_path / "f") == hashlib.sha256(data).hexdigest()
     (tmp_path / "e").write_bytes(b"")
-    assert file_sha256(tmp_path / "e") == "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855"
+    assert file_sha256(tmp_path / "e") == hashlib.sha256(b"").hexdigest()
 
 
 def test_listing_digest_is_relative_paths_and_sizes(tmp_path):
