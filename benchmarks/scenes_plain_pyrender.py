@@ -5,7 +5,8 @@ and where a scene view's time goes; all in one run, on this machine.
         [--size 640x480] [--breakdown] [--base CHECKOUT] [--parts 1,2] [--json FILE]
 
 1. **Against a plain pyrender loop.** The whole command ``pvnet-data render
-   recipes/scenes.yaml --set scenes.count=S --set scenes.views=V --workers 1``
+   recipes/scenes.yaml --set scenes.count=S --set scenes.views=V`` as a user
+   types it (a worker per CPU; ``--workers N`` passes N)
    (a process of its own: start-up, planning, physics, exact labels, whole
    silhouettes, shards, manifest) against the whole loop below run as a
    process of its own (``--loop``), S scenes x V views at 640x480 each, in
@@ -181,7 +182,9 @@ def against_plain(args, tmp: Path) -> dict:
     if args.lp_threads:  # both sides' llvmpipe threads (pvnet-data's CLI asks for 1 a worker, pyrender alone all CPUs)
         env["LP_NUM_THREADS"] = str(args.lp_threads)
     cli = [str(Path(sys.executable).with_name("pvnet-data")), "render", str(SCENES), "--set",
-           f"scenes.count={args.scenes}", "--set", f"scenes.views={args.views}", "--workers", "1", "--quiet"]
+           f"scenes.count={args.scenes}", "--set", f"scenes.views={args.views}", "--quiet"]
+    if args.workers is not None:  # left out: the command's own default, a worker per CPU
+        cli += ["--workers", str(args.workers)]
     loop = [sys.executable, str(Path(__file__).resolve()), "--loop", "--scenes", str(args.scenes),
             "--views", str(args.views), "--size", args.size]
     reps = []
@@ -257,6 +260,8 @@ def main() -> None:
     ap.add_argument("--size", default="640x480", help="the loop's image size (the recipe's is 640x480)")
     ap.add_argument("--parts", default="1", help="1: against the plain loop; 2: the breakdown (or --breakdown)")
     ap.add_argument("--breakdown", action="store_true", help="also part 2")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="1: the command's --workers (default: left out, as a user types it: a worker per CPU)")
     ap.add_argument("--lp-threads", type=int, default=None,
                     help="1: LP_NUM_THREADS for both sides (default: each its own: the CLI 1 a worker, the loop "
                          "Mesa's, every CPU)")
@@ -283,7 +288,9 @@ def main() -> None:
     print(f"\nload average {load[0]:.2f} at the start, {os.getloadavg()[0]:.2f} at the end; "
           f"{len(os.sched_getaffinity(0))} CPUs; OSMesa")
     if vs:
-        print(f"\n1. {vs['scenes']} scenes x {vs['views']} views, 640x480, 1 worker, whole command against whole loop")
+        workers = args.workers or f"{os.cpu_count()} (the default)"
+        print(f"\n1. {vs['scenes']} scenes x {vs['views']} views, 640x480, --workers {workers}, "
+              "whole command against whole loop")
         for r in vs["repeats"]:
             print(f"  pvnet-data render {r['ours']:.1f} s, plain pyrender loop {r['plain']:.1f} s: "
                   f"ours {r['ratio']:.2f}x the loop's speed ({r['order']})")
