@@ -76,6 +76,9 @@ class ObjectModel:
     info: ModelInfo
     digest: str  #: hash of the geometry and appearance as loaded
     hull_vertices: np.ndarray  #: (N, 3) vertices of the convex hull: their projection bounds the mesh's
+    #: Where a distractor mesh came from, as a sample's params record it (a BOP
+    #: models folder's: ``{"bop_models": folder as the spec writes it, "obj_id": id}``); None otherwise.
+    origin: dict | None = None
 
     @property
     def vertices(self) -> np.ndarray:

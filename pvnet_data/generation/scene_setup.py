@@ -58,12 +58,15 @@ class ChosenObject:
     own frame) and ``name``; ``model``, the spec's object it is an instance of
     (a target), or None (a distractor mesh or a primitive); ``kept``: the
     worker holds the mesh for every scene (objects, distractor meshes), so its
-    collision shape is made once; a primitive's is made for its scene."""
+    collision shape is made once; a primitive's is made for its scene;
+    ``origin``, a distractor mesh's (:attr:`~pvnet_data.assets.models.ObjectModel.origin`),
+    recorded in the params."""
 
     mesh: trimesh.Trimesh
     name: str
     model: ObjectModel | None = None
     kept: bool = True
+    origin: dict | None = None
 
     @property
     def obj_id(self) -> int | None:
@@ -125,7 +128,7 @@ def choose_objects(rng: np.random.Generator, sc, models: list[ObjectModel],
     if distractors:
         for _ in range(_count(rng, sc.distractors.count)):
             d = distractors[int(rng.integers(len(distractors)))]
-            chosen.append(ChosenObject(d.mesh, d.info.name))
+            chosen.append(ChosenObject(d.mesh, d.info.name, origin=d.origin))
     for _ in range(_count(rng, sc.distractors.primitives)):
         mesh, kind = primitive_mesh(rng, sc.distractors.primitive_size_m)
         chosen.append(ChosenObject(mesh, kind, kept=False))
@@ -220,14 +223,19 @@ def dress_scene(rng: np.random.Generator, sc, key: tuple, chosen: tuple[ChosenOb
     return Scene(key, objects, surfaces, lights, ambient, sc.lights.shadows, extent), texture_name
 
 
-def scene_params(scene_index: int, scene: Scene, texture_name: str, placement: Placement) -> dict:
+def scene_params(scene_index: int, scene: Scene, texture_name: str, placement: Placement,
+                 chosen: tuple[ChosenObject, ...] = ()) -> dict:
     """What every view's params say of its scene: its index, texture, physics
-    and placements, lights and each object's name, id, pose and material."""
+    and placements, lights and each object's name, id, pose and material, and
+    for a distractor mesh with an origin (``chosen``, in the scene's order) that
+    origin as ``distractor`` (a BOP models folder and object id)."""
+    origins = [c.origin for c in chosen] + [None] * (len(scene.objects) - len(chosen))
     return {"scene": scene_index, "texture": texture_name, "physics_steps": placement.steps,
             "at_rest": placement.at_rest, "placement_attempts": placement.attempts,
             "ambient": float(scene.ambient[0]), "lights": [light.params() for light in scene.lights],
             "objects": [{"name": o.name, "obj_id": o.obj_id, "T_world_from_obj": o.T_world_from_obj.tolist(),
-                         **o.material.params()} for o in scene.objects]}
+                         **o.material.params(), **({"distractor": origin} if origin else {})}
+                        for o, origin in zip(scene.objects, origins)]}
 
 
 def draw_camera(rng: np.random.Generator, sc, targets: tuple[int, ...], centres: np.ndarray,

@@ -149,7 +149,7 @@ class SceneContext:
         targets, centres = target_centres(chosen, placement.T_world_from_obj)
         scene, texture_name = dress_scene(rng, sc, (spec.seed, s), chosen, placement, centres, self.textures)
         self._setup = SetUp(s, scene, chosen, placement, targets, centres,
-                            scene_params(s, scene, texture_name, placement))
+                            scene_params(s, scene, texture_name, placement, chosen))
         return self._setup
 
     def make_sample(self, index: int) -> Sample | None:

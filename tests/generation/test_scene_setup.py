@@ -5,6 +5,8 @@ scene's params, each against what it must be worked out another way."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import trimesh
@@ -172,3 +174,26 @@ def test_the_scene_params_say_what_was_drawn(placed):
                      "color_scale": list(o.material.color_scale), "roughness": o.material.roughness,
                      "metallic": o.material.metallic}
     assert isinstance(placement, Placement) and len(params["lights"]) == len(scene.lights)
+
+
+def test_a_distractor_mesh_keeps_its_origin_in_the_params(placed, tmp_path):
+    spec, chosen, placement = placed
+    model = chosen[0].model
+    origin = {"bop_models": "tless/models", "obj_id": 5}
+    distractor = dataclasses.replace(model, origin=origin)  # as spec_distractors loads one of a BOP folder
+    sc = _spec(tmp_path, distractors={"count": [1, 1], "primitives": [0, 0]}).scenes
+    picked = choose_objects(np.random.default_rng(0), sc, [model], [distractor])
+    assert [c.origin for c in picked] == [None] * (len(picked) - 1) + [origin]
+    assert picked[-1].obj_id is None and picked[-1].mesh is model.mesh
+    mixed = chosen[:2] + (picked[-1],)  # two targets and the distractor, standing where placed put them
+    _, centres = target_centres(mixed, placement.T_world_from_obj)
+
+    class Textures:
+        def sample(self, rng, width, height):
+            return procedural_background(rng, width, height), "procedural"
+
+    scene, texture = dress_scene(np.random.default_rng(4), spec.scenes, (7, 0), mixed, placement, centres, Textures())
+    objects = scene_params(0, scene, texture, placement, mixed)["objects"]
+    assert [o.get("distractor") for o in objects] == [None, None, origin]
+    assert [o["obj_id"] for o in objects] == [model.info.obj_id, model.info.obj_id, None]
+    assert "distractor" not in scene_params(0, scene, texture, placement)["objects"][2]  # no origin given
