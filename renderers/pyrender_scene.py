@@ -50,7 +50,7 @@ from pvnet_data.geometry import camera_pose_gl_in_obj
 
 from .pyrender_adapter import adapt, kept_shadow_maps, render_colour, render_depth_region, with_bounds
 
-__all__ = ["SceneGLContext", "set_intrinsics"]
+__all__ = ["SceneGLContext", "metallic_roughness_image", "set_intrinsics"]
 
 _BUILDS = itertools.count()
 
@@ -70,24 +70,64 @@ def _index_color(j: int) -> np.ndarray:
     return np.array([k & 255, (k >> 8) & 255, (k >> 16) & 255], np.uint8)
 
 
+def _texture(image: np.ndarray, textures: dict, key=None) -> pyrender.Texture:
+    """A repeating RGB texture of ``image``, one per scene: ``textures`` holds
+    them by ``key`` (default: the ``id`` of the image's array), so that the
+    surfaces of one image share one."""
+    key = id(image) if key is None else key
+    texture = textures.get(key)
+    if texture is None:
+        sampler = pyrender.Sampler(wrapS=pyrender.constants.GLTF.REPEAT, wrapT=pyrender.constants.GLTF.REPEAT)
+        texture = textures[key] = pyrender.Texture(source=np.ascontiguousarray(image), source_channels="RGB",
+                                                   sampler=sampler)
+    return texture
+
+
+def metallic_roughness_image(surface) -> np.ndarray | None:
+    """A surface's roughness and metallic maps as the texture pyrender 0.1.45's
+    shader reads (``mesh.frag``: roughness x the texture's red, metallic x its
+    green; not glTF's green and blue): red its roughness map (255 where it has
+    none, times the roughness factor), green its metallic map (0 where none),
+    blue 0. None for a surface with neither."""
+    rough, metal = surface.roughness_map, surface.metallic_map
+    if rough is None and metal is None:
+        return None
+    shape = (rough if rough is not None else metal).shape[:2]
+    image = np.zeros((*shape, 3), np.uint8)
+    image[..., 0] = 255 if rough is None else rough
+    if metal is not None:
+        image[..., 1] = metal
+    return image
+
+
+def _surface_material(surface, textures: dict) -> pyrender.MetallicRoughnessMaterial:
+    """A lit room surface's material: its texture, factors and, from a PBR set,
+    its metallic-roughness texture (:func:`metallic_roughness_image`) and its
+    normal map (tangent space; pyrender's shader makes the tangents from the
+    texture coordinates' screen derivatives, so the mesh needs none)."""
+    f = surface.factors
+    maps = {}
+    if surface.roughness_map is not None or surface.metallic_map is not None:
+        key = ("mr", id(surface.roughness_map), id(surface.metallic_map))
+        maps["metallicRoughnessTexture"] = textures.get(key) or _texture(metallic_roughness_image(surface),
+                                                                          textures, key)
+    if surface.normal_map is not None:
+        maps["normalTexture"] = _texture(surface.normal_map, textures)
+    return pyrender.MetallicRoughnessMaterial(baseColorTexture=_texture(surface.texture, textures),
+                                              baseColorFactor=f.base_color, metallicFactor=f.metallic,
+                                              roughnessFactor=f.roughness, doubleSided=True, **maps)
+
+
 def _surface_mesh(surface, textures: dict) -> pyrender.Mesh:
-    """A room surface; ``textures`` holds the scene's pyrender textures by
-    image (``id`` of its array), so that surfaces of one image share one."""
+    """A room surface; ``textures`` holds the scene's pyrender textures
+    (:func:`_texture`)."""
     m = surface.mesh
     if surface.emissive:
         material = pyrender.MetallicRoughnessMaterial(baseColorFactor=[0.0, 0.0, 0.0, 1.0], emissiveFactor=surface.glow,
                                                       metallicFactor=0.0, roughnessFactor=1.0, doubleSided=True)
         uv = None
     else:
-        texture = textures.get(id(surface.texture))
-        if texture is None:
-            sampler = pyrender.Sampler(wrapS=pyrender.constants.GLTF.REPEAT, wrapT=pyrender.constants.GLTF.REPEAT)
-            texture = textures[id(surface.texture)] = pyrender.Texture(
-                source=np.ascontiguousarray(surface.texture), source_channels="RGB", sampler=sampler)
-        f = surface.factors
-        material = pyrender.MetallicRoughnessMaterial(baseColorTexture=texture, baseColorFactor=f.base_color,
-                                                      metallicFactor=f.metallic, roughnessFactor=f.roughness,
-                                                      doubleSided=True)
+        material = _surface_material(surface, textures)
         uv = np.asarray(m.visual.uv, np.float64)
     primitive = pyrender.Primitive(positions=np.asarray(m.vertices, np.float64),
                                    normals=np.asarray(m.vertex_normals, np.float64), texcoord_0=uv,

@@ -16,7 +16,7 @@ from pvnet_data.errors import DatasetError, SpecError
 from pvnet_data.store.files import listing_digest
 from pvnet_data.store.images import read_image_file
 
-__all__ = ["IMAGE_SUFFIXES", "CACHE_BYTES", "Backgrounds", "spec_backgrounds"]
+__all__ = ["IMAGE_SUFFIXES", "CACHE_BYTES", "Backgrounds", "image_problem", "spec_backgrounds"]
 
 log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
@@ -30,7 +30,7 @@ _SIGNATURES = (b"\xff\xd8\xff", b"\x89PNG\r\n\x1a\n")  # JPEG, PNG
 _TAIL_BYTES = 4096
 
 
-def _whole_image(path: Path) -> str | None:
+def image_problem(path: Path) -> str | None:
     """Why the file is not a whole JPEG or PNG, from its first and last bytes
     (None: it looks whole). A file cut short (a copy that stopped, a download
     that failed) keeps a valid header but lacks its last marker, and decodes to
@@ -67,7 +67,7 @@ class Backgrounds:
         self.unreadable: list[tuple[Path, str]] = []  # (file, why)
         if folder is not None:
             found = sorted(p for p in Path(folder).rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
-            why = [_whole_image(p) for p in found]
+            why = [image_problem(p) for p in found]
             self.files = [p for p, w in zip(found, why) if w is None]
             self.unreadable = [(p, w) for p, w in zip(found, why) if w is not None]
             what = "photo" if field == "backgrounds.dir" else "image"
@@ -119,8 +119,16 @@ class Backgrounds:
         photo, scaled so that the crop keeps the photo's aspect ratio. The
         array is an RGB view (``[..., ::-1]``) of a C-contiguous BGR buffer, so
         that OpenCV encodes the finished image without a reordering copy."""
+        image, name, _ = self.draw(rng, width, height)
+        return image, name
+
+    def draw(self, rng: np.random.Generator, width: int, height: int) -> tuple[np.ndarray, str, dict]:
+        """:meth:`sample`'s background and name, and how it was drawn (the same
+        draws): a photo's ``scale`` (from the photo to the scaled image),
+        ``x0``, ``y0`` (the crop's corner in the scaled image) and ``of`` (the
+        photo's width and height); empty for a procedural one."""
         if not self.files:
-            return procedural_background(rng, width, height), "procedural"
+            return procedural_background(rng, width, height), "procedural", {}
         path, image = self._draw(rng)
         h, w = image.shape[:2]
         scale = max(width / w, height / h) * rng.uniform(1.0, 1.5)
@@ -130,8 +138,8 @@ class Backgrounds:
         x0 = int(rng.integers(0, new_w - width + 1))
         y0 = int(rng.integers(0, new_h - height + 1))
         crop = np.ascontiguousarray(image[y0:y0 + height, x0:x0 + width])
-        return crop[..., ::-1], str(path.relative_to(self.folder))
-
+        how = {"scale": float(scale), "x0": x0, "y0": y0, "of": [int(w), int(h)]}
+        return crop[..., ::-1], str(path.relative_to(self.folder)), how
 
     def _draw(self, rng: np.random.Generator) -> tuple[Path, np.ndarray]:
         """A random photo that decodes (at least 2x2 pixels), drawn again from

@@ -45,12 +45,19 @@ class SceneObject:
 class SceneSurface:
     """A plane of the room: a mesh with texture coordinates in world
     coordinates, its texture (RGB uint8, repeated), and whether it glows (the
-    ceiling: drawn in its colour, unlit)."""
+    ceiling: drawn in its colour, unlit). A PBR material set's maps, where the
+    room has one (:class:`~pvnet_data.assets.texture_sets.RoomTexture`):
+    ``roughness_map`` and ``metallic_map`` (h, w) uint8, value / 255, each in
+    place of its constant; ``normal_map`` (h, w, 3) uint8, tangent space in
+    OpenGL's convention (tangent along +u, bitangent along +v)."""
 
     mesh: trimesh.Trimesh
     texture: np.ndarray
     emissive: bool = False
     roughness: float = ROOM_ROUGHNESS
+    roughness_map: np.ndarray | None = None
+    normal_map: np.ndarray | None = None
+    metallic_map: np.ndarray | None = None
 
     @property
     def glow(self) -> np.ndarray:
@@ -59,8 +66,10 @@ class SceneSurface:
 
     @property
     def factors(self) -> Factors:
-        """A lit surface's material: white times its texture, :attr:`roughness`, not metallic."""
-        return Factors(np.ones(4), float(self.roughness), 0.0)
+        """A lit surface's material: white times its texture, :attr:`roughness`,
+        not metallic; a map's factor 1 (the map's value is the surface's)."""
+        return Factors(np.ones(4), 1.0 if self.roughness_map is not None else float(self.roughness),
+                       1.0 if self.metallic_map is not None else 0.0)
 
 
 def lamp_power_w(intensity_cd: float) -> float:
@@ -75,7 +84,8 @@ class SceneLight:
     """``kind`` 'directional' (``direction`` only: where the light travels) or
     'spot' (at ``position``, aimed along ``direction``, cone of half angle
     ``cone_rad``); ``intensity`` in pyrender's units (lux for directional,
-    candela for spot lights): :attr:`power_w` for a backend in watts."""
+    candela for spot lights): :attr:`power_w` for a backend in watts;
+    ``drawn``, how a spot light was drawn (:func:`scene_lights`), for its params."""
 
     kind: str
     position: np.ndarray
@@ -83,6 +93,7 @@ class SceneLight:
     color: np.ndarray
     intensity: float
     cone_rad: float = 0.0
+    drawn: dict = field(default_factory=dict, compare=False)
 
     @property
     def T_world_from_light(self) -> np.ndarray:
@@ -98,8 +109,10 @@ class SceneLight:
         return float(self.intensity) if self.kind == "directional" else lamp_power_w(self.intensity)
 
     def params(self) -> dict:
+        """The light as drawn: kind, position, direction, colour, intensity, cone, and :attr:`drawn`."""
         return {"kind": self.kind, "position": self.position.tolist(), "direction": self.direction.tolist(),
-                "color": self.color.tolist(), "intensity": self.intensity, "cone_deg": float(np.degrees(self.cone_rad))}
+                "color": self.color.tolist(), "intensity": self.intensity, "cone_deg": float(np.degrees(self.cone_rad)),
+                **self.drawn}
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,12 +146,15 @@ def _plane(corners: np.ndarray, uv: np.ndarray) -> trimesh.Trimesh:
 
 
 def room_surfaces(size_m: float, height_m: float, tile_m: float, texture: np.ndarray,
-                  ceiling_color: np.ndarray) -> tuple[SceneSurface, ...]:
+                  ceiling_color: np.ndarray, maps: dict | None = None) -> tuple[SceneSurface, ...]:
     """The floor and four walls of a square room (centred on the origin, facing
-    inwards), one texture repeated every ``tile_m``, and a glowing ceiling."""
+    inwards), one texture repeated every ``tile_m``, and a glowing ceiling;
+    ``maps``: a PBR set's :class:`SceneSurface` maps by field name (none: the
+    constants), repeated with the texture."""
     h, s = float(height_m), float(size_m) / 2.0
+    maps = maps or {}
     floor = np.array([[-s, -s, 0.0], [s, -s, 0.0], [s, s, 0.0], [-s, s, 0.0]])
-    surfaces = [SceneSurface(_plane(floor, (floor[:, :2] + s) / tile_m), texture)]
+    surfaces = [SceneSurface(_plane(floor, (floor[:, :2] + s) / tile_m), texture, **maps)]
     for k in range(4):  # walls, each facing the room's centre
         a = np.radians(90.0 * k)
         c, si = np.cos(a), np.sin(a)
@@ -147,7 +163,7 @@ def room_surfaces(size_m: float, height_m: float, tile_m: float, texture: np.nda
         p0, p1 = np.array([c * s - si * s, si * s + c * s]), np.array([c * s + si * s, si * s - c * s])
         corners = np.array([[*p0, 0.0], [*p1, 0.0], [*p1, h], [*p0, h]])
         uv = np.array([[0.0, 0.0], [2 * s, 0.0], [2 * s, h], [0.0, h]]) / tile_m
-        surfaces.append(SceneSurface(_plane(corners, uv), texture))
+        surfaces.append(SceneSurface(_plane(corners, uv), texture, **maps))
     ceiling = np.array([[-s, -s, h], [-s, s, h], [s, s, h], [s, -s, h]])
     glow = np.broadcast_to(np.clip(np.asarray(ceiling_color) * 255.0 + 0.5, 0, 255).astype(np.uint8), (2, 2, 3))
     surfaces.append(SceneSurface(_plane(ceiling, np.array([[0, 0], [0, 1], [1, 1], [1, 0]], float)),
@@ -190,6 +206,9 @@ def scene_lights(rng: np.random.Generator, spec, poi: np.ndarray) -> tuple[tuple
         d = float(rng.uniform(*spec.spot_distance_m))
         offset = d * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         light_color = np.clip(1.0 - rng.uniform(0.0, 0.2, size=3), 0.0, 1.0)
+        irradiance = float(rng.uniform(*spec.spot_intensity))
+        drawn = {"distance_m": d, "elevation_deg": float(np.degrees(el)), "azimuth_deg": float(np.degrees(az)),
+                 "irradiance": irradiance}
         lights.append(SceneLight("spot", np.asarray(poi, float) + offset, -offset / d, light_color,
-                                 float(rng.uniform(*spec.spot_intensity) * d * d), float(np.radians(spec.spot_cone_deg))))
+                                 float(irradiance * d * d), float(np.radians(spec.spot_cone_deg)), drawn))
     return tuple(lights), np.full(3, rng.uniform(*spec.ambient))

@@ -28,6 +28,7 @@ import numpy as np
 import trimesh
 
 from pvnet_data.assets.models import ObjectModel
+from pvnet_data.assets.texture_sets import RoomTexture, draw_room_texture
 from pvnet_data.errors import SpecError
 from pvnet_data.generation.materials import draw_material
 from pvnet_data.generation.physics import CollisionShape, PlacementFailed, Room, settle
@@ -207,31 +208,38 @@ def target_centres(chosen: tuple[ChosenObject, ...],
 
 
 def dress_scene(rng: np.random.Generator, sc, key: tuple, chosen: tuple[ChosenObject, ...], placement: Placement,
-                centres: np.ndarray, textures) -> tuple[Scene, str]:
-    """The scene a renderer draws, and the name of the room's texture: each
+                centres: np.ndarray, textures) -> tuple[Scene, RoomTexture]:
+    """The scene a renderer draws, and the room's texture as drawn: each
     object placed in a material of its own (``scenes.materials``), the room
-    textured from ``textures`` (:class:`~pvnet_data.assets.backgrounds.Backgrounds`),
+    textured from ``textures`` (images, :class:`~pvnet_data.assets.backgrounds.Backgrounds`,
+    or PBR material sets, :class:`~pvnet_data.assets.texture_sets.TextureSets`),
     lit about the targets' mean centre (``centres``, :func:`target_centres`;
     ``scenes.lights``); ``key`` names it for the renderer (seed, scene)."""
     objects = tuple(SceneObject(c.mesh, T, draw_material(rng, sc.materials), c.obj_id, c.name)
                     for c, T in zip(chosen, placement.T_world_from_obj))
-    texture, texture_name = textures.sample(rng, TEXTURE_PX, TEXTURE_PX)
+    room = draw_room_texture(textures, rng, TEXTURE_PX)
     lights, ambient = scene_lights(rng, sc.lights, centres.mean(axis=0))
-    surfaces = room_surfaces(sc.room.size_m, sc.room.height_m, sc.room.texture_tile_m, np.ascontiguousarray(texture),
-                             lights[0].color)
+    maps = {f"{kind}_map": getattr(room, kind) for kind in ("roughness", "normal", "metallic")
+            if getattr(room, kind) is not None}
+    surfaces = room_surfaces(sc.room.size_m, sc.room.height_m, sc.room.texture_tile_m, room.color,
+                             lights[0].color, maps)
     extent = float(np.hypot(sc.room.size_m * np.sqrt(2), sc.room.height_m))
-    return Scene(key, objects, surfaces, lights, ambient, sc.lights.shadows, extent), texture_name
+    return Scene(key, objects, surfaces, lights, ambient, sc.lights.shadows, extent), room
 
 
-def scene_params(scene_index: int, scene: Scene, texture_name: str, placement: Placement,
+def scene_params(scene_index: int, scene: Scene, room: RoomTexture, placement: Placement,
                  chosen: tuple[ChosenObject, ...] = ()) -> dict:
-    """What every view's params say of its scene: its index, texture, physics
-    and placements, lights and each object's name, id, pose and material, and
-    for a distractor mesh with an origin (``chosen``, in the scene's order) that
-    origin as ``distractor`` (a BOP models folder and object id)."""
+    """What every view's params say of its scene: its index, the room's
+    texture (``texture``, its name; ``room_texture``, where it came from and
+    how it was drawn: :meth:`~pvnet_data.assets.texture_sets.RoomTexture.params`),
+    physics and placements, the lights as drawn (:meth:`~pvnet_data.generation.
+    scene.SceneLight.params`), the ambient light, and each object's name, id,
+    pose and material (its draw), and for a distractor mesh with an origin
+    (``chosen``, in the scene's order) that origin as ``distractor`` (a BOP
+    models folder and object id)."""
     origins = [c.origin for c in chosen] + [None] * (len(scene.objects) - len(chosen))
-    return {"scene": scene_index, "texture": texture_name, "physics_steps": placement.steps,
-            "at_rest": placement.at_rest, "placement_attempts": placement.attempts,
+    return {"scene": scene_index, "texture": room.name, "room_texture": room.params(),
+            "physics_steps": placement.steps, "at_rest": placement.at_rest, "placement_attempts": placement.attempts,
             "ambient": float(scene.ambient[0]), "lights": [light.params() for light in scene.lights],
             "objects": [{"name": o.name, "obj_id": o.obj_id, "T_world_from_obj": o.T_world_from_obj.tolist(),
                          **o.material.params(), **({"distractor": origin} if origin else {})}

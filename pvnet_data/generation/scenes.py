@@ -43,6 +43,7 @@ import numpy as np
 
 from pvnet_data.assets.backgrounds import Backgrounds
 from pvnet_data.assets.models import ObjectModel, load_distractors, mesh_files, spec_models
+from pvnet_data.assets.texture_sets import TextureSets, room_textures
 from pvnet_data.generation.annotations import add_keypoint_flags, instance_annotation, model_keypoints
 from pvnet_data.generation.jobs import PartPlan
 from pvnet_data.generation.physics import PHYSICS_VERSION, CollisionShape, collision_shape
@@ -66,12 +67,14 @@ __all__ = ["SceneContext", "scene_context", "scenes_plan", "scenes_assets", "sce
 SCENE_DISTRACTOR_ID_BASE = 2_000_000
 
 
-def scene_textures(spec) -> Backgrounds:
-    """The images the room's surfaces are textured with: ``scenes.room.textures_dir``,
-    else the spec's background photos, else procedural ones."""
+def scene_textures(spec) -> Backgrounds | TextureSets:
+    """What the room's surfaces are textured with: ``scenes.room.textures_dir``
+    (a folder of images, or of PBR material sets: :func:`~pvnet_data.assets.
+    texture_sets.room_textures`), else the spec's background photos, else
+    procedural ones."""
     room = spec.scenes.room
     if room.textures_dir is not None:
-        return Backgrounds(spec.resolve(room.textures_dir), spec.source, "scenes.room.textures_dir")
+        return room_textures(spec.resolve(room.textures_dir), spec.source, "scenes.room.textures_dir")
     folder = spec.resolve(spec.backgrounds.dir) if spec.backgrounds.dir is not None else None
     return Backgrounds(folder, spec.source)
 

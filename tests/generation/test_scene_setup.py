@@ -7,19 +7,21 @@ from __future__ import annotations
 
 import dataclasses
 
+import cv2
 import numpy as np
 import pytest
 import trimesh
 import yaml
 
+from pvnet_data.assets.backgrounds import Backgrounds
 from pvnet_data.assets.models import spec_models
 from pvnet_data.assets.synthetic import procedural_background
 from pvnet_data.errors import SpecError
 from pvnet_data.generation import scene_setup
 from pvnet_data.generation.physics import SettledScene, collision_shape
-from pvnet_data.generation.scene_setup import (CEILING, PLACEMENT_ATTEMPTS, WALL_MARGIN_M, ChosenObject, Placement,
-                                               choose_objects, draw_camera, dress_scene, place_objects, placement_rng,
-                                               scene_params, spec_room, target_centres)
+from pvnet_data.generation.scene_setup import (CEILING, PLACEMENT_ATTEMPTS, TEXTURE_PX, WALL_MARGIN_M, ChosenObject,
+                                               Placement, choose_objects, draw_camera, dress_scene, place_objects,
+                                               placement_rng, scene_params, spec_room, target_centres)
 from pvnet_data.spec import load_spec
 
 from conftest import tiny_spec_dict
@@ -159,14 +161,11 @@ def test_a_camera_outside_the_room_or_too_near_is_refused(placed, tmp_path):
 def test_the_scene_params_say_what_was_drawn(placed):
     spec, chosen, placement = placed
     _, centres = target_centres(chosen, placement.T_world_from_obj)
-
-    class Textures:
-        def sample(self, rng, width, height):
-            return procedural_background(rng, width, height), "procedural"
-
-    scene, texture = dress_scene(np.random.default_rng(4), spec.scenes, (7, 0), chosen, placement, centres, Textures())
-    params = scene_params(0, scene, texture, placement)
+    scene, room = dress_scene(np.random.default_rng(4), spec.scenes, (7, 0), chosen, placement, centres,
+                              Backgrounds(None))
+    params = scene_params(0, scene, room, placement)
     assert (params["scene"], params["texture"], params["placement_attempts"]) == (0, "procedural", 1)
+    assert params["room_texture"] == {"name": "procedural", "kind": "procedural"}
     assert len(scene.surfaces) == 6 and params["ambient"] == float(scene.ambient[0])
     for o, c, T, p in zip(scene.objects, chosen, placement.T_world_from_obj, params["objects"]):
         assert o.mesh is c.mesh and np.array_equal(o.T_world_from_obj, T) and o.obj_id == c.obj_id
@@ -174,6 +173,44 @@ def test_the_scene_params_say_what_was_drawn(placed):
                      "color_scale": list(o.material.color_scale), "roughness": o.material.roughness,
                      "metallic": o.material.metallic}
     assert isinstance(placement, Placement) and len(params["lights"]) == len(scene.lights)
+
+
+def test_the_params_hold_every_draw_of_the_scenes_generator(placed, tmp_path):
+    """The materials, the texture's crop, the lights and the ambient in the
+    params are the scene generator's draws, replayed here in dress_scene's order."""
+    spec, chosen, placement = placed
+    _, centres = target_centres(chosen, placement.T_world_from_obj)
+    (tmp_path / "photos").mkdir()
+    for k, size in enumerate(((700, 600), (900, 520))):
+        cv2.imwrite(str(tmp_path / "photos" / f"p{k}.png"), np.full((size[1], size[0], 3), 60 * k, np.uint8))
+    sc = spec.scenes.model_copy(update={"lights": spec.scenes.lights.model_copy(update={"spots": (2, 2)})})
+    scene, room = dress_scene(np.random.default_rng(9), sc, (7, 0), chosen, placement, centres,
+                              Backgrounds(tmp_path / "photos"))
+    params = scene_params(0, scene, room, placement)
+    rng, m, li = np.random.default_rng(9), sc.materials, sc.lights
+    for o in params["objects"]:
+        assert o["color_scale"] == rng.uniform(1 - m.color_jitter, 1 + m.color_jitter, size=3).tolist()
+        assert (o["roughness"], o["metallic"]) == (rng.uniform(*m.roughness), rng.uniform(*m.metallic))
+    k = int(rng.integers(2))
+    w, h = ((700, 600), (900, 520))[k]
+    scale = max(TEXTURE_PX / w, TEXTURE_PX / h) * rng.uniform(1.0, 1.5)
+    x0 = int(rng.integers(0, max(TEXTURE_PX, int(np.ceil(w * scale))) - TEXTURE_PX + 1))
+    y0 = int(rng.integers(0, max(TEXTURE_PX, int(np.ceil(h * scale))) - TEXTURE_PX + 1))
+    assert params["room_texture"] == {"name": f"p{k}.png", "kind": "image",
+                                      "crop": {"scale": scale, "x0": x0, "y0": y0, "of": [w, h]}}
+    ceiling, *spots = params["lights"]
+    assert ceiling["color"] == rng.uniform(*li.ceiling_color, size=3).tolist()
+    assert (ceiling["kind"], ceiling["intensity"]) == ("directional", rng.uniform(*li.ceiling_intensity))
+    assert len(spots) == int(rng.integers(2, 3)) == 2
+    for spot in spots:
+        el, az, d = rng.uniform(*li.spot_elevation_deg), rng.uniform(0, 360), rng.uniform(*li.spot_distance_m)
+        color = np.clip(1.0 - rng.uniform(0.0, 0.2, size=3), 0.0, 1.0).tolist()
+        irradiance = rng.uniform(*li.spot_intensity)
+        assert spot["elevation_deg"] == pytest.approx(el) and spot["azimuth_deg"] == pytest.approx(az)
+        assert (spot["kind"], spot["distance_m"], spot["color"], spot["irradiance"]) == ("spot", d, color, irradiance)
+        assert spot["intensity"] == pytest.approx(irradiance * d * d) and spot["cone_deg"] == pytest.approx(45.0)
+        np.testing.assert_allclose(np.linalg.norm(np.subtract(spot["position"], centres.mean(axis=0))), d)
+    assert params["ambient"] == rng.uniform(*li.ambient)
 
 
 def test_a_distractor_mesh_keeps_its_origin_in_the_params(placed, tmp_path):

@@ -15,6 +15,7 @@ from pvnet_data.generation.scene import Scene, SceneLight, SceneObject, room_sur
 from pvnet_data.geometry import look_at_R_cam_from_obj, make_T
 from pvnet_data.renderers import create_renderer
 
+from pbr_sets import look_at_floor, normal_rgb, pbr_scene, sun
 from raycast import raycast_scene
 
 pytestmark = pytest.mark.gl
@@ -201,3 +202,69 @@ def test_a_target_s_silhouette_in_the_scene_s_context_is_its_own_render_s(passes
     assert not drawn
     np.testing.assert_array_equal(again.rgb, view.rgb)
     np.testing.assert_array_equal(again.ids, view.ids)
+
+
+def test_a_pbr_set_s_colour_map_is_what_the_room_shows(renderer, tmp_path):
+    """Under ambient light alone a room pixel is pyrender's shading of the
+    colour map's texel, worked out here (sRGB decoded, times the ambient,
+    pyrender's gamma of 2.2); a folder holding the same picture as a plain
+    image gives the same pixels."""
+    import cv2
+
+    rgb = np.array([200, 60, 40])
+    scene = pbr_scene(tmp_path, "colour", (), ambient=0.8, color=tuple(rgb))
+    image, floor = look_at_floor(renderer, K, W, H, scene)
+    c = rgb / 255.0
+    linear = np.where(c > 0.04045, ((c + 0.055) / 1.055) ** 2.4, c / 12.92)
+    expected = np.rint(255.0 * np.clip((0.8 * linear) ** (1 / 2.2), 0, 1))
+    room = np.abs(image - expected).max(axis=2) <= 1
+    assert room[floor].all() and room.mean() > 0.95  # the floor, and the walls but the ceiling's rim
+    (tmp_path / "plain").mkdir()
+    cv2.imwrite(str(tmp_path / "plain" / "red.png"), np.full((600, 600, 3), rgb[::-1], np.uint8))
+    plain, _ = look_at_floor(renderer, K, W, H, pbr_scene(tmp_path, "plain", (), ambient=0.8, folder=tmp_path / "plain"))
+    np.testing.assert_array_equal(plain, image)
+
+
+def test_a_pbr_set_s_roughness_map_sets_the_highlight(renderer, tmp_path):
+    """A sun whose mirror image on the floor is in view: a smooth roughness map
+    (64 / 255) shows a highlight that a rough one (255) spreads out, and a map
+    of one value draws what that roughness as a constant draws (the map is
+    read where pyrender's shader reads roughness)."""
+    lights = [sun(-np.array([0.0, 1.2, 1.0]))]  # travelling down towards -y: mirrored into the camera at AT
+    smooth, floor = look_at_floor(renderer, K, W, H, pbr_scene(tmp_path, "smooth", lights, roughness_value=64))
+    rough, _ = look_at_floor(renderer, K, W, H, pbr_scene(tmp_path, "rough", lights, roughness_value=255))
+    constant, _ = look_at_floor(renderer, K, W, H, pbr_scene(tmp_path, "constant", lights, roughness=64 / 255))
+    assert smooth[floor].sum(axis=1).max() > rough[floor].sum(axis=1).max() + 90
+    assert np.abs(smooth - rough)[floor].max() > 60
+    assert np.abs(smooth - constant).max() <= 2
+
+
+def test_a_pbr_set_s_normal_map_tilts_the_shading(renderer, tmp_path):
+    """A sun from +x (travelling towards -x): the floor's texture u runs along
+    +x and v along +y, so a normal map tilted towards +u faces the sun and is
+    brighter than a flat one, towards -u darker, and towards +v (away from the
+    sun's plane) darker too, by Lambert's cosine (n . l over the flat
+    floor's); a flat map draws what no map does; a NormalDX map is its
+    NormalGL twin with green flipped."""
+    lights = [sun([-1.0, 0.0, -1.0])]
+    tilt = np.sin(np.radians(30.0)), np.cos(np.radians(30.0))
+
+    floor = None
+
+    def floor_mean(key, **maps):
+        nonlocal floor
+        image, floor = look_at_floor(renderer, K, W, H, pbr_scene(tmp_path, key, lights, roughness_value=255, **maps))
+        return image, float(np.median(image[floor][:, 0]))  # red, the colour map's brightest channel
+
+    none, _ = floor_mean("none")
+    flat, flat_lit = floor_mean("flat", normal=(128, 128, 255))  # 128 / 255 is a hair off 0.5: lit the same
+    assert np.abs(flat - none)[floor].max() <= 1  # (the walls, lit at grazing angles, show the hair)
+    _, plus_u = floor_mean("+u", normal=normal_rgb([tilt[0], 0, tilt[1]]))
+    _, minus_u = floor_mean("-u", normal=normal_rgb([-tilt[0], 0, tilt[1]]))
+    plus_v, plus_v_lit = floor_mean("+v", normal=normal_rgb([0, tilt[0], tilt[1]]))
+    cos = {"+u": np.cos(np.radians(15.0)), "-u": np.cos(np.radians(75.0)), "+v": tilt[1] * np.sqrt(0.5)}
+    for name, got in (("+u", plus_u), ("-u", minus_u), ("+v", plus_v_lit)):  # linear light ~ pixel ** 2.2
+        assert (got / flat_lit) ** 2.2 == pytest.approx(cos[name] / np.sqrt(0.5), rel=0.08), name
+    r, g, b = normal_rgb([0, tilt[0], tilt[1]])
+    dx, _ = floor_mean("+v dx", normal=(r, 255 - g, b), normal_word="NormalDX")
+    np.testing.assert_array_equal(dx, plus_v)
