@@ -36,8 +36,6 @@ def raycast_scene(scene, R, t, K, width, height):
     import trimesh
 
     pytest.importorskip("embreex", reason="ground-truth ray casting needs embreex (the test extra)")
-    from trimesh.ray.ray_pyembree import RayMeshIntersector
-
     parts, owner = [], []
     for j, obj in enumerate(scene.objects):
         m = obj.mesh.copy()
@@ -49,18 +47,29 @@ def raycast_scene(scene, R, t, K, width, height):
         owner.append(np.zeros(len(surface.mesh.faces), int))
     world = trimesh.util.concatenate([trimesh.Trimesh(p.vertices, p.faces, process=False) for p in parts])
     owner = np.concatenate(owner)
+    face, z = raycast_faces(world, R, t, K, width, height)
+    return np.where(face >= 0, owner[np.maximum(face, 0)], 0).astype(np.int32), z
+
+
+def raycast_faces(mesh, R, t, K, width, height):
+    """``(face, z)`` at the centre of every pixel: the index of the triangle of
+    ``mesh`` (posed by R, t) a ray first hits, -1 for none, and its depth (0 for none)."""
+    import pytest
+
+    pytest.importorskip("embreex", reason="ground-truth ray casting needs embreex (the test extra)")
+    from trimesh.ray.ray_pyembree import RayMeshIntersector
+
     vv, uu = np.mgrid[0:height, 0:width].astype(np.float64)
     pix = np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)], axis=1)
     dirs = (pix @ np.linalg.inv(K).T) @ np.asarray(R)
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     origin = -np.asarray(R).T @ np.asarray(t)
-    tri, ray, locs = RayMeshIntersector(world).intersects_id(np.repeat(origin[None], len(dirs), 0), dirs,
-                                                            multiple_hits=False, return_locations=True)
-    ids = np.zeros(len(dirs), np.int32)
-    z = np.zeros(len(dirs))
-    ids[ray] = owner[tri]
+    tri, ray, locs = RayMeshIntersector(mesh).intersects_id(np.repeat(origin[None], len(dirs), 0), dirs,
+                                                           multiple_hits=False, return_locations=True)
+    face, z = np.full(len(dirs), -1), np.zeros(len(dirs))
+    face[ray] = tri
     z[ray] = (locs @ np.asarray(R).T + np.asarray(t))[:, 2]
-    return ids.reshape(height, width), z.reshape(height, width)
+    return face.reshape(height, width), z.reshape(height, width)
 
 
 class RaycastRenderer:

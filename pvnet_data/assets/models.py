@@ -8,6 +8,7 @@ the 3D bounding box and its centre, and the FPS keypoints.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -21,12 +22,13 @@ from pvnet_data.errors import ModelError
 from pvnet_data.geometry import bbox_corners
 from pvnet_data.keypoints import surface_keypoints
 from pvnet_data.spec import MESH_SUFFIXES
-from pvnet_data.store.files import atomic_path
+from pvnet_data.spec.bop import bop_model_file, ply_texture_name, read_models_info
+from pvnet_data.store.files import atomic_path, listing_digest
 
 __all__ = ["UNIT_SCALE", "MESH_SUFFIXES", "ModelInfo", "ObjectModel", "hull_points", "exact_diameter",
            "load_mesh", "load_model", "spec_models", "vertex_colors", "model_ply_bytes", "write_ply",
            "model_from_dataset", "scale_symmetries", "symmetries_in_metres", "spec_symmetries", "mesh_files",
-           "load_distractors"]
+           "load_distractors", "spec_distractors", "distractors_digest"]
 
 #: Metres per unit of a mesh file.
 UNIT_SCALE = {"m": 1.0, "cm": 0.01, "mm": 0.001}
@@ -309,3 +311,46 @@ def load_distractors(folder: Path, units: str, id_base: int) -> list[ObjectModel
     never annotated: one keypoint, few surface samples)."""
     return [load_model(path, units, id_base + k, path.stem, keypoint_count=1, surface_samples=100)
             for k, path in enumerate(mesh_files(folder))]
+
+
+def _bop_distractor_ids(folder: Path, ids) -> list[int]:
+    """``ids`` of a BOP distractors section, or (None) every object of its folder."""
+    return list(ids) if ids is not None else sorted(int(k) for k in read_models_info(folder))
+
+
+def spec_distractors(spec, section, id_base: int) -> list[ObjectModel]:
+    """The distractors of a spec's ``distractors`` section (composites' or
+    scenes', :class:`~pvnet_data.spec.bop.DistractorSource`): the meshes under
+    ``dir`` (:func:`load_distractors`), or the objects ``ids`` of the BOP
+    models folder ``bop_models`` in millimetres, each with its vertex colours
+    or the texture its PLY names, as :func:`load_model` reads any mesh, and its
+    :attr:`ObjectModel.origin` (the folder as the spec writes it, the BOP id)
+    for the params; ids from ``id_base`` on; none for neither."""
+    if section.dir is not None:
+        return load_distractors(spec.resolve(section.dir), section.units, id_base)
+    if section.bop_models is None:
+        return []
+    folder = spec.resolve(section.bop_models)
+    return [dataclasses.replace(load_model(folder / bop_model_file(i), "mm", id_base + k, f"obj_{i:06d}",
+                                           keypoint_count=1, surface_samples=100),
+                                origin={"bop_models": str(section.bop_models), "obj_id": i})
+            for k, i in enumerate(_bop_distractor_ids(folder, section.ids))]
+
+
+def distractors_digest(spec, section) -> str | None:
+    """What identifies the files a ``distractors`` section reads (their paths
+    and sizes, :func:`~pvnet_data.store.files.listing_digest`), for the spec
+    hash: the meshes under ``dir``, or a BOP folder's models_info.json and the
+    plys of ``ids`` with the textures they name; None for neither."""
+    if section.dir is not None:
+        folder = spec.resolve(section.dir)
+        return listing_digest(hashlib.sha256(), folder, mesh_files(folder)).hexdigest()
+    if section.bop_models is None:
+        return None
+    folder = spec.resolve(section.bop_models)
+    files = [folder / "models_info.json"]
+    for i in _bop_distractor_ids(folder, section.ids):
+        ply = folder / bop_model_file(i)
+        texture = ply_texture_name(ply)
+        files += [ply] if texture is None else [ply, folder / texture]
+    return listing_digest(hashlib.sha256(b"bop_models\n"), folder, files).hexdigest()

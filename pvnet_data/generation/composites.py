@@ -42,7 +42,7 @@ import cv2
 import numpy as np
 
 from pvnet_data.assets.backgrounds import Backgrounds, spec_backgrounds
-from pvnet_data.assets.models import ObjectModel, load_distractors, mesh_files, spec_models
+from pvnet_data.assets.models import ObjectModel, distractors_digest, spec_distractors, spec_models
 from pvnet_data.errors import DatasetError
 from pvnet_data.generation.annotations import add_keypoint_flags, instance_annotation, model_keypoints
 from pvnet_data.generation.blending import paste
@@ -55,7 +55,7 @@ from pvnet_data.generation.warp import warp_box, warp_placed
 from pvnet_data.geometry import bop_bbox_extent, rotation_about_axis
 from pvnet_data.placed import Placed
 from pvnet_data.store.dataset import open_dataset
-from pvnet_data.store.files import listing_digest, shards_digest
+from pvnet_data.store.files import shards_digest
 from pvnet_data.store.sample import Sample
 
 __all__ = ["CompositeContext", "composite_context", "composites_plan", "composites_assets", "open_source",
@@ -88,11 +88,11 @@ class Layer:
 
 
 def distractor_digests(spec) -> dict:
+    """The digest of the distractor files (a folder's meshes, or a BOP models
+    folder's), for the spec hash; empty without distractors."""
     comp = spec.composites
-    if comp is None or comp.distractors.dir is None:
-        return {}
-    folder = spec.resolve(comp.distractors.dir)
-    return {"distractors": listing_digest(hashlib.sha256(), folder, mesh_files(folder)).hexdigest()}
+    digest = None if comp is None else distractors_digest(spec, comp.distractors)
+    return {} if digest is None else {"distractors": digest}
 
 
 def source_digest(spec) -> str:
@@ -131,8 +131,7 @@ class CompositeContext:
     def create(cls, spec, renderer_factory) -> "CompositeContext":
         comp = spec.composites
         models = spec_models(spec)
-        distractors = [] if comp.distractors.dir is None else \
-            load_distractors(spec.resolve(comp.distractors.dir), comp.distractors.units, DISTRACTOR_ID_BASE)
+        distractors = spec_distractors(spec, comp.distractors, DISTRACTOR_ID_BASE)
         renderer = spec_renderer(renderer_factory, spec)
         for m in models + distractors:
             renderer.add_object(m.info.obj_id, m.mesh)
@@ -255,6 +254,8 @@ class CompositeContext:
             for _ in range(int(rng.integers(comp.distractors.count[0], comp.distractors.count[1] + 1))):
                 model = self.distractors[int(rng.integers(len(self.distractors)))]
                 layers.append(self._instance_layer(rng, index, model, False))
+                if model.origin is not None:  # a BOP folder's object: which one, in the layer's params
+                    layers[-1].params["distractor"] = model.origin
         order = rng.permutation(len(layers))  # random 2D order: later layers are in front
         layers = [layers[i] for i in order]
         if comp.occlusion_mode == "depth":

@@ -57,12 +57,14 @@ def spec_inputs(spec: DatasetSpec) -> tuple[Path, ...]:
         paths.append(spec.resolve(spec.backgrounds.dir))
     comp = spec.composites
     if comp is not None:
-        if comp.distractors.dir is not None:
-            paths.append(spec.resolve(comp.distractors.dir))
+        for folder in (comp.distractors.dir, comp.distractors.bop_models):
+            if folder is not None:
+                paths.append(spec.resolve(folder))
         if comp.source != "render":
             paths.append(dataset_root(spec.resolve(Path(comp.source))))
     if spec.scenes is not None:
-        for folder in (spec.scenes.room.textures_dir, spec.scenes.distractors.dir):
+        sc = spec.scenes
+        for folder in (sc.room.textures_dir, sc.distractors.dir, sc.distractors.bop_models):
             if folder is not None:
                 paths.append(spec.resolve(folder))
     return tuple(p for p in paths if p is not None)

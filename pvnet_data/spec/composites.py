@@ -3,11 +3,11 @@ and distractors pasted onto photos, with occlusion and blending)."""
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Literal, Optional
 
 from pydantic import Field, field_validator, model_validator
 
+from pvnet_data.spec.bop import DistractorSource
 from pvnet_data.spec.renders import LightingSpec, ViewpointSpec
 from pvnet_data.spec.scenes import MaterialSpec
 from pvnet_data.spec.types import _Frozen, _range
@@ -17,10 +17,11 @@ __all__ = ["BLEND_MODES", "DistractorSpec", "PoolSpec", "CompositeSpec"]
 BLEND_MODES = ("none", "gaussian", "box", "motion", "poisson")
 
 
-class DistractorSpec(_Frozen):
-    dir: Optional[Path] = None
-    units: Literal["m", "cm", "mm"] = "m"
-    count: _range(0, 16, integer=True) = (0, 2)
+class DistractorSpec(DistractorSource):
+    """``composites.distractors``: meshes pasted unannotated, from a folder
+    (``dir``, ``units``) or a BOP models folder (``bop_models``, ``ids``)."""
+
+    count: _range(0, 16, integer=True) = (0, 2)  #: per composite
 
 
 class PoolSpec(_Frozen):

@@ -19,6 +19,7 @@ from typing import Literal, Optional
 
 from pydantic import Field, model_validator
 
+from pvnet_data.spec.bop import DistractorSource
 from pvnet_data.spec.types import _Frozen, _range
 
 __all__ = ["MaterialSpec", "SceneRoomSpec", "SceneLightsSpec", "SceneCameraSpec", "SceneDistractorSpec",
@@ -74,10 +75,11 @@ class SceneCameraSpec(_Frozen):
     max_redraws: int = Field(50, ge=0, le=10_000)
 
 
-class SceneDistractorSpec(_Frozen):
-    dir: Optional[Path] = None  #: distractor meshes, as composites' distractors
-    units: Literal["m", "cm", "mm"] = "m"
-    count: _range(0, 64, integer=True) = (0, 0)  #: of the meshes under dir, per scene
+class SceneDistractorSpec(DistractorSource):
+    """``scenes.distractors``: meshes dropped with the objects, never annotated,
+    as composites' (``dir`` and ``units``, or ``bop_models`` and ``ids``), and primitives."""
+
+    count: _range(0, 64, integer=True) = (0, 0)  #: of those meshes, per scene
     primitives: _range(0, 64, integer=True) = (2, 4)  #: boxes, cylinders, spheres and cones per scene
     primitive_size_m: _range(0.005, 5) = (0.03, 0.12)
 

@@ -1,14 +1,17 @@
 """Object models (pvnet_data.assets.models): loading, units, exact diameter,
-the model info (keypoints from tests/test_keypoints.py's FPS), bad meshes named."""
+the model info (keypoints from tests/test_keypoints.py's FPS), bad meshes named;
+distractors of a BOP models folder with their colours and textures, and the digest of what they read."""
 
 from __future__ import annotations
+
+import hashlib
 
 import numpy as np
 import pytest
 import trimesh
 
 from pvnet_data.errors import ModelError
-from pvnet_data.assets.models import exact_diameter, load_model
+from pvnet_data.assets.models import distractors_digest, exact_diameter, load_model, spec_distractors, vertex_colors
 
 from conftest import DEMO_MESH
 
@@ -66,3 +69,62 @@ def test_glb_loads_with_its_texture(tmp_path):
     assert g.mesh.visual.kind == "texture" and len(g.faces) == len(m.faces)
     assert g.info.diameter == pytest.approx(m.info.diameter, rel=1e-6)
     np.testing.assert_allclose(g.info.keypoints_3d[-1], m.info.center_3d, atol=1e-6)
+
+
+def _bop_spec(tmp_path, **distractors):
+    import yaml
+
+    from pvnet_data.spec import load_spec
+
+    from conftest import tiny_spec_dict
+
+    spec = tiny_spec_dict(tmp_path / "out", composites={"count": 1, "distractors": distractors})
+    (tmp_path / "spec.yaml").write_text(yaml.safe_dump(spec))
+    return load_spec(tmp_path / "spec.yaml")
+
+
+def test_bop_distractors_load_in_mm_with_their_colours_and_texture(tmp_path):
+    from PIL import Image
+
+    from tiny_bop import EXTENTS_MM, TEXTURE_COLOURS, VERTEX_COLOURS, write_bop_models
+
+    folder = write_bop_models(tmp_path / "tless" / "models")
+    spec = _bop_spec(tmp_path, bop_models="tless/models", ids=[2, 1])
+    coloured_file = trimesh.load(folder / "obj_000001.ply", process=False)  # as BOP's files hold them
+    textured, coloured = spec_distractors(spec, spec.composites.distractors, 500)
+    assert [m.info.obj_id for m in (textured, coloured)] == [500, 501]  # renderer ids, in the order of ids
+    assert [m.origin for m in (textured, coloured)] == [{"bop_models": "tless/models", "obj_id": 2},
+                                                       {"bop_models": "tless/models", "obj_id": 1}]
+    assert (textured.info.name, coloured.info.name) == ("obj_000002", "obj_000001")
+    for m, obj_id in ((textured, 2), (coloured, 1)):
+        np.testing.assert_allclose(m.mesh.extents, np.asarray(EXTENTS_MM[obj_id]) / 1000, atol=1e-9)  # mm to m
+    assert coloured.mesh.visual.kind == "vertex"
+    np.testing.assert_array_equal(coloured.mesh.visual.vertex_colors[:, :3], coloured_file.visual.vertex_colors[:, :3])
+    assert {tuple(c) for c in coloured.mesh.visual.vertex_colors[:, :3]} == set(VERTEX_COLOURS)
+    assert textured.mesh.visual.kind == "texture"
+    image = np.asarray(textured.mesh.visual.material.image.convert("RGB"))
+    np.testing.assert_array_equal(image, np.asarray(Image.open(folder / "obj_000002.png").convert("RGB")))
+    assert {tuple(c) for c in vertex_colors(textured.mesh)[:, :3]} == set(TEXTURE_COLOURS)  # the UVs in each half
+    every = spec_distractors(spec, spec.composites.distractors.model_copy(update={"ids": None}), 0)
+    assert [m.origin["obj_id"] for m in every] == [1, 2]  # ids None (a spec made in Python): all, in id order
+
+
+def test_the_distractor_digest_follows_the_files_a_section_reads(tmp_path):
+    from tiny_bop import write_bop_models
+
+    folder = write_bop_models(tmp_path / "models")
+    spec = _bop_spec(tmp_path, bop_models="models")
+    both = distractors_digest(spec, spec.composites.distractors)
+    only_1 = distractors_digest(spec, spec.composites.distractors.model_copy(update={"ids": (1,)}))
+    assert len({both, only_1}) == 2
+    with open(folder / "obj_000002.png", "ab") as f:  # the texture of object 2 changes: so does the digest
+        f.write(b"\0")
+    assert distractors_digest(spec, spec.composites.distractors) != both
+    assert distractors_digest(spec, spec.composites.distractors.model_copy(update={"ids": (1,)})) == only_1
+    (tmp_path / "meshes").mkdir()
+    trimesh.creation.box(extents=[10.0, 10.0, 10.0]).export(tmp_path / "meshes" / "box.ply")
+    plain = _bop_spec(tmp_path, dir="meshes", units="mm")
+    size = (tmp_path / "meshes" / "box.ply").stat().st_size
+    assert distractors_digest(plain, plain.composites.distractors) == hashlib.sha256(f"box.ply:{size}\n".encode()) \
+        .hexdigest()  # a folder's meshes: as they always were, each path and size
+    assert distractors_digest(plain, plain.composites.distractors.model_copy(update={"dir": None})) is None

@@ -243,3 +243,35 @@ def test_keypoint_flags_in_image_and_visible(composites):
                 n_hidden += int(not ok_vis[j])
     assert agree >= 0.95 * total, (agree, total)  # pixel-centre sampling differs at silhouette edges only
     assert n_vis > 20 and n_hidden > 20  # both cases occur
+
+
+def test_bop_distractors_are_pasted_in_their_colours_and_not_annotated(tmp_path):
+    """Distractors from a BOP models folder (tests/tiny_bop.py: a box with
+    vertex colours, a textured one): each layer names its BOP object and
+    folder, is never annotated, and where it shows (its pose rebuilt from the
+    layer's params, ray cast) its pixels have the colours of its PLY's vertices
+    or texture, side by side."""
+    from tiny_bop import assert_drawn_in_their_colours, box_sides, tally_distractor, write_bop_models
+
+    write_bop_models(tmp_path / "bop" / "models")
+    spec = composite_spec(tmp_path, tmp_path / "bopd", count=8, instances=[1, 1], blending=["none"],
+                          distractors={"bop_models": "bop/models", "count": [2, 3]})
+    ds = open_dataset(render_dataset(spec, FACTORY, workers=1, progress=False) / "composites")
+    tally, drawn = {}, []
+    for s in ds:
+        assert {i["obj_id"] for i in s["instances"]} == {1}
+        for layer in s["params"]["layers"]:
+            if layer["obj_id"] is not None:
+                assert "distractor" not in layer and layer["annotated"]
+                continue
+            obj_id = layer["distractor"]["obj_id"]
+            assert layer["distractor"] == {"bop_models": "bop/models", "obj_id": obj_id} and not layer["annotated"]
+            drawn.append(obj_id)
+            el, az = np.radians(layer["elevation_deg"]), np.radians(layer["azimuth_deg"])
+            d = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+            centre = box_sides(obj_id).bounds.mean(axis=0) / 1000  # the box's centre, in metres
+            R, t = pose_from_view(d, layer["inplane_deg"], layer["distance_m"], centre, s["K"],
+                                  np.array(layer["center_px"]))
+            tally_distractor(tally, s, obj_id, R, t)
+    assert len(drawn) >= 16 and set(drawn) == {1, 2}
+    assert_drawn_in_their_colours(tally)

@@ -348,3 +348,33 @@ def test_upright_with_no_free_place_this_time_is_placed_again(tmp_path, monkeypa
                                         r"upright: 8\); fewer scenes\.instances or distractors, or a larger "
                                         r"scenes\.spawn_size_m"):
         _context(tmp_path, placement="upright").setup(0)
+
+
+def test_bop_distractors_drop_in_their_colours_and_are_never_annotated(tmp_path):
+    """Distractors from a BOP models folder (tests/tiny_bop.py: a box with
+    vertex colours, a textured one) drop with the targets: each view's params
+    name their BOP object and folder, and where one shows (its pose from the
+    params, ray cast) its pixels have its PLY's colours, side by side, and are
+    no target's."""
+    from pvnet_data.renderers import RendererFactory
+    from tiny_bop import assert_drawn_in_their_colours, tally_distractor, write_bop_models
+
+    write_bop_models(tmp_path / "bop" / "models")
+    spec = scene_spec(tmp_path, count=2, views=4, instances=[1, 1],
+                      distractors={"bop_models": "bop/models", "count": [3, 3], "primitives": [0, 0]})
+    ds = open_dataset(render_dataset(spec, RendererFactory.for_spec(spec, "osmesa", 1), workers=1, progress=False)
+                      / "scenes")
+    tally = {}
+    for s in ds:
+        p = s["params"]
+        distractors = [o for o in p["objects"] if o["obj_id"] is None]
+        assert len(distractors) == 3 and {i["obj_id"] for i in s["instances"]} == {1}
+        assert all(p["objects"][j]["obj_id"] == 1 for j in p["instance_objects"])
+        T_cam_from_world = make_T(np.asarray(p["cam_R_w2c"]), np.asarray(p["cam_t_w2c"]))
+        for o in distractors:
+            obj_id = o["distractor"]["obj_id"]
+            assert o["distractor"] == {"bop_models": "bop/models", "obj_id": obj_id} and obj_id in (1, 2)
+            T = T_cam_from_world @ np.asarray(o["T_world_from_obj"])
+            tally_distractor(tally, s, obj_id, T[:3, :3], T[:3, 3])
+    assert len(ds) >= 6
+    assert_drawn_in_their_colours(tally)

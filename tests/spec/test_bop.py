@@ -1,7 +1,10 @@
 """``objects: {bop_models: DIR, ids: [...]}`` (pvnet_data.spec.bop): expanded to
 the objects of a BOP models folder, written by hand here as BOP's format
 describes it (models_info.json keyed by object id, obj_{id:06d}.ply in mm,
-symmetries as 4x4 row-major transforms and axes); what does not fit is named."""
+symmetries as 4x4 row-major transforms and axes); what does not fit is named.
+Distractors from a BOP models folder (composites' and scenes'): checked against
+the folder, each error naming the spec file and the field, ids filled in, and
+no trace in the saved spec of a spec that does not use them."""
 
 from __future__ import annotations
 
@@ -10,7 +13,8 @@ import json
 import pytest
 
 from pvnet_data.errors import SpecError
-from pvnet_data.spec.bop import OBJECTS_SIDE_FILE, expand_bop_objects
+from pvnet_data.spec import load_spec, spec_hash
+from pvnet_data.spec.bop import OBJECTS_SIDE_FILE, expand_bop_objects, ply_texture_name
 
 FLIP = [-1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]  # a half turn about z
 
@@ -75,3 +79,98 @@ def test_a_models_info_that_is_not_keyed_by_ids_is_named(models, tmp_path):
     (models / "models_info.json").write_text("{not json")
     with pytest.raises(SpecError, match="cannot read .*models_info.json"):
         expand_bop_objects({"objects": {"bop_models": str(models)}}, None)
+
+
+# --- distractors: {bop_models: DIR, ids: [...]} in composites and scenes ------------------------------------------
+
+def _distractors_spec(write_spec, name="bop.yaml", **distractors):
+    """A tiny spec whose composites and scenes both draw distractors as given."""
+    return write_spec(name, composites={"count": 2, "distractors": distractors},
+                      scenes={"count": 1, "distractors": distractors})
+
+
+@pytest.fixture
+def tiny_bop(tmp_path):
+    """tmp_path/bop/models: tests/tiny_bop.py's folder (a vertex-coloured and a textured box)."""
+    from tiny_bop import write_bop_models
+
+    return write_bop_models(tmp_path / "bop" / "models")
+
+
+def test_bop_distractors_resolve_against_the_spec_file_and_save_their_ids(write_spec, tiny_bop):
+    spec = load_spec(_distractors_spec(write_spec, bop_models="bop/models", count=[1, 2]))
+    for section in (spec.composites.distractors, spec.scenes.distractors):
+        assert (section.dir, section.units, section.ids, section.count) == (None, "mm", (1, 2), (1, 2))
+        assert spec.resolve(section.bop_models) == tiny_bop  # relative to the spec file, not the working folder
+    saved = spec.to_dict()
+    assert saved["composites"]["distractors"] == {"dir": None, "units": "mm", "bop_models": "bop/models",
+                                                  "ids": [1, 2], "count": [1, 2]}
+    # The ids filled in: ids left out and all of them listed are the same spec, saved and hashed alike.
+    listed = load_spec(_distractors_spec(write_spec, "listed.yaml", bop_models="bop/models", ids=[1, 2],
+                                         count=[1, 2]))
+    assert listed.to_dict() == saved
+    assert spec_hash(listed, {}) == spec_hash(spec, {})
+    one = load_spec(_distractors_spec(write_spec, "one.yaml", bop_models="bop/models", ids=[2], count=[1, 2]))
+    assert one.scenes.distractors.ids == (2,) and spec_hash(one, {}) != spec_hash(spec, {})
+
+
+def test_specs_without_bop_distractors_save_no_bop_fields(write_spec, tmp_path):
+    (tmp_path / "meshes").mkdir()
+    spec = load_spec(write_spec(composites={"count": 2, "distractors": {"dir": "meshes", "units": "mm"}},
+                                scenes={"count": 1}))
+    assert spec.to_dict()["composites"]["distractors"] == {"dir": "meshes", "units": "mm", "count": [0, 2]}
+    assert spec.to_dict()["scenes"]["distractors"] == {"dir": None, "units": "m", "count": [0, 0],
+                                                       "primitives": [2, 4], "primitive_size_m": [0.03, 0.12]}
+
+
+@pytest.mark.parametrize("section", ["composites", "scenes"])
+@pytest.mark.parametrize("distractors, field, words", [
+    ({"bop_models": "nowhere"}, "distractors.bop_models",
+     "expected a BOP models folder with models_info.json, {tmp}/nowhere/models_info.json does not exist"),
+    ({"bop_models": "bop/models", "ids": [2, 9]}, "distractors.ids",
+     "objects [9] are not in {tmp}/bop/models/models_info.json (it has [1, 2])"),
+    ({"bop_models": "bop/models", "ids": []}, "distractors.ids", "expected at least one object id"),
+    ({"bop_models": "bop/models", "ids": "2"}, "distractors.ids", "expected a list of object ids, got '2'"),
+    ({"bop_models": "bop/models", "dir": "bop"}, "distractors",
+     "expected dir (a folder of meshes) or bop_models (a BOP models folder), not both"),
+    ({"bop_models": "bop/models", "units": "m"}, "distractors",
+     "units: expected none with bop_models (BOP models are in millimetres), got 'm'"),
+    ({"dir": "bop", "ids": [1]}, "distractors", "ids: expected with bop_models only"),
+])
+def test_bad_bop_distractors_are_named(write_spec, tiny_bop, tmp_path, section, distractors, field, words):
+    path = write_spec(**{section: {"count": 2, "distractors": distractors}})
+    with pytest.raises(SpecError) as e:
+        load_spec(path)
+    assert str(e.value).startswith(f"{path}: {section}.{field}: {words.format(tmp=tmp_path)}"), str(e.value)
+
+
+@pytest.mark.parametrize("section", ["composites", "scenes"])
+def test_a_missing_ply_or_texture_of_a_bop_distractor_is_named(write_spec, tiny_bop, section):
+    (tiny_bop / "obj_000002.png").unlink()
+    path = write_spec(**{section: {"count": 2, "distractors": {"bop_models": "bop/models", "ids": [1]}}})
+    load_spec(path)  # object 1 has vertex colours: no texture to miss
+    path = write_spec(**{section: {"count": 2, "distractors": {"bop_models": "bop/models"}}})
+    with pytest.raises(SpecError) as e:
+        load_spec(path)
+    assert str(e.value) == (f"{path}: {section}.distractors.bop_models: expected the texture obj_000002.png that "
+                            f"obj_000002.ply names (comment TextureFile), {tiny_bop / 'obj_000002.png'} does not "
+                            "exist")
+    (tiny_bop / "obj_000001.ply").unlink()
+    with pytest.raises(SpecError) as e:
+        load_spec(path)
+    assert str(e.value) == (f"{path}: {section}.distractors.bop_models: expected obj_000001.ply (object 1 of "
+                            f"models_info.json), {tiny_bop / 'obj_000001.ply'} does not exist")
+
+
+def test_a_bad_bop_distractor_set_on_the_command_line_names_the_option(named_both_ways, tiny_bop):
+    named_both_ways("composites={count: 2, distractors: {bop_models: bop/models, ids: [3]}}",
+                    "composites.distractors.ids", "objects [3] are not in")
+
+
+def test_the_texture_a_ply_names_is_read_from_its_header(tiny_bop, tmp_path):
+    assert ply_texture_name(tiny_bop / "obj_000002.ply") == "obj_000002.png"
+    assert ply_texture_name(tiny_bop / "obj_000001.ply") is None
+    binary = tmp_path / "binary.ply"  # a binary PLY's header is text too
+    binary.write_bytes(b"ply\nformat binary_little_endian 1.0\ncomment TextureFile maps/wood.jpg\n"
+                       b"element vertex 0\nend_header\n\xff\xfe comment TextureFile not/this.png\n")
+    assert ply_texture_name(binary) == "maps/wood.jpg"
