@@ -35,14 +35,13 @@ as ``cam_R_w2c``, ``cam_t_w2c``), which the BOP export writes to
 
 from __future__ import annotations
 
-import hashlib
 import logging
 from dataclasses import dataclass
 
 import numpy as np
 
 from pvnet_data.assets.backgrounds import Backgrounds
-from pvnet_data.assets.models import ObjectModel, load_distractors, mesh_files, spec_models
+from pvnet_data.assets.models import ObjectModel, distractors_digest, spec_distractors, spec_models
 from pvnet_data.assets.texture_sets import TextureSets, room_textures
 from pvnet_data.generation.annotations import add_keypoint_flags, instance_annotation, model_keypoints
 from pvnet_data.generation.jobs import PartPlan
@@ -55,7 +54,6 @@ from pvnet_data.generation.scene import Scene
 from pvnet_data.generation.tiles import spec_renderer, whole_silhouettes
 from pvnet_data.geometry import make_T
 from pvnet_data.placed import Placed
-from pvnet_data.store.files import listing_digest
 from pvnet_data.store.sample import Sample, SceneCamera
 
 log = logging.getLogger(__name__)
@@ -91,9 +89,9 @@ def scenes_assets(spec) -> dict:
     assets = {"scene_physics": str(PHYSICS_VERSION)}
     if sc.room.textures_dir is not None:
         assets["scene_textures"] = scene_textures(spec).digest()
-    if sc.distractors.dir is not None:
-        folder = spec.resolve(sc.distractors.dir)
-        assets["scene_distractors"] = listing_digest(hashlib.sha256(), folder, mesh_files(folder)).hexdigest()
+    distractors = distractors_digest(spec, sc.distractors)  # a folder's meshes, or a BOP models folder's
+    if distractors is not None:
+        assets["scene_distractors"] = distractors
     return assets
 
 
@@ -124,8 +122,7 @@ class SceneContext:
         self.renderer = spec_renderer(renderer_factory, spec)
         for m in self.models:
             self.renderer.add_object(m.info.obj_id, m.mesh)
-        self.distractors: list[ObjectModel] = [] if self.sc.distractors.dir is None else load_distractors(
-            spec.resolve(self.sc.distractors.dir), self.sc.distractors.units, SCENE_DISTRACTOR_ID_BASE)
+        self.distractors: list[ObjectModel] = spec_distractors(spec, self.sc.distractors, SCENE_DISTRACTOR_ID_BASE)
         self.textures = scene_textures(spec)
         self._shapes: dict[int, CollisionShape] = {}
         self._setup: SetUp | None = None
