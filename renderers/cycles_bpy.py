@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["configure_cycles", "emission_material", "image", "matrix", "mesh", "output_only", "principled_material",
-           "set_camera"]
+           "room_material", "set_camera"]
 
 
 def _use_device(bpy, cycles, device: str) -> None:
@@ -73,10 +73,14 @@ def matrix(M):
     return Matrix(np.asarray(M, np.float64).reshape(4, 4).tolist())
 
 
-def image(bpy, name: str, pixels: np.ndarray):
-    """A packed Blender image from an (h, w, C) uint8 array, row 0 at the top."""
+def image(bpy, name: str, pixels: np.ndarray, colour: bool = True):
+    """A packed Blender image from an (h, w, C) or (h, w) uint8 array, row 0
+    at the top; ``colour=False``: non-colour data (roughness, metallic, a
+    normal map), read as it is stored, not sRGB-decoded."""
     h, w = pixels.shape[:2]
     img = bpy.data.images.new(name, w, h, alpha=True)
+    if not colour:
+        img.colorspace_settings.name = "Non-Color"
     rgba = np.ones((h, w, 4), np.float32)
     c = pixels.shape[2] if pixels.ndim == 3 else 1
     src = pixels.reshape(h, w, c)[::-1].astype(np.float32) / 255.0
@@ -151,6 +155,34 @@ def principled_material(bpy, name: str, p: dict, texture=None, has_color=False):
     bsdf.inputs["Metallic"].default_value = float(p["metallic"])
     return mat, {"factor": factor, "bsdf": bsdf, "base": base[:3].copy(),
                  "roughness": float(p["roughness"]), "metallic": float(p["metallic"])}
+
+
+def room_material(bpy, name: str, p: dict, a: dict) -> tuple:
+    """A lit room surface's principled BSDF (``p``: its factors) of its arrays
+    ``a``: the base colour ``texture`` (sRGB), and where a PBR set gives them,
+    ``roughness`` and ``metallic`` maps (non-colour) into those inputs and a
+    ``normal`` map (non-colour, OpenGL's convention, as Blender's) through a
+    tangent-space Normal Map node on the mesh's ``uv`` layer (Blender makes
+    its tangents); ``(material, images)``."""
+    texture = image(bpy, name, a["texture"])
+    mat, nodes = principled_material(bpy, name, p, texture)
+    nt, bsdf, images = mat.node_tree, nodes["bsdf"], [texture]
+    for kind in ("roughness", "metallic", "normal"):
+        if kind not in a:
+            continue
+        images.append(image(bpy, f"{name}_{kind}", a[kind], colour=False))
+        node = nt.nodes.new("ShaderNodeTexImage")
+        node.image = images[-1]
+        node.interpolation = "Linear"
+        if kind == "normal":
+            normal = nt.nodes.new("ShaderNodeNormalMap")
+            normal.space = "TANGENT"
+            normal.uv_map = "uv"
+            nt.links.new(node.outputs["Color"], normal.inputs["Color"])
+            nt.links.new(normal.outputs["Normal"], bsdf.inputs["Normal"])
+        else:
+            nt.links.new(node.outputs["Color"], bsdf.inputs["Roughness" if kind == "roughness" else "Metallic"])
+    return mat, images
 
 
 def output_only(node_tree, output: str):

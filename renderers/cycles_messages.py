@@ -19,7 +19,7 @@ arrays)`` for :func:`renderers.cycles_protocol.write_message`.
     material (none: the mesh's own), the seed.
 ``scene``
     :func:`scene_message`: a placed scene's objects (in their materials),
-    the room's surfaces and the lights.
+    the room's surfaces (with a PBR set's maps, :data:`ROOM_MAPS`) and the lights.
 ``render_scene``
     :func:`render_scene_message`: the kept scene from a camera.
 ``close``
@@ -40,11 +40,14 @@ from pvnet_data.generation.renderer import Camera, Lighting, ObjectLamp
 from pvnet_data.generation.scene import Scene
 from pvnet_data.spec.cycles import CyclesSpec
 
-__all__ = ["CLOSE", "camera_header", "init_message", "object_message", "object_seed", "own_factors",
+__all__ = ["CLOSE", "ROOM_MAPS", "camera_header", "init_message", "object_message", "object_seed", "own_factors",
            "render_message", "render_scene_message", "scene_message", "scene_seed"]
 
 #: The request that ends the worker.
 CLOSE = {"op": "close"}
+#: The maps of a room surface from a PBR set (:class:`~pvnet_data.generation.scene.SceneSurface`'s
+#: ``*_map``), sent as the arrays ``s{k}_roughness``, ``s{k}_normal``, ``s{k}_metallic`` where it has them.
+ROOM_MAPS = ("roughness", "normal", "metallic")
 
 
 def init_message(settings: CyclesSpec) -> tuple[dict, dict]:
@@ -124,6 +127,9 @@ def _surfaces(scene: Scene, arrays: dict) -> list[dict]:
         else:
             arrays[key + "uv"] = np.asarray(m.visual.uv, np.float32)
             arrays[key + "texture"] = np.ascontiguousarray(surface.texture)
+            for kind in ROOM_MAPS:  # a PBR set's maps, non-colour data (cycles_bpy.room_material)
+                if getattr(surface, f"{kind}_map") is not None:
+                    arrays[key + kind] = np.ascontiguousarray(getattr(surface, f"{kind}_map"))
             surfaces.append({"emissive": False, "material": surface.factors.params()})
     return surfaces
 

@@ -29,7 +29,7 @@ Requests (``op`` in the header):
     this render when it has a material of its own (else those it was sent with).
 ``scene``
     Replace the placed scene: objects with poses and pass indices, the room's
-    surfaces, spot and sun lamps, ambient.
+    surfaces (a PBR set's roughness, metallic and normal maps too), spot and sun lamps, ambient.
 ``render_scene``
     The placed scene from a camera at ``T_cam_from_world``.
 ``close``
@@ -83,7 +83,7 @@ def _lamp(bpy, name: str, kind: str, collection):
 
 def _primitives(bpy, name: str, h: dict, a: dict, collection, pass_index: int, matrix=None) -> list:
     """Blender objects of a mesh's primitives (``h["primitives"]``: their factors;
-    ``a``: their arrays by ``p{k}_`` name): ``[(object, nodes, mesh, material, texture)]``."""
+    ``a``: their arrays by ``p{k}_`` name): ``[(object, nodes, mesh, material, images)]``."""
     made = []
     for k, p in enumerate(h["primitives"]):
         key = f"p{k}_"
@@ -97,18 +97,18 @@ def _primitives(bpy, name: str, h: dict, a: dict, collection, pass_index: int, m
         if matrix is not None:
             ob.matrix_world = B.matrix(matrix)
         collection.objects.link(ob)
-        made.append((ob, nodes, me, mat, texture))
+        made.append((ob, nodes, me, mat, [texture] if texture is not None else []))
     return made
 
 
 def _remove(bpy, made: list) -> None:
     data = bpy.data
-    for ob, _, me, mat, texture in made:
+    for ob, _, me, mat, images in made:
         data.objects.remove(ob)
         data.meshes.remove(me)
         data.materials.remove(mat)
-        if texture is not None:
-            data.images.remove(texture)
+        for image in images:
+            data.images.remove(image)
 
 
 class Film:
@@ -310,12 +310,11 @@ class PlacedScene:
     def _surface(self, s: int, surface: dict, a: dict) -> None:
         bpy, key = self.bpy, f"s{s}_"
         me = B.mesh(bpy, f"surface{s}", a[key + "positions"], a[key + "indices"], a[key + "normals"], a.get(key + "uv"))
-        texture = None
         if surface["emissive"]:
-            mat = B.emission_material(bpy, f"surface{s}", surface["glow"])
-        else:
-            texture = B.image(bpy, f"surface{s}", a[key + "texture"])
-            mat, _ = B.principled_material(bpy, f"surface{s}", surface["material"], texture)
+            mat, images = B.emission_material(bpy, f"surface{s}", surface["glow"]), []
+        else:  # its texture, and a PBR set's maps where it has them
+            mat, images = B.room_material(bpy, f"surface{s}", surface["material"],
+                                          {k[len(key):]: v for k, v in a.items() if k.startswith(key)})
         me.materials.append(mat)
         ob = bpy.data.objects.new(f"surface{s}", me)
         ob.pass_index = 0
@@ -324,7 +323,7 @@ class PlacedScene:
         # The objects' shadows on the room and on each other stay, with light bounced off the room.
         ob.visible_shadow = False
         self.collection.objects.link(ob)
-        self.made.append((ob, None, me, mat, texture))
+        self.made.append((ob, None, me, mat, images))
 
     def _light(self, k: int, light: dict) -> None:
         kind = "SUN" if light["kind"] == "directional" else "SPOT"

@@ -30,12 +30,14 @@ def write_set(folder: Path, name: str, color=(200, 60, 40), roughness=None, norm
 EYE, AT = np.array([0.0, -1.0, 1.0]), np.array([0.0, 0.2, 0.0])
 
 
-def pbr_scene(tmp_path, key, lights, ambient=0.0, folder=None, roughness=None, roughness_value=None, **maps):
+def pbr_scene(tmp_path, key, lights, ambient=0.0, folder=None, roughness=None, roughness_value=None,
+              ceiling=(1.0, 1.0, 1.0), **maps):
     """A 3 x 2 m room, no objects, textured from the set written with
     ``maps`` (:func:`write_set`'s; its roughness map ``roughness_value``)
     under ``tmp_path``, or from ``folder`` (images or sets), drawn as
     ``dress_scene`` draws it (64 px); ``roughness``: the surfaces' constant
-    (None: the room's own); the scene's key is ``("pbr", key)``."""
+    (None: the room's own); ``ceiling``: its glow (which lights the room in
+    Cycles, not in pyrender); the scene's key is ``("pbr", key)``."""
     import dataclasses
 
     from pvnet_data.assets.texture_sets import draw_room_texture, room_textures
@@ -47,7 +49,7 @@ def pbr_scene(tmp_path, key, lights, ambient=0.0, folder=None, roughness=None, r
     room = draw_room_texture(room_textures(folder), np.random.default_rng(0), 64)
     with_maps = {f"{k}_map": getattr(room, k) for k in ("roughness", "normal", "metallic")
                  if getattr(room, k) is not None}
-    surfaces = room_surfaces(3.0, 2.0, 0.5, room.color, np.ones(3), with_maps)
+    surfaces = room_surfaces(3.0, 2.0, 0.5, room.color, np.asarray(ceiling, float), with_maps)
     if roughness is not None:
         surfaces = tuple(s if s.emissive else dataclasses.replace(s, roughness=roughness) for s in surfaces)
     return Scene(("pbr", key), (), surfaces, tuple(lights), np.full(3, ambient), shadows=False, extent_m=4.0)

@@ -307,3 +307,46 @@ def test_a_cycles_device_blender_cannot_find_stops_before_writing(tmp_path):
                                   "device here (it sees: CPU); use cycles.device: CPU, or run on a machine with an "
                                   "NVIDIA GPU and its driver"), run.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_a_pbr_room_s_maps_shade_cycles_as_they_shade_pyrender(renderers, tmp_path):
+    """A room of a PBR set (tests/pbr_sets.py) by Cycles: the colour map is
+    the floor's hue; a smooth roughness map (64 / 255) shows the sun's mirror
+    highlight that a rough one (255) spreads, and is read as data (a map of
+    128 draws as the constant 0.5 does, not as 0.5 sRGB-decoded, 0.216);
+    under the sun alone (the ceiling dark: its glow lights the room in
+    Cycles), a normal map tilted towards the sun (+u) brightens the floor,
+    away (-u) or sideways (+v) darkens it, and a NormalDX map draws as its
+    NormalGL twin."""
+    import cv2
+
+    from pbr_sets import look_at_floor, normal_rgb, pbr_scene, sun
+
+    cycles, _ = renderers
+    K, W, H = np.array([[90.0, 0.0, 47.2], [0.0, 80.0, 36.9], [0.0, 0.0, 1.0]]), 96, 72
+
+    def look(key, lights, **kw):
+        image, floor = look_at_floor(cycles, K, W, H, pbr_scene(tmp_path, key, lights, **kw))
+        return image, floor, np.median(image[floor], axis=0)
+
+    mirror = [sun(-np.array([0.0, 1.2, 1.0]))]
+    smooth, floor, _ = look("smooth", mirror, roughness_value=64)
+    rough, _, colour = look("rough", mirror, roughness_value=255)
+    hue = cv2.cvtColor(np.uint8([[colour]]), cv2.COLOR_RGB2HSV)[0, 0, 0]
+    assert abs(int(hue) - int(cv2.cvtColor(np.uint8([[[200, 60, 40]]]), cv2.COLOR_RGB2HSV)[0, 0, 0])) <= 2, colour
+    assert smooth[floor].sum(axis=1).max() > rough[floor].sum(axis=1).max() + 90
+    half, _, _ = look("half", mirror, roughness_value=128)
+    as_data, _, _ = look("0.5", mirror, roughness=0.5)
+    decoded, _, _ = look("0.216", mirror, roughness=0.216)
+    near, far = (float(np.abs(half - x)[floor].mean()) for x in (as_data, decoded))
+    assert near < 0.5 * far, (near, far)
+    side = [sun([-1.0, 0.0, -1.0], intensity=2.0)]
+    tilt, dark = (np.sin(np.radians(30.0)), np.cos(np.radians(30.0))), (0.0, 0.0, 0.0)  # the sun alone
+    _, _, flat = look("flat", side, roughness_value=255, ceiling=dark, normal=(128, 128, 255))
+    _, _, plus_u = look("+u", side, roughness_value=255, ceiling=dark, normal=normal_rgb([tilt[0], 0, tilt[1]]))
+    _, _, minus_u = look("-u", side, roughness_value=255, ceiling=dark, normal=normal_rgb([-tilt[0], 0, tilt[1]]))
+    assert minus_u[0] + 20 < flat[0] < plus_u[0] - 8, (minus_u, flat, plus_u)
+    r, g, b = normal_rgb([0, tilt[0], tilt[1]])
+    _, _, gl = look("+v", side, roughness_value=255, ceiling=dark, normal=(r, g, b))
+    _, _, dx = look("+v dx", side, roughness_value=255, ceiling=dark, normal=(r, 255 - g, b), normal_word="NormalDX")
+    assert np.abs(gl - dx).max() <= 2 and gl[0] < flat[0] - 4  # (other keys, other seeds: medians)

@@ -150,3 +150,23 @@ def test_object_and_scene_requests_read_the_mesh_as_pyrender_does():
     assert header["surfaces"][-1]["glow"] == pytest.approx([1.0, 0.5, 0.25], abs=1 / 255)
     assert [l["power"] for l in header["lights"]] == [3.0, pytest.approx(8 * np.pi)]  # lux; W = 4 pi cd
     np.testing.assert_array_equal(arrays["s0_texture"], texture)
+
+
+def test_a_pbr_room_s_maps_go_with_its_lit_surfaces_only():
+    """A room of a PBR set: each lit surface's roughness, normal and metallic
+    maps travel as its arrays, its factors 1 where a map stands for the
+    constant; the glowing ceiling has none; a room of an image has no maps."""
+    from pvnet_data.generation.scene import Scene, room_surfaces
+    from pvnet_data.renderers.cycles_messages import ROOM_MAPS, scene_message
+
+    texture = np.full((8, 8, 3), 90, np.uint8)
+    maps = {"roughness_map": np.full((8, 8), 64, np.uint8), "normal_map": np.full((8, 8, 3), (150, 128, 240), np.uint8)}
+    header, arrays = scene_message(Scene((0, 2), (), room_surfaces(4.0, 2.5, 0.5, texture, np.ones(3), maps), ()))
+    assert header["surfaces"][0]["material"] == {"base_color": [1.0, 1.0, 1.0], "roughness": 1.0, "metallic": 0.0}
+    for s in range(5):
+        np.testing.assert_array_equal(arrays[f"s{s}_roughness"], maps["roughness_map"])
+        np.testing.assert_array_equal(arrays[f"s{s}_normal"], maps["normal_map"])
+        assert f"s{s}_metallic" not in arrays
+    assert not any(k.startswith("s5_") and k[3:] in ROOM_MAPS for k in arrays)
+    _, plain = scene_message(Scene((0, 3), (), room_surfaces(4.0, 2.5, 0.5, texture, np.ones(3)), ()))
+    assert not any(k.split("_", 1)[1] in ROOM_MAPS for k in plain)
