@@ -16,6 +16,8 @@ listing compares only with one made beside it.
     /tmp/base/.venv/bin/pip install --no-deps pyrender==0.1.45
     .venv/bin/python benchmarks/bytecheck.py make /tmp/before --python /tmp/base/.venv/bin/python
     .venv/bin/python benchmarks/bytecheck.py compare /tmp/before /tmp/after
+    # a change that records more in the samples' params: images and labels equal
+    .venv/bin/python benchmarks/bytecheck.py compare /tmp/before /tmp/after --except-params
 
 Manifests are compared by what decides the samples (spec hash, parts, shards'
 checksums, objects), not by their paths or the recorded environment.
@@ -133,12 +135,99 @@ def relist(out: Path) -> None:
     print(f"wrote {out / 'listing.json'}: {len(listing)} files")
 
 
-def compare(a: Path, b: Path) -> int:
+def _h5_items(path: Path) -> dict:
+    """A shard's every dataset (its bytes, or its objects' for variable-length
+    ones) and attribute, by name, but ``params``."""
+    import h5py
+    import numpy as np
+
+    items = {}
+    with h5py.File(path, "r") as f:
+        items.update({f"@{k}": repr(v) for k, v in f.attrs.items()})
+
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset) and name != "params":
+                data = obj[()]
+                items[name] = (data.tobytes() if data.dtype != object else
+                               b"".join(np.asarray(v).tobytes() for v in data.ravel()), data.shape, str(data.dtype))
+        f.visititems(visit)
+    return items
+
+
+def _params(path: Path) -> list:
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        return [json.loads(v) for v in f["params"][()]] if "params" in f else []
+
+
+def _params_diff(a, b, at: str = "") -> tuple[set, set]:
+    """Where params ``b`` add to ``a`` (keys new in a dict, anywhere) and where
+    they differ otherwise (a value changed, a key removed, lists of other lengths)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        added, changed = {f"{at}.{k}".lstrip(".") for k in b.keys() - a.keys()}, {
+            f"{at}.{k}".lstrip(".") for k in a.keys() - b.keys()}
+        for k in a.keys() & b.keys():
+            more, other = _params_diff(a[k], b[k], f"{at}.{k}")
+            added |= more
+            changed |= other
+        return added, changed
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        added, changed = set(), set()
+        for x, y in zip(a, b):
+            more, other = _params_diff(x, y, f"{at}[]")
+            added |= more
+            changed |= other
+        return added, changed
+    return set(), (set() if a == b else {at})
+
+
+def _same_but_params(a: Path, b: Path) -> str | None:
+    """Why two changed files of the same name are the same but for the
+    samples' params, or None when more differs: shards (.h5) whose every
+    dataset but ``params`` (images, depth, masks, instances, K...) and every
+    attribute are equal; manifests equal but for their shards' sha256."""
+    if a.suffix == ".h5":
+        pa, pb = _params(a), _params(b)
+        if _h5_items(a) != _h5_items(b) or len(pa) != len(pb):
+            return None
+        added, changed = _params_diff(pa, pb)
+        if changed:  # a value recorded before differs: the samples were drawn otherwise
+            return None
+        return f"params only, every value recorded before the same; added: {', '.join(sorted(added))}"
+    if a.name == "dataset.json":
+        def without_sums(p):
+            m = json.loads(p.read_text())
+            parts = m.get("parts") or {}
+            for part in parts.values():
+                for key in RECORDED_FACTS:
+                    part.pop(key, None)
+                for shard in part.get("shards", []):
+                    shard.pop("sha256", None)
+            return {k: m.get(k) for k in ("spec_hash", "objects")}, parts
+        return "the shards' sha256 only" if without_sums(a) == without_sums(b) else None
+    return None
+
+
+def compare(a: Path, b: Path, except_params: bool = False) -> int:
+    """Compare two listings; ``except_params``: a changed shard or manifest
+    whose images, depths, masks and labels are the same (only the samples'
+    params differ) is listed as such and does not fail the check."""
     la, lb = (json.loads((p / "listing.json").read_text()) for p in (a, b))
     changed = sorted(k for k in la.keys() & lb.keys() if la[k] != lb[k])
     only_a, only_b = sorted(la.keys() - lb.keys()), sorted(lb.keys() - la.keys())
-    same = len(la.keys() & lb.keys()) - len(changed)
-    print(f"{same} files the same, {len(changed)} changed, {len(only_a)} only in {a}, {len(only_b)} only in {b}")
+    params_only = {}
+    if except_params:
+        for k in changed:
+            why = _same_but_params(a / "work" / k, b / "work" / k)
+            if why is not None:
+                params_only[k] = why
+        changed = [k for k in changed if k not in params_only]
+    same = len(la.keys() & lb.keys()) - len(changed) - len(params_only)
+    print(f"{same} files the same, {len(changed)} changed, {len(only_a)} only in {a}, {len(only_b)} only in {b}"
+          + (f", {len(params_only)} the same but for the samples' params" if except_params else ""))
+    for name, why in params_only.items():
+        print(f"  same but params: {name}: {why}")
     for title, names in (("changed", changed), (f"only in {a}", only_a), (f"only in {b}", only_b)):
         for name in names[:20]:
             print(f"  {title}: {name}")
@@ -157,6 +246,9 @@ def main() -> int:
     cmp = sub.add_parser("compare", help="compare two listings; exit 1 when they differ")
     cmp.add_argument("a", type=Path)
     cmp.add_argument("b", type=Path)
+    cmp.add_argument("--except-params", action="store_true",
+                     help="a shard whose datasets but params (images, depths, masks, labels) are equal, and a "
+                          "manifest equal but for its shards' sha256, pass: for a change that records more params")
     args = ap.parse_args()
     if args.command == "make":
         make(args.out, args.python)
@@ -164,7 +256,7 @@ def main() -> int:
     if args.command == "relist":
         relist(args.out)
         return 0
-    return compare(args.a, args.b)
+    return compare(args.a, args.b, args.except_params)
 
 
 if __name__ == "__main__":

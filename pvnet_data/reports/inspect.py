@@ -50,6 +50,67 @@ def _provenance(m) -> str:
     return f"spec file  {p.get('spec_file')}  seed {(m.spec or {}).get('seed')}"
 
 
+def _v(values, fmt: str = ".2f") -> str:
+    """A vector as ``(a, b, c)``."""
+    return "(" + ", ".join(format(float(v), fmt) for v in values) + ")"
+
+
+def _room_texture(p: dict) -> str:
+    """A scene's room texture as drawn (its params' ``room_texture``; ``texture`` alone before it was recorded)."""
+    room = p.get("room_texture") or {"name": p.get("texture"), "kind": "?"}
+    if room.get("kind") == "pbr":
+        normal = f" ({room['normal_convention']})" if "normal_convention" in room else ""
+        maps = ", ".join(f"{kind} {name}{normal if kind == 'normal' else ''}" for kind, name in room["maps"].items())
+        return f"room texture {room['name']}: PBR set, {maps}"
+    if room.get("kind") == "image":
+        crop = room.get("crop")
+        how = (f", scaled x{crop['scale']:.3f} from {crop['of'][0]}x{crop['of'][1]}, crop at ({crop['x0']}, "
+               f"{crop['y0']})" if crop else "")
+        return f"room texture {room['name']}: image{how}"
+    return f"room texture {room['name']}"
+
+
+def _light(light: dict) -> str:
+    colour = f"colour {_v(light['color'])}"
+    if light["kind"] == "directional":
+        return f"    light directional {light['intensity']:.2f} lx {colour}, towards {_v(light['direction'])}"
+    drawn = (f" (drawn: {light['distance_m']:.2f} m from the targets' centre, elevation {light['elevation_deg']:.1f}, "
+             f"azimuth {light['azimuth_deg']:.1f} deg, irradiance {light['irradiance']:.2f})"
+             if "irradiance" in light else "")
+    return (f"    light spot {light['intensity']:.2f} cd {colour} at {_v(light['position'])}, towards "
+            f"{_v(light['direction'])}, cone {light['cone_deg']:.1f} deg{drawn}")
+
+
+def _object(o: dict) -> str:
+    what = f"{o['name']} (obj_id {o['obj_id']})" if o.get("obj_id") is not None else f"{o['name']} (distractor)"
+    keep = "the mesh's own"
+    return (f"    object {what}: colour x {_v(o['color_scale'], '.3f')}, roughness "
+            f"{keep if o.get('roughness') is None else format(o['roughness'], '.3f')}, metallic "
+            f"{keep if o.get('metallic') is None else format(o['metallic'], '.3f')}")
+
+
+def _scene_draws(first: dict, textures: dict[int, str]) -> list[str]:
+    """What the first stored view of a part of scenes was made of (its params:
+    the scene's texture, lights, ambient and materials, the view's camera), and
+    how often each room texture was drawn over the part's scenes."""
+    lines = [f"  scene {first.get('scene')} as drawn (every view's params hold its scene's draws): "
+             f"{_room_texture(first)}; ambient {first.get('ambient', 0.0):.3f}"]
+    lines += [_light(light) for light in first.get("lights", [])]
+    lines += [_object(o) for o in first.get("objects", [])]
+    if "distance_m" in first:
+        lines.append(f"  its view {first.get('view')}: camera {first['distance_m']:.3f} m from scene object "
+                     f"{first.get('target')}'s centre, elevation {first['elevation_deg']:.1f}, azimuth "
+                     f"{first['azimuth_deg']:.1f}, roll {first['inplane_deg']:.1f} deg")
+    counts: dict[str, int] = {}
+    for name in textures.values():
+        counts[name] = counts.get(name, 0) + 1
+    top = sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))
+    more = f", and {len(top) - 5} more" if len(top) > 5 else ""
+    lines.append(f"  room textures drawn ({_n(len(counts), 'texture')} over {_n(len(textures), 'scene')}): "
+                 + ", ".join(f"{name} {_n(n, 'scene')}" for name, n in top[:5]) + more)
+    return lines
+
+
 def summarize(path: str | Path, verify: bool = True) -> tuple[str, list[str]]:
     """The summary of :func:`inspect_dataset` and the problems it found (each a
     line naming the shard): shards that cannot be read and, with ``verify``,
@@ -77,6 +138,8 @@ def summarize(path: str | Path, verify: bool = True) -> tuple[str, list[str]]:
         sizes = set()
         visib, redraws = [], 0
         placements: dict[int, int] = {}  # scene: its placements drawn (every view of a scene has the same)
+        textures: dict[int, str] = {}  # scene: its room texture
+        first: dict | None = None  # the params of the part's first stored view
         for reader in readers.get(part, []):
             try:
                 table = reader.instance_table()
@@ -93,6 +156,8 @@ def summarize(path: str | Path, verify: bool = True) -> tuple[str, list[str]]:
                     camera = SceneCamera.from_params(p)
                     redraws += (camera.view_redraws or 0) if camera is not None else 0
                     placements[int(p.get("scene", -1))] = int(p.get("placement_attempts", 1))
+                    textures[int(p.get("scene", -1))] = str(p.get("texture"))
+                    first = p if first is None else first
         state = "complete" if entry.complete else f"INCOMPLETE ({len(files)} of {_n(entry.num_shards, 'shard')} made)"
         if damaged:
             state = f"DAMAGED: {len(damaged)} of {_n(len(files), 'shard')} cannot be read ({', '.join(damaged)})"
@@ -114,6 +179,8 @@ def summarize(path: str | Path, verify: bool = True) -> tuple[str, list[str]]:
         if visib:
             v = np.asarray(visib)
             lines.append(f"  visib_fract min {v.min():.3f} median {np.median(v):.3f} max {v.max():.3f}")
+        if first is not None:
+            lines += _scene_draws(first, textures)
     if verify and not problems:
         lines.append("verify     every shard matches its checksum")
     elif not verify:

@@ -136,13 +136,14 @@ def test_bop_export_has_a_scene_per_placed_scene_and_the_camera_in_it(scenes, tm
                 np.testing.assert_allclose(inst["cam_t_m2c"], R_w2c @ (T_wo[:3, 3] * 1000) + t_w2c, atol=1e-6)
 
 
-def test_a_texture_folder_without_images_is_named(tmp_path):
+def test_a_texture_folder_without_images_or_material_sets_is_named(tmp_path):
     from pvnet_data.renderers import RendererFactory
 
     (tmp_path / "textures").mkdir()
     (tmp_path / "textures" / "notes.txt").write_text("no images here")
     spec = scene_spec(tmp_path, room={"size_m": 1.0, "textures_dir": str(tmp_path / "textures")})
-    with pytest.raises(SpecError, match=r"scenes\.room\.textures_dir: expected jpg or png images under"):
+    with pytest.raises(SpecError, match=rf"^{spec.source}: scenes\.room\.textures_dir: expected jpg or png images, "
+                                        r"or PBR material sets \(a subfolder each, .*found neither"):
         render_dataset(spec, RendererFactory.for_spec(spec, "osmesa", 1), workers=1, progress=False)
 
 

@@ -76,3 +76,59 @@ def test_a_damaged_shard_is_named_and_quick_skips_the_checksums(dataset, tmp_pat
     assert problems and all(victim.name in p for p in problems)
     with pytest.raises(DatasetError, match=re.escape(victim.name)):
         inspect_dataset(copy)
+
+
+def test_a_part_of_scenes_shows_what_its_first_view_was_made_of(tmp_path):
+    """Scenes of a PBR folder (upright: no physics; the ray-cast renderer):
+    inspect names the first view's room texture and its maps, lights,
+    ambient, materials and camera as its params hold them, and how often
+    each texture was drawn; the params are read here with h5py."""
+    pytest.importorskip("embreex", reason="the ray-cast renderer needs embreex (the test extra)")
+    from pvnet_data.reports.inspect import inspect_dataset
+
+    from pbr_sets import write_set
+    from raycast import RaycastFactory
+
+    write_set(tmp_path / "tex", "Bricks051", roughness=64, normal=(128, 128, 255))
+    write_set(tmp_path / "tex", "Wood002", color=(20, 200, 30))
+    spec = tiny_spec_dict(tmp_path / "ds", **{"renders.count": 0, "output.shard_size": 2})
+    spec["scenes"] = {"count": 3, "views": 2, "placement": "upright", "room": {"size_m": 1.0, "height_m": 1.0,
+                                                                                "textures_dir": "tex"},
+                      "spawn_size_m": 0.4, "distractors": {"primitives": [0, 0]},
+                      "cameras": {"distance_m": [0.35, 0.5], "elevation_deg": [35, 80], "min_distance_m": 0.15}}
+    (tmp_path / "spec.yaml").write_text(yaml.safe_dump(spec))
+    root = render_dataset(load_spec(tmp_path / "spec.yaml"), RaycastFactory(), workers=1, progress=False)
+    text = inspect_dataset(root)
+    params = []
+    for path in sorted((root / "scenes").glob("*.h5")):
+        with h5py.File(path, "r") as f:
+            params += [json.loads(p) for p in f["params"][()]]
+    first = params[0]
+    room = first["room_texture"]
+    assert room["kind"] == "pbr" and first["texture"] == room["name"]
+    assert (f"  scene 0 as drawn (every view's params hold its scene's draws): room texture {room['name']}: PBR set, "
+            f"color {room['maps']['color']}") in text
+    if room["name"] == "Bricks051":
+        assert f"normal {room['maps']['normal']} (GL)" in text and f"roughness {room['maps']['roughness']}" in text
+    assert f"; ambient {first['ambient']:.3f}" in text
+    ceiling, *spots = first["lights"]
+    assert (f"    light directional {ceiling['intensity']:.2f} lx colour "
+            f"({', '.join(f'{c:.2f}' for c in ceiling['color'])}), towards (0.00, 0.00, -1.00)") in text
+    for spot in spots:
+        assert (f"cone 45.0 deg (drawn: {spot['distance_m']:.2f} m from the targets' centre, elevation "
+                f"{spot['elevation_deg']:.1f}, azimuth {spot['azimuth_deg']:.1f} deg, irradiance "
+                f"{spot['irradiance']:.2f})") in text
+    for o in first["objects"]:
+        assert (f"    object {o['name']} (obj_id {o['obj_id']}): colour x "
+                f"({', '.join(f'{c:.3f}' for c in o['color_scale'])}), roughness {o['roughness']:.3f}, "
+                f"metallic {o['metallic']:.3f}") in text
+    assert (f"  its view 0: camera {first['distance_m']:.3f} m from scene object {first['target']}'s centre, "
+            f"elevation {first['elevation_deg']:.1f}, azimuth {first['azimuth_deg']:.1f}, roll "
+            f"{first['inplane_deg']:.1f} deg") in text
+    per_scene = {p["scene"]: p["texture"] for p in params}
+    counts = {name: list(per_scene.values()).count(name) for name in set(per_scene.values())}
+    line = next(ln for ln in text.splitlines() if ln.startswith("  room textures drawn"))
+    assert line.startswith(f"  room textures drawn ({len(counts)} texture{'s' if len(counts) != 1 else ''} over "
+                           f"{len(per_scene)} scenes): ")
+    for name, n in counts.items():
+        assert f"{name} {n} scene{'s' if n != 1 else ''}" in line
