@@ -12,10 +12,16 @@
 #    metrics on them (ADD(-S), 2D projection, AUC);
 # 6. where Blender's environment is present (pvnet-data install-cycles, or
 #    $PVNET_DATA_BLENDER_PYTHON): recipes/pvnet_rendering.yaml by Cycles on the
-#    device (OPTIX, else CUDA) and on the CPU cores, seconds an image of each.
-# Everything lands in OUT; OUT/summary.json has the figures.
-# `smoke` is a minute-long dry run of the same steps (use it on a CPU with
-# `cpu`); `full` is sized for about 10 minutes of an H100 with 16 cores.
+#    device (OPTIX, else CUDA) and on the CPU cores, seconds an image of each;
+# 7. which training data trains the better model (benchmarks/recipes.py): at
+#    `full` its --scale gpu (640x480, 10,000 images a recipe, the paper's 200
+#    epochs: many hours, far past one session; RECIPES_EPOCHS=N trains N
+#    epochs instead, the same for every recipe; SKIP_RECIPES=1 leaves it out),
+#    at `smoke` its --scale tiny; it runs last, after summary.json is written,
+#    and lands in OUT/recipes (recipes.json, recipes.md, recipes.png).
+# Everything lands in OUT; OUT/summary.json has the figures of steps 1 to 6.
+# `smoke` is a dry run of the same steps (use it on a CPU with `cpu`); `full`
+# is sized for about 10 minutes of an H100 with 16 cores, step 7 aside.
 set -euo pipefail
 OUT=${1:?usage: gpu_session.sh OUT [cuda|cpu] [full|smoke]}
 DEVICE=${2:-cuda}
@@ -34,6 +40,7 @@ else
   RENDERS=2000; COMPOSITES=1000; HELD=200; EPOCHS=15; STEPS=200; BATCH=32; SIZE=128x128; LOAD_BATCHES=100
   CYCLES_IMAGES=40
 fi
+if [ "$SCALE" = smoke ]; then RECIPES_ARGS="--scale tiny"; else RECIPES_ARGS="--scale gpu --epochs ${RECIPES_EPOCHS:-200}"; fi
 if [ "$DEVICE" = cpu ]; then CYCLES_DEVICES=""; CYCLES_WORKERS=1; else CYCLES_DEVICES="OPTIX CUDA"; CYCLES_WORKERS=1; fi
 WORKERS=$(( CPUS > 2 ? CPUS - 2 : 1 ))
 mkdir -p "$OUT"
@@ -101,3 +108,11 @@ summary = {
 print(json.dumps({k: summary[k] for k in ("training",)}, indent=1))
 PY
 log "done: $OUT/summary.json"
+
+if [ "${SKIP_RECIPES:-0}" != 1 ]; then
+  if [ "$DEVICE" = cpu ]; then CYDEV=CPU; else CYDEV=CUDA; fi
+  log "7. which data trains the better model: benchmarks/recipes.py $RECIPES_ARGS on $DEVICE"
+  $PY "$REPO/benchmarks/recipes.py" $RECIPES_ARGS --out "$OUT/recipes" --device "$DEVICE" --gl "$GL" \
+    --cycles-device "$CYDEV" | tee "$OUT/recipes.txt"
+  log "done: $OUT/recipes/recipes.json"
+fi
