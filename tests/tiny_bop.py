@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import trimesh
 
@@ -79,19 +80,32 @@ def shown_sides(face: np.ndarray, z: np.ndarray, depth: np.ndarray, sides: np.nd
     return [shown & inner & (cls == k) for k in (0, 1)]
 
 
-def dominant(rgb: np.ndarray, colour) -> np.ndarray:
-    """Per pixel of ``rgb`` (N, 3), whether its strong channels are ``colour``'s
-    (those above 100 there): each of them at least 1.5 times every weak one."""
-    strong = np.asarray(colour) > 100
-    rgb = rgb.astype(np.float64)
-    return rgb[:, strong].min(axis=1) >= 1.5 * rgb[:, ~strong].max(axis=1) + 1
+def _hue_saturation(rgb) -> tuple[np.ndarray, np.ndarray]:
+    """Hue (degrees) and saturation (0 to 1) of each of ``rgb`` (N, 3) uint8, by OpenCV."""
+    rgb = np.asarray(rgb, np.float32).reshape(-1, 1, 3) / 255.0
+    hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV).reshape(-1, 3) if len(rgb) else np.zeros((0, 3), np.float32)
+    return hsv[:, 0], hsv[:, 1]
+
+
+def nearest_colour(rgb: np.ndarray, colours) -> np.ndarray:
+    """Per pixel of ``rgb`` (N, 3), the index of the colour among ``colours``
+    nearest to it in hue, which neither the light's brightness nor the
+    shader's tone curve moves; -1 for a pixel with too little colour to tell
+    (saturation under 0.15: grey, as a mesh whose colours were lost is drawn,
+    or white), or too dark (value under 0.1)."""
+    hue, sat = _hue_saturation(rgb)
+    ref, _ = _hue_saturation(colours)
+    gap = np.abs((hue[:, None] - ref[None, :] + 180.0) % 360.0 - 180.0)
+    dark = np.asarray(rgb).reshape(-1, 3).max(axis=1) < 0.1 * 255
+    return np.where((sat >= 0.15) & ~dark, np.argmin(gap, axis=1), -1)
 
 
 def tally_distractor(tally: dict, sample, obj_id: int, R, t) -> None:
     """Count in ``tally`` ((obj_id, side class) -> (pixels, in its colour))
     the pixels of ``sample`` where the BOP distractor ``obj_id``, posed (R, t)
     in the camera, is the surface shown, and those of them whose colour is its
-    side's (vertex colour or texture); none of them may be annotated."""
+    side's (vertex colour or texture) by :func:`nearest_colour` (a grey or
+    dark pixel counts, in no colour); none of them may be annotated."""
     H, W = sample["mask"].shape
     mesh = box_sides(obj_id)
     mesh.apply_scale(0.001)  # BOP's millimetres in metres
@@ -99,9 +113,9 @@ def tally_distractor(tally: dict, sample, obj_id: int, R, t) -> None:
     colours = VERTEX_COLOURS if obj_id == 1 else TEXTURE_COLOURS
     for k, shown in enumerate(shown_sides(face, z, sample["depth"], side_class(mesh))):
         assert not np.any(sample["mask"][shown]), "a distractor's pixel is annotated"
-        px = sample["rgb"][shown]
+        nearest = nearest_colour(sample["rgb"][shown], colours)
         n, ok = tally.get((obj_id, k), (0, 0))
-        tally[(obj_id, k)] = (n + len(px), ok + int(dominant(px, colours[k]).sum()))
+        tally[(obj_id, k)] = (n + len(nearest), ok + int(np.count_nonzero(nearest == k)))
 
 
 def assert_drawn_in_their_colours(tally: dict, least: int = 20, share: float = 0.9) -> None:

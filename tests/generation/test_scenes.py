@@ -29,9 +29,14 @@ def _pybullet():
     pytest.importorskip("pybullet", reason="scenes drop objects with pybullet: pip install '.[scenes]'")
 
 
-def scene_spec(tmp, name="scenes", **scenes):
+def scene_spec(tmp, name="scenes", cycles_samples=None, **scenes):
+    """A tiny scenes spec (``SCENES`` changed by ``scenes``); rendered by Cycles
+    at ``cycles_samples`` samples a pixel when given."""
     spec = tiny_spec_dict(tmp / name, **{"renders.count": 0, "output.shard_size": 3})
     spec["scenes"] = {**SCENES, **scenes}
+    if cycles_samples is not None:
+        spec["renders"]["renderer"] = "cycles"
+        spec["cycles"] = {"samples": cycles_samples, "max_bounces": 2}
     path = tmp / f"{name}.yaml"
     path.write_text(yaml.safe_dump(spec))
     return load_spec(path)
@@ -378,4 +383,27 @@ def test_bop_distractors_drop_in_their_colours_and_are_never_annotated(tmp_path)
             T = T_cam_from_world @ np.asarray(o["T_world_from_obj"])
             tally_distractor(tally, s, obj_id, T[:3, :3], T[:3, 3])
     assert len(ds) >= 6
+    assert_drawn_in_their_colours(tally)
+
+
+@pytest.mark.cycles
+def test_bop_distractors_keep_their_colours_under_cycles(tmp_path):
+    """The same BOP distractors (tests/tiny_bop.py) in a scene path traced by
+    Cycles: their vertex colours and texture reach Blender (a PLY's texture
+    through its UVs), side by side where ray casting puts them."""
+    from pvnet_data.renderers import RendererFactory
+    from tiny_bop import assert_drawn_in_their_colours, tally_distractor, write_bop_models
+
+    write_bop_models(tmp_path / "bop" / "models")
+    spec = scene_spec(tmp_path, count=1, views=3, instances=[1, 1], cycles_samples=8,
+                      distractors={"bop_models": "bop/models", "count": [3, 3], "primitives": [0, 0]})
+    ds = open_dataset(render_dataset(spec, RendererFactory.for_spec(spec, "osmesa", 1), workers=1, progress=False)
+                      / "scenes")
+    tally = {}
+    for s in ds:
+        p = s["params"]
+        T_cam_from_world = make_T(np.asarray(p["cam_R_w2c"]), np.asarray(p["cam_t_w2c"]))
+        for o in (o for o in p["objects"] if o["obj_id"] is None):
+            T = T_cam_from_world @ np.asarray(o["T_world_from_obj"])
+            tally_distractor(tally, s, o["distractor"]["obj_id"], T[:3, :3], T[:3, 3])
     assert_drawn_in_their_colours(tally)
