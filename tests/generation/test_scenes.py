@@ -356,33 +356,46 @@ def test_upright_with_no_free_place_this_time_is_placed_again(tmp_path, monkeypa
         _context(tmp_path, placement="upright").setup(0)
 
 
+def _bop_distractor_views(tmp_path, **scenes) -> list:
+    """The views of scenes of one target with three distractors of tests/tiny_bop.py's
+    BOP models folder each (no primitives), rendered; each view with a tally of its
+    distractors' pixels (tiny_bop.tally_distractor, their poses from its params),
+    which also checks that none of them is annotated: ``(views, tally)``."""
+    from pvnet_data.renderers import RendererFactory
+    from tiny_bop import tally_distractor, write_bop_models
+
+    write_bop_models(tmp_path / "bop" / "models")
+    spec = scene_spec(tmp_path, instances=[1, 1],
+                      distractors={"bop_models": "bop/models", "count": [3, 3], "primitives": [0, 0]}, **scenes)
+    ds = open_dataset(render_dataset(spec, RendererFactory.for_spec(spec, "osmesa", 1), workers=1, progress=False)
+                      / "scenes")
+    views, tally = [ds[i] for i in range(len(ds))], {}
+    for s in views:
+        p = s["params"]
+        T_cam_from_world = make_T(np.asarray(p["cam_R_w2c"]), np.asarray(p["cam_t_w2c"]))
+        for o in (o for o in p["objects"] if o["obj_id"] is None):
+            T = T_cam_from_world @ np.asarray(o["T_world_from_obj"])
+            tally_distractor(tally, s, o["distractor"]["obj_id"], T[:3, :3], T[:3, 3])
+    return views, tally
+
+
 def test_bop_distractors_drop_in_their_colours_and_are_never_annotated(tmp_path):
     """Distractors from a BOP models folder (tests/tiny_bop.py: a box with
     vertex colours, a textured one) drop with the targets: each view's params
     name their BOP object and folder, and where one shows (its pose from the
     params, ray cast) its pixels have its PLY's colours, side by side, and are
     no target's."""
-    from pvnet_data.renderers import RendererFactory
-    from tiny_bop import assert_drawn_in_their_colours, tally_distractor, write_bop_models
+    from tiny_bop import assert_drawn_in_their_colours
 
-    write_bop_models(tmp_path / "bop" / "models")
-    spec = scene_spec(tmp_path, count=2, views=4, instances=[1, 1],
-                      distractors={"bop_models": "bop/models", "count": [3, 3], "primitives": [0, 0]})
-    ds = open_dataset(render_dataset(spec, RendererFactory.for_spec(spec, "osmesa", 1), workers=1, progress=False)
-                      / "scenes")
-    tally = {}
-    for s in ds:
+    views, tally = _bop_distractor_views(tmp_path, count=2, views=4)
+    for s in views:
         p = s["params"]
-        distractors = [o for o in p["objects"] if o["obj_id"] is None]
+        distractors = [o["distractor"] for o in p["objects"] if o["obj_id"] is None]
         assert len(distractors) == 3 and {i["obj_id"] for i in s["instances"]} == {1}
         assert all(p["objects"][j]["obj_id"] == 1 for j in p["instance_objects"])
-        T_cam_from_world = make_T(np.asarray(p["cam_R_w2c"]), np.asarray(p["cam_t_w2c"]))
-        for o in distractors:
-            obj_id = o["distractor"]["obj_id"]
-            assert o["distractor"] == {"bop_models": "bop/models", "obj_id": obj_id} and obj_id in (1, 2)
-            T = T_cam_from_world @ np.asarray(o["T_world_from_obj"])
-            tally_distractor(tally, s, obj_id, T[:3, :3], T[:3, 3])
-    assert len(ds) >= 6
+        assert all(d == {"bop_models": "bop/models", "obj_id": d["obj_id"]} and d["obj_id"] in (1, 2)
+                   for d in distractors)
+    assert len(views) >= 6
     assert_drawn_in_their_colours(tally)
 
 
@@ -391,19 +404,7 @@ def test_bop_distractors_keep_their_colours_under_cycles(tmp_path):
     """The same BOP distractors (tests/tiny_bop.py) in a scene path traced by
     Cycles: their vertex colours and texture reach Blender (a PLY's texture
     through its UVs), side by side where ray casting puts them."""
-    from pvnet_data.renderers import RendererFactory
-    from tiny_bop import assert_drawn_in_their_colours, tally_distractor, write_bop_models
+    from tiny_bop import assert_drawn_in_their_colours
 
-    write_bop_models(tmp_path / "bop" / "models")
-    spec = scene_spec(tmp_path, count=1, views=3, instances=[1, 1], cycles_samples=8,
-                      distractors={"bop_models": "bop/models", "count": [3, 3], "primitives": [0, 0]})
-    ds = open_dataset(render_dataset(spec, RendererFactory.for_spec(spec, "osmesa", 1), workers=1, progress=False)
-                      / "scenes")
-    tally = {}
-    for s in ds:
-        p = s["params"]
-        T_cam_from_world = make_T(np.asarray(p["cam_R_w2c"]), np.asarray(p["cam_t_w2c"]))
-        for o in (o for o in p["objects"] if o["obj_id"] is None):
-            T = T_cam_from_world @ np.asarray(o["T_world_from_obj"])
-            tally_distractor(tally, s, o["distractor"]["obj_id"], T[:3, :3], T[:3, 3])
+    _, tally = _bop_distractor_views(tmp_path, count=1, views=3, cycles_samples=8)
     assert_drawn_in_their_colours(tally)
