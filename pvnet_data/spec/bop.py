@@ -138,6 +138,24 @@ def _checked_ids(ids, available: list[int], info_path: Path, file: Path | None, 
     return ids
 
 
+def _check_model_files(folder: Path, ids: list[int], file: Path | None, field: str, plies: bool = True) -> None:
+    """Each object's ply in ``folder`` (unless ``plies`` is False: objects'
+    meshes are checked where they load, naming their own field), and the
+    texture a ply's header names (trimesh would load the mesh without it,
+    untextured, and only log it), or a SpecError naming ``file`` and ``field``."""
+    for i in ids:
+        ply = folder / bop_model_file(i)
+        if not ply.is_file() and not plies:
+            continue
+        if not ply.is_file():
+            raise SpecError(file, field, f"expected {ply.name} (object {i} of models_info.json), {ply} does not "
+                                         "exist")
+        texture = ply_texture_name(ply)
+        if texture is not None and not (folder / texture).is_file():
+            raise SpecError(file, field, f"expected the texture {texture} that {ply.name} names (comment "
+                                         f"TextureFile), {folder / texture} does not exist")
+
+
 def expand_bop_objects(data: dict[str, Any], file: Path | None) -> dict[str, Any]:
     """``data`` (a spec's YAML) with ``objects: {bop_models, ids}`` replaced by
     the list of objects it stands for, and BOP distractor folders checked,
@@ -156,6 +174,7 @@ def expand_bop_objects(data: dict[str, Any], file: Path | None) -> dict[str, Any
     info = read_models_info(folder, file, "objects.bop_models")
     ids = _checked_ids(objects.get("ids"), sorted(int(k) for k in info), folder / "models_info.json", file,
                        "objects.ids")
+    _check_model_files(folder, ids, file, "objects.bop_models", plies=False)
     side = folder.parent / OBJECTS_SIDE_FILE
     names = json.loads(side.read_text()).get("objects", {}) if side.is_file() else {}
     expanded = []
@@ -196,15 +215,6 @@ def _expand_bop_distractors(data: dict[str, Any], file: Path | None) -> dict[str
         info = read_models_info(folder, file, f"{field}.bop_models")
         ids = _checked_ids(given.get("ids"), sorted(int(k) for k in info), folder / "models_info.json", file,
                            f"{field}.ids")
-        for i in ids:
-            ply = folder / bop_model_file(i)
-            if not ply.is_file():
-                raise SpecError(file, f"{field}.bop_models", f"expected {ply.name} (object {i} of "
-                                                             f"models_info.json), {ply} does not exist")
-            texture = ply_texture_name(ply)
-            if texture is not None and not (folder / texture).is_file():
-                raise SpecError(file, f"{field}.bop_models", f"expected the texture {texture} that {ply.name} "
-                                                             f"names (comment TextureFile), {folder / texture} "
-                                                             "does not exist")
+        _check_model_files(folder, ids, file, f"{field}.bop_models")
         data = {**data, section: {**part, "distractors": {**given, "ids": list(ids)}}}
     return data

@@ -162,6 +162,21 @@ def test_a_missing_ply_or_texture_of_a_bop_distractor_is_named(write_spec, tiny_
                             f"models_info.json), {tiny_bop / 'obj_000001.ply'} does not exist")
 
 
+def test_a_missing_texture_of_a_bop_object_is_named(tiny_bop, tmp_path):
+    """objects: {bop_models}: a ply naming a texture that is not there is refused (trimesh would load the
+    object untextured and only log it); a missing ply is left to the objects' own mesh check."""
+    spec_file = tmp_path / "spec.yaml"
+    out = expand_bop_objects({"objects": {"bop_models": "bop/models"}}, spec_file)
+    assert [o["mesh"] for o in out["objects"]] == ["bop/models/obj_000001.ply", "bop/models/obj_000002.ply"]
+    (tiny_bop / "obj_000002.png").unlink()
+    with pytest.raises(SpecError) as e:
+        expand_bop_objects({"objects": {"bop_models": "bop/models"}}, spec_file)
+    assert str(e.value) == (f"{spec_file}: objects.bop_models: expected the texture obj_000002.png that "
+                            f"obj_000002.ply names (comment TextureFile), {tiny_bop / 'obj_000002.png'} does not "
+                            "exist")
+    assert expand_bop_objects({"objects": {"bop_models": "bop/models", "ids": [1]}}, spec_file)["objects"][0]["id"] == 1
+
+
 def test_a_bad_bop_distractor_set_on_the_command_line_names_the_option(named_both_ways, tiny_bop):
     named_both_ways("composites={count: 2, distractors: {bop_models: bop/models, ids: [3]}}",
                     "composites.distractors.ids", "objects [3] are not in")
