@@ -144,9 +144,6 @@ class TextureSets:
         """Identifies the sets (their maps' relative names and sizes) for the spec hash."""
         return listing_digest(hashlib.sha256(b"pbr-sets-v1\n"), self.folder, self.files()).hexdigest()
 
-    def warn_unreadable(self) -> None:
-        """Nothing to warn of: a map that is not whole stopped the command when the sets were read."""
-
     def _read(self, s: MaterialSet, kind: str, px: int) -> np.ndarray:
         path = s.maps[kind]
         flags = cv2.IMREAD_GRAYSCALE if kind in ("roughness", "metallic") else cv2.IMREAD_COLOR

@@ -22,10 +22,13 @@ FIELD = "scenes.room.textures_dir"
 SPEC = Path("/specs/room.yaml")
 
 
-def test_a_folder_of_sets_is_read_as_sets_and_a_set_is_drawn_whole(tmp_path):
+def test_a_folder_of_sets_is_read_as_sets_and_a_set_is_drawn_whole(tmp_path, caplog):
     write_set(tmp_path, "Bricks051", roughness=64, normal=(150, 128, 240), metallic=10)
     write_set(tmp_path, "Wood002", color=(10, 200, 30), extra=())
-    sets = room_textures(tmp_path, SPEC, FIELD)
+    cv2.imwrite(str(tmp_path / "loose.png"), np.zeros((8, 8, 3), np.uint8))  # outside any set: left out, said
+    with caplog.at_level("WARNING"):
+        sets = room_textures(tmp_path, SPEC, FIELD)
+    assert "1 image file(s) outside the 2 material sets are left out (e.g. loose.png)" in caplog.text
     assert isinstance(sets, TextureSets) and [s.name for s in sets.sets] == ["Bricks051", "Wood002"]
     assert sorted(sets.sets[0].maps) == ["color", "metallic", "normal", "roughness"]  # displacement: known, unused
     assert sorted(sets.sets[1].maps) == ["color"]
