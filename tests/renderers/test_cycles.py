@@ -315,7 +315,8 @@ def test_a_pbr_room_s_maps_shade_cycles_as_they_shade_pyrender(renderers, tmp_pa
     highlight that a rough one (255) spreads, and is read as data (a map of
     128 draws as the constant 0.5 does, not as 0.5 sRGB-decoded, 0.216);
     under the sun alone (the ceiling dark: its glow lights the room in
-    Cycles), a normal map tilted towards the sun (+u) brightens the floor,
+    Cycles), a metallic map of 255 darkens the rough floor, a flat normal
+    map draws as none does, one tilted towards the sun (+u) brightens the floor,
     away (-u) or sideways (+v) darkens it, and a NormalDX map draws as its
     NormalGL twin."""
     import cv2
@@ -343,6 +344,10 @@ def test_a_pbr_room_s_maps_shade_cycles_as_they_shade_pyrender(renderers, tmp_pa
     side = [sun([-1.0, 0.0, -1.0], intensity=2.0)]
     tilt, dark = (np.sin(np.radians(30.0)), np.cos(np.radians(30.0))), (0.0, 0.0, 0.0)  # the sun alone
     _, _, flat = look("flat", side, roughness_value=255, ceiling=dark, normal=(128, 128, 255))
+    _, _, bare = look("bare", side, roughness_value=255, ceiling=dark)
+    assert np.abs(flat - bare).max() <= 2, (flat, bare)  # read as data: sRGB-decoded, 128 would tilt it far
+    _, _, metal = look("metal", side, roughness_value=255, ceiling=dark, metallic=255)
+    assert metal[0] < bare[0] - 30, (metal, bare)  # the metallic map: the rough floor's diffuse light gone
     _, _, plus_u = look("+u", side, roughness_value=255, ceiling=dark, normal=normal_rgb([tilt[0], 0, tilt[1]]))
     _, _, minus_u = look("-u", side, roughness_value=255, ceiling=dark, normal=normal_rgb([-tilt[0], 0, tilt[1]]))
     assert minus_u[0] + 20 < flat[0] < plus_u[0] - 8, (minus_u, flat, plus_u)

@@ -268,3 +268,17 @@ def test_a_pbr_set_s_normal_map_tilts_the_shading(renderer, tmp_path):
     r, g, b = normal_rgb([0, tilt[0], tilt[1]])
     dx, _ = floor_mean("+v dx", normal=(r, 255 - g, b), normal_word="NormalDX")
     np.testing.assert_array_equal(dx, plus_v)
+
+
+def test_a_pbr_set_s_metallic_map_is_read_as_metallic(renderer, tmp_path):
+    """Under a sun, a metallic map of 255 turns the rough floor's diffuse
+    light into its colour's specular (much darker here), one of 0 draws what
+    no map does (metallic 0, roughness its map's); so the map is read where
+    pyrender's shader reads metallic, beside roughness in one texture."""
+    lights = [sun([-1.0, 0.0, -1.0])]
+    none, floor = look_at_floor(renderer, K, W, H, pbr_scene(tmp_path, "no metal", lights, roughness_value=255))
+    zero, _ = look_at_floor(renderer, K, W, H, pbr_scene(tmp_path, "metal 0", lights, roughness_value=255, metallic=0))
+    metal, _ = look_at_floor(renderer, K, W, H, pbr_scene(tmp_path, "metal", lights, roughness_value=255,
+                                                          metallic=255))
+    np.testing.assert_array_equal(zero, none)
+    assert np.median(metal[floor][:, 0]) < np.median(none[floor][:, 0]) - 30
