@@ -174,22 +174,27 @@ def room_surfaces(size_m: float, height_m: float, tile_m: float, texture: np.nda
 PRIMITIVES = ("box", "cylinder", "sphere", "cone")
 
 
-def primitive_mesh(rng: np.random.Generator, size_range) -> tuple[trimesh.Trimesh, str]:
+def primitive_mesh(rng: np.random.Generator, size_range) -> tuple[trimesh.Trimesh, str, dict]:
     """A random primitive (box, cylinder, sphere or cone) about ``size_range``
-    metres across, of one random colour; and its name."""
+    metres across, of one random colour; its name; and its draw, as a
+    scene's params record it (the kind, its sizes in metres, its colour)."""
     kind = PRIMITIVES[int(rng.integers(len(PRIMITIVES)))]
     size = rng.uniform(*size_range, size=3)
     if kind == "box":
         mesh = trimesh.creation.box(extents=size)
+        sizes = {"extents_m": size.tolist()}
     elif kind == "cylinder":
         mesh = trimesh.creation.cylinder(radius=size[0] / 2, height=size[2], sections=24)
+        sizes = {"radius_m": float(size[0] / 2), "height_m": float(size[2])}
     elif kind == "sphere":
         mesh = trimesh.creation.icosphere(subdivisions=2, radius=size[0] / 2)
+        sizes = {"radius_m": float(size[0] / 2)}
     else:
         mesh = trimesh.creation.cone(radius=size[0] / 2, height=size[2], sections=24)
+        sizes = {"radius_m": float(size[0] / 2), "height_m": float(size[2])}
     color = np.append(rng.integers(30, 256, size=3), 255).astype(np.uint8)
     mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.tile(color, (len(mesh.vertices), 1)))
-    return mesh, kind
+    return mesh, kind, {"primitive": kind, **sizes, "color": color[:3].tolist()}
 
 
 def scene_lights(rng: np.random.Generator, spec, poi: np.ndarray) -> tuple[tuple[SceneLight, ...], np.ndarray]:

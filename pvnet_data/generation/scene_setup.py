@@ -60,7 +60,8 @@ class ChosenObject:
     (a target), or None (a distractor mesh or a primitive); ``kept``: the
     worker holds the mesh for every scene (objects, distractor meshes), so its
     collision shape is made once; a primitive's is made for its scene;
-    ``origin``, a distractor mesh's (:attr:`~pvnet_data.assets.models.ObjectModel.origin`),
+    ``origin``, a distractor mesh's (:attr:`~pvnet_data.assets.models.ObjectModel.origin`)
+    or a primitive's draw (:func:`~pvnet_data.generation.scene.primitive_mesh`),
     recorded in the params."""
 
     mesh: trimesh.Trimesh
@@ -131,8 +132,8 @@ def choose_objects(rng: np.random.Generator, sc, models: list[ObjectModel],
             d = distractors[int(rng.integers(len(distractors)))]
             chosen.append(ChosenObject(d.mesh, d.info.name, origin=d.origin))
     for _ in range(_count(rng, sc.distractors.primitives)):
-        mesh, kind = primitive_mesh(rng, sc.distractors.primitive_size_m)
-        chosen.append(ChosenObject(mesh, kind, kept=False))
+        mesh, kind, draw = primitive_mesh(rng, sc.distractors.primitive_size_m)
+        chosen.append(ChosenObject(mesh, kind, kept=False, origin=draw))
     return tuple(chosen)
 
 
@@ -236,7 +237,7 @@ def scene_params(scene_index: int, scene: Scene, room: RoomTexture, placement: P
     scene.SceneLight.params`), the ambient light, and each object's name, id,
     pose and material (its draw), and for a distractor mesh with an origin
     (``chosen``, in the scene's order) that origin as ``distractor`` (a BOP
-    models folder and object id)."""
+    models folder and object id), for a primitive its draw (kind, sizes, colour)."""
     origins = [c.origin for c in chosen] + [None] * (len(scene.objects) - len(chosen))
     return {"scene": scene_index, "texture": room.name, "room_texture": room.params(),
             "physics_steps": placement.steps, "at_rest": placement.at_rest, "placement_attempts": placement.attempts,

@@ -147,9 +147,9 @@ class SceneContext:
         chosen = choose_objects(rng, sc, self.models, self.distractors)
         placement = place_objects(chosen, [self._shape(c) for c in chosen], rng, sc, spec.source, spec.seed, s)
         targets, centres = target_centres(chosen, placement.T_world_from_obj)
-        scene, texture_name = dress_scene(rng, sc, (spec.seed, s), chosen, placement, centres, self.textures)
+        scene, room_texture = dress_scene(rng, sc, (spec.seed, s), chosen, placement, centres, self.textures)
         self._setup = SetUp(s, scene, chosen, placement, targets, centres,
-                            scene_params(s, scene, texture_name, placement, chosen))
+                            scene_params(s, scene, room_texture, placement, chosen))
         return self._setup
 
     def make_sample(self, index: int) -> Sample | None:

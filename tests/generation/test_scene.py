@@ -78,8 +78,17 @@ def test_spot_lights_aim_at_the_point_of_interest_with_the_irradiance_drawn():
 def test_a_primitive_is_of_its_size_and_one_colour():
     rng = np.random.default_rng(0)
     for _ in range(8):
-        mesh, kind = primitive_mesh(rng, (0.05, 0.1))
+        mesh, kind, draw = primitive_mesh(rng, (0.05, 0.1))
         assert kind in ("box", "cylinder", "sphere", "cone")
         assert np.all(mesh.extents <= 0.1 + 1e-9) and mesh.extents.max() >= 0.05 - 1e-9
         colours = np.asarray(mesh.visual.vertex_colors)
         assert (colours == colours[0]).all() and colours[0, 3] == 255 and colours[0, :3].min() >= 30
+        # The draw the params record describes the mesh, measured from it.
+        assert draw["primitive"] == kind and draw["color"] == colours[0, :3].tolist()
+        if kind == "box":
+            np.testing.assert_allclose(sorted(draw["extents_m"]), sorted(mesh.extents), atol=1e-12)
+        else:
+            radius = np.abs(mesh.vertices[:, :2]).max()  # about z: the round shapes' axis
+            np.testing.assert_allclose(radius, draw["radius_m"], rtol=1e-6)
+            height = draw.get("height_m", 2 * draw["radius_m"])
+            np.testing.assert_allclose(mesh.extents[2], height, rtol=1e-6)

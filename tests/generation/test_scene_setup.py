@@ -19,6 +19,7 @@ from pvnet_data.assets.synthetic import procedural_background
 from pvnet_data.errors import SpecError
 from pvnet_data.generation import scene_setup
 from pvnet_data.generation.physics import SettledScene, collision_shape
+from pvnet_data.generation.scene import primitive_mesh
 from pvnet_data.generation.scene_setup import (CEILING, PLACEMENT_ATTEMPTS, TEXTURE_PX, WALL_MARGIN_M, ChosenObject,
                                                Placement, choose_objects, draw_camera, dress_scene, place_objects,
                                                placement_rng, scene_params, spec_room, target_centres)
@@ -234,3 +235,20 @@ def test_a_distractor_mesh_keeps_its_origin_in_the_params(placed, tmp_path):
     assert [o.get("distractor") for o in objects] == [None, None, origin]
     assert [o["obj_id"] for o in objects] == [model.info.obj_id, model.info.obj_id, None]
     assert "distractor" not in scene_params(0, scene, texture, placement)["objects"][2]  # no origin given
+
+
+def test_a_primitive_keeps_its_draw_in_the_params(tmp_path):
+    """A primitive distractor's kind, sizes and colour, replayed from the scene's generator in
+    choose_objects' order, are what its params entry says."""
+    spec = _spec(tmp_path, distractors={"primitives": [3, 3]})
+    sc, models = spec.scenes, spec_models(spec)
+    chosen = choose_objects(np.random.default_rng(5), sc, models, [])
+    rng = np.random.default_rng(5)
+    for _ in models:
+        int(rng.integers(sc.instances[0], sc.instances[1] + 1))  # the instances' count, drawn first
+    primitives = [c for c in chosen if c.model is None]
+    assert len(primitives) == int(rng.integers(3, 4)) == 3
+    for c in primitives:
+        mesh, kind, draw = primitive_mesh(rng, sc.distractors.primitive_size_m)
+        assert c.origin == draw and c.name == kind == draw["primitive"]
+        assert np.array_equal(c.mesh.vertices, mesh.vertices)
