@@ -81,8 +81,20 @@ def _light(light: dict) -> str:
             f"{_v(light['direction'])}, cone {light['cone_deg']:.1f} deg{drawn}")
 
 
+def _origin(d: dict | None) -> str:
+    """A distractor's origin as its params record it: a BOP folder's object, or a primitive's draw."""
+    if not d:
+        return "distractor"
+    if "bop_models" in d:
+        return f"distractor: obj_id {d['obj_id']} of {d['bop_models']}"
+    sizes = ", ".join(f"{k[:-2].replace('_', ' ')} {_v(v, '.3f') if isinstance(v, list) else format(v, '.3f')} m"
+                      for k, v in d.items() if k.endswith("_m"))
+    return f"distractor: {d.get('primitive', '?')}, {sizes}, colour {tuple(d.get('color', ()))}"
+
+
 def _object(o: dict) -> str:
-    what = f"{o['name']} (obj_id {o['obj_id']})" if o.get("obj_id") is not None else f"{o['name']} (distractor)"
+    what = f"{o['name']} (obj_id {o['obj_id']})" if o.get("obj_id") is not None else \
+        f"{o['name']} ({_origin(o.get('distractor'))})"
     keep = "the mesh's own"
     return (f"    object {what}: colour x {_v(o['color_scale'], '.3f')}, roughness "
             f"{keep if o.get('roughness') is None else format(o['roughness'], '.3f')}, metallic "

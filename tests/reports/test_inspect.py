@@ -94,7 +94,7 @@ def test_a_part_of_scenes_shows_what_its_first_view_was_made_of(tmp_path):
     spec = tiny_spec_dict(tmp_path / "ds", **{"renders.count": 0, "output.shard_size": 2})
     spec["scenes"] = {"count": 3, "views": 2, "placement": "upright", "room": {"size_m": 1.0, "height_m": 1.0,
                                                                                 "textures_dir": "tex"},
-                      "spawn_size_m": 0.4, "distractors": {"primitives": [0, 0]},
+                      "spawn_size_m": 0.4, "distractors": {"primitives": [2, 2]},
                       "cameras": {"distance_m": [0.35, 0.5], "elevation_deg": [35, 80], "min_distance_m": 0.15}}
     (tmp_path / "spec.yaml").write_text(yaml.safe_dump(spec))
     root = render_dataset(load_spec(tmp_path / "spec.yaml"), RaycastFactory(), workers=1, progress=False)
@@ -118,7 +118,17 @@ def test_a_part_of_scenes_shows_what_its_first_view_was_made_of(tmp_path):
         assert (f"cone 45.0 deg (drawn: {spot['distance_m']:.2f} m from the targets' centre, elevation "
                 f"{spot['elevation_deg']:.1f}, azimuth {spot['azimuth_deg']:.1f} deg, irradiance "
                 f"{spot['irradiance']:.2f})") in text
+    distractors = [o for o in first["objects"] if o["obj_id"] is None]
+    assert len(distractors) == 2
+    for o in distractors:  # a primitive's draw: its kind, sizes and colour
+        d = o["distractor"]
+        sizes = [f"{k[:-2].replace('_', ' ')} {v:.3f} m" for k, v in d.items() if k.endswith("_m") and
+                 not isinstance(v, list)] or [f"extents ({', '.join(f'{v:.3f}' for v in d['extents_m'])}) m"]
+        assert (f"    object {o['name']} (distractor: {d['primitive']}, {', '.join(sizes)}, colour "
+                f"{tuple(d['color'])}): colour x") in text
     for o in first["objects"]:
+        if o["obj_id"] is None:
+            continue
         assert (f"    object {o['name']} (obj_id {o['obj_id']}): colour x "
                 f"({', '.join(f'{c:.3f}' for c in o['color_scale'])}), roughness {o['roughness']:.3f}, "
                 f"metallic {o['metallic']:.3f}") in text
@@ -132,3 +142,12 @@ def test_a_part_of_scenes_shows_what_its_first_view_was_made_of(tmp_path):
                            f"{len(per_scene)} scenes): ")
     for name, n in counts.items():
         assert f"{name} {n} scene{'s' if n != 1 else ''}" in line
+
+
+def test_a_bop_distractor_is_named_by_its_folder_and_object():
+    from pvnet_data.reports.inspect import _object
+
+    o = {"name": "obj_000005", "obj_id": None, "color_scale": [1.0, 1.0, 1.0], "roughness": None, "metallic": 0.1,
+         "distractor": {"bop_models": "tless/models", "obj_id": 5}}
+    assert _object(o) == ("    object obj_000005 (distractor: obj_id 5 of tless/models): colour x (1.000, 1.000, "
+                          "1.000), roughness the mesh's own, metallic 0.100")
