@@ -15,7 +15,8 @@ module per section, so that where a field lives is where its name says:
 ``cycles``          ``cycles:`` (the Blender Cycles backend's settings)
 ``train``           ``train:`` (the bundled PVNet)
 ``dataset``         :class:`DatasetSpec`, every section together
-``bop``             ``objects: {bop_models: DIR}`` expanded to its objects
+``bop``             ``objects: {bop_models: DIR}`` expanded to its objects;
+                    distractors from a BOP models folder (``DistractorSource``)
 ``overrides``       ``--set a.b=value``
 ``loading``         :func:`load_spec`, :func:`parse_spec` and the file checks
 ``hashing``         :func:`spec_hash`: what of a spec decides its samples
@@ -24,6 +25,7 @@ module per section, so that where a field lives is where its name says:
 
 from __future__ import annotations
 
+from pvnet_data.spec.bop import DistractorSource
 from pvnet_data.spec.composites import BLEND_MODES, CompositeSpec, DistractorSpec, PoolSpec
 from pvnet_data.spec.cycles import CYCLES_DEVICES, CyclesSpec
 from pvnet_data.spec.dataset import SCHEMA_VERSION, DatasetSpec, OutputSpec
@@ -39,6 +41,6 @@ from pvnet_data.spec.train import AugmentSpec, TrainSpec
 __all__ = ["load_spec", "parse_spec", "field_range", "spec_hash", "canonical_json", "LATER_OPTIONS", "SCHEMA_VERSION",
            "DatasetSpec", "OutputSpec", "ObjectSpec", "SymmetrySpec", "ContinuousSymmetry", "KeypointSpec",
            "MESH_SUFFIXES", "CameraSpec", "BackgroundSpec", "ViewpointSpec", "LightingSpec", "RenderSpec", "SHADINGS",
-           "RENDERERS", "CompositeSpec", "DistractorSpec", "PoolSpec", "BLEND_MODES", "MaterialSpec", "ScenesSpec",
+           "RENDERERS", "CompositeSpec", "DistractorSource", "DistractorSpec", "PoolSpec", "BLEND_MODES", "MaterialSpec", "ScenesSpec",
            "SceneRoomSpec", "SceneLightsSpec", "SceneCameraSpec", "SceneDistractorSpec", "CyclesSpec",
            "CYCLES_DEVICES", "AugmentSpec", "TrainSpec"]
