@@ -281,7 +281,7 @@ def test_a_full_disk_fails_clearly_and_the_rerun_completes(tmp_path, make_datase
     assert "cannot write this shard" in err and "disk full" in err and "Traceback" not in err
     root = tmp_path / "disk"
     # No shard fitted: the run made no sample, so it leaves no folder (nor a temporary file or a lock).
-    assert not root.exists()
+    assert not root.exists(), (sorted(str(p.relative_to(root)) for p in root.rglob("*")), err)
     rerun = _render(spec, "--workers", "2")
     assert rerun.wait(timeout=120) == 0, rerun.communicate()
     assert _shards(root) == _shards(reference)
