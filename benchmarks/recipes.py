@@ -55,13 +55,14 @@ def _k(W: int, H: int, f: float) -> list:
 
 
 #: size (W, H) and K of every image; images a recipe; views a scene; the training budget
-#: (epochs x steps of batch, crops WxH, lr halved every lr_step epochs); seeds; test scenes x views.
+#: (epochs x steps of batch, crops WxH, lr halved every lr_step epochs); seeds; test scenes x views; tiny
+#: measures the first 2 images of each test subset only (an untrained model's votes are slow).
 #: Below 640x480 the focal length is twice LINEMOD's scaled to the width (a narrower view), so that
 #: the recipes' distances keep the object 25 to 60 pixels across.
 SCALES = {
     "tiny": {"size": (80, 64), "K": _k(80, 64, 143.1), "images": 8, "views": 4, "epochs": 1, "steps": 2, "batch": 2,
              "input": "48x32", "lr_step": 1, "seeds": (0, 1), "loader_workers": 0, "render_workers": 1,
-             "cycles_samples": 4, "cycles_workers": 1, "test_scenes": 1, "test_views": 3},
+             "cycles_samples": 4, "cycles_workers": 1, "test_scenes": 1, "test_views": 3, "measure_limit": 2},
     "cpu": {"size": (128, 96), "K": _k(128, 96, 229.0), "images": 240, "views": 10, "epochs": 6, "steps": 30,
             "batch": 8, "input": "80x64", "lr_step": 5, "seeds": (0, 1), "loader_workers": 1, "render_workers": 2,
             "cycles_samples": 16, "cycles_workers": 2, "test_scenes": 8, "test_views": 5},
@@ -143,7 +144,8 @@ def _train_and_measure(args, scale: dict, sets: dict, tests: dict, phases: list)
             run = _train(args, scale, name, seed, sets[name])
             _phase(phases, f"train {name} seed {seed}", t0)
             t0 = time.perf_counter()
-            figures = {subset: measure.measure_run(run, path, args.device) for subset, path in tests.items()}
+            figures = {subset: measure.measure_run(run, path, args.device, scale.get("measure_limit"))
+                       for subset, path in tests.items()}
             results.setdefault(name, {})[str(seed)] = figures
             _phase(phases, f"measure {name} seed {seed}", t0)
             print("   " + "; ".join(f"{s}: ADD {100 * f['add_s_10']:.0f} %, 2D {100 * f['proj_5px']:.0f} %, "
@@ -154,7 +156,7 @@ def _train_and_measure(args, scale: dict, sets: dict, tests: dict, phases: list)
 def _write(args, scale: dict, results: dict, tests: dict, phases: list, load_start, t_start: float) -> dict:
     rows = measure.table_rows(results, args.recipes, testset.SUBSETS, scale["seeds"])
     table = measure.markdown_table(rows, scale["seeds"])
-    out = {"scale": args.scale, "settings": {**scale, "K": scale["K"], "seeds": list(scale["seeds"])},
+    out = {"scale": args.scale, "settings": {**scale, "seeds": list(scale["seeds"])},
            "recipes": {n: f"recipes/{RECIPES[n]}" for n in args.recipes},
            "test_sets": {s: testset.subset_stats(p) for s, p in tests.items()}, "test_seed": testset.TEST_SEED,
            "results": results, "rows": rows, "table": table, "phases": phases,

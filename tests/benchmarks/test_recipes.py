@@ -80,6 +80,8 @@ def tiny_run(tmp_path_factory):
 
 @end_to_end
 def test_the_smallest_scale_trains_and_measures_every_recipe(tiny_run):
+    import torch
+
     out = tiny_run
     result = json.loads((out / "recipes.json").read_text())
     recipes, seeds, subsets = list(_load("recipes").RECIPES), ["0", "1"], ["clean", "occluded", "truncated"]
@@ -87,10 +89,12 @@ def test_the_smallest_scale_trains_and_measures_every_recipe(tiny_run):
     table = (out / "recipes.md").read_text()
     for name in recipes:
         for seed in seeds:
-            rows = [json.loads(x) for x in (out / "runs" / f"{name}_seed{seed}" / "metrics.jsonl").read_text()
-                    .splitlines()]
-            train = [r for r in rows if r["kind"] == "train"]
-            assert train[-1]["step"] == 2 and all(math.isfinite(r["loss"]) for r in train), name  # the same budget
+            run = out / "runs" / f"{name}_seed{seed}"
+            rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+            assert all(math.isfinite(r["loss"]) for r in rows if r["kind"] == "train"), name
+            ckpt = torch.load(run / "checkpoint.pt", weights_only=True)
+            assert ckpt["step"] == 2 and ckpt["epoch"] == 0, (name, seed)  # the same budget: 1 epoch of 2 steps
+            assert json.loads((run / "settings.json").read_text())["train"]["seed"] == int(seed)
             for subset in subsets:
                 f = result["results"][name][seed][subset]
                 assert f["images"] >= 1 and f["instances"] >= 1, (name, seed, subset, f)
