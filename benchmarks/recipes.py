@@ -19,9 +19,11 @@ OUT/recipes.png (the plot; --figure copies it elsewhere).
 
     .venv/bin/python benchmarks/recipes.py [--scale cpu|tiny|gpu] [--out /tmp/recipes] [--figure PNG]
 
---scale cpu (the default) fits a 2-core machine without a GPU; tiny is the
-smallest end-to-end run (the test suite's); gpu is the paper's image size and
-training length at 10,000 images a recipe (benchmarks/gpu_session.sh).
+--scale cpu (the default) fits a 2-core machine without a GPU (51 minutes
+on this project's, shared with other jobs at load average 2.2 to 6.0;
+docs/training.md); tiny is the smallest end-to-end run (the test suite's,
+about 40 s); gpu is the paper's image size and training length at 10,000
+images a recipe (benchmarks/gpu_session.sh, step 7: many hours).
 Every step is a pvnet-data command (render, truncate, train) run in this
 process, so what is measured is what a user runs.
 """
