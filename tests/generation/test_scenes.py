@@ -408,3 +408,33 @@ def test_bop_distractors_keep_their_colours_under_cycles(tmp_path):
 
     _, tally = _bop_distractor_views(tmp_path, count=1, views=3, cycles_samples=8)
     assert_drawn_in_their_colours(tally)
+
+
+def test_pbr_rooms_and_bop_distractors_give_the_same_shards_whatever_the_workers(tmp_path):
+    """A spec with this issue's new parts, PBR room sets and a BOP distractor folder beside
+    primitives, makes the same shard bytes with 1 worker and with 2 (which share the shards
+    out by timing), and its params record the set and the distractors each scene drew."""
+    from pvnet_data.renderers import RendererFactory
+
+    from pbr_sets import write_set
+    from tiny_bop import write_bop_models
+
+    write_set(tmp_path / "tex", "Bricks051", roughness=64, normal=(150, 128, 240))
+    write_set(tmp_path / "tex", "Wood002", color=(20, 200, 30), metallic=40)
+    write_bop_models(tmp_path / "bop" / "models")
+    parts = {"count": 3, "views": 2, "room": {**SCENES.get("room", {}), "textures_dir": "tex"},
+             "distractors": {"bop_models": "bop/models", "count": [1, 2], "primitives": [1, 1]}}
+    shards = {}
+    for workers in (1, 2):
+        spec = scene_spec(tmp_path, name=f"w{workers}", **parts)
+        root = render_dataset(spec, RendererFactory.for_spec(spec, "osmesa", 1), workers=workers, progress=False)
+        shards[workers] = {s["file"]: s["sha256"]
+                           for s in json.loads((root / "dataset.json").read_text())["parts"]["scenes"]["shards"]}
+        ds = open_dataset(root / "scenes")
+        params = [ds[i]["params"] for i in range(len(ds))]
+    assert shards[1] == shards[2] and len(shards[1]) == 2
+    assert {p["room_texture"]["name"] for p in params} <= {"Bricks051", "Wood002"}
+    assert all(p["room_texture"]["kind"] == "pbr" for p in params)
+    for p in params:
+        drawn = [o["distractor"] for o in p["objects"] if o["obj_id"] is None]
+        assert sum("bop_models" in d for d in drawn) in (1, 2) and sum("primitive" in d for d in drawn) == 1
