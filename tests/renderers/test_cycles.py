@@ -241,7 +241,7 @@ def _three_parts_spec(tmp_path: Path, name: str) -> Path:
                                                "output.shard_size": 2},
                           composites={"count": 4, "instances": [1, 2], "scale": [0.9, 1.1], "min_visib_fract": 0.0,
                                       "viewpoints": {"distance_m": [0.3, 0.5]}},
-                          scenes={"count": 2, "views": 3, "instances": [2, 2],
+                          scenes={"count": THREE_PARTS_SCENES, "views": 3, "instances": [2, 2],
                                   "distractors": {"dir": None, "primitives": [1, 1]},
                                   "cameras": {"distance_m": [0.4, 0.6]}},
                           cycles={"samples": 2, "max_bounces": 2})
@@ -250,6 +250,10 @@ def _three_parts_spec(tmp_path: Path, name: str) -> Path:
 
 
 PARTS = ("renders", "composites", "scenes")
+#: Scenes of 3 views in shards of 2: 12 shards, so that a run interrupted once its first scenes shard is
+#: there still has most of them to make (with 2 scenes, 3 shards, a quiet machine finished the run before
+#: the signal came).
+THREE_PARTS_SCENES = 8
 
 
 def _shards(root: Path) -> dict:
@@ -272,7 +276,9 @@ def test_same_bytes_with_one_and_two_workers_twice_and_after_an_interrupted_run(
         run = _render(_three_parts_spec(tmp_path, name), "--workers", workers)
         assert run.returncode == 0, run.stderr
         runs[name] = _shards(tmp_path / name)
-    assert sorted(runs["one"]) == sorted(f"{p}/shard-0000{k}.h5" for p in PARTS for k in range(2 + (p == "scenes")))
+    scene_shards = THREE_PARTS_SCENES * 3 // 2
+    assert sorted(runs["one"]) == sorted(f"{p}/shard-{k:05d}.h5" for p in PARTS
+                                         for k in range(scene_shards if p == "scenes" else 2))
     assert runs["two"] == runs["one"]
 
     spec = _three_parts_spec(tmp_path, "interrupted")
@@ -286,7 +292,7 @@ def test_same_bytes_with_one_and_two_workers_twice_and_after_an_interrupted_run(
     _, err = proc.communicate(timeout=120)
     assert proc.returncode != 0 and "interrupted" in err, err
     kept = _shards(tmp_path / "interrupted")
-    assert 0 < sum(k.startswith("scenes/") for k in kept) < 3, kept
+    assert 0 < sum(k.startswith("scenes/") for k in kept) < scene_shards, kept
     again = _render(spec, "--workers", "2")
     assert again.returncode == 0, again.stderr
     assert _shards(tmp_path / "interrupted") == runs["one"]
