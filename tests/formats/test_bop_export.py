@@ -6,7 +6,6 @@ projection, a hand-written PLY reader, HDF5 read directly."""
 
 from __future__ import annotations
 
-import json
 
 import cv2
 import numpy as np

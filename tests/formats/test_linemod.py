@@ -6,7 +6,6 @@ read back the same."""
 
 from __future__ import annotations
 
-import json
 
 import cv2
 import h5py
