@@ -207,13 +207,9 @@ def draw_room_texture(textures, rng: np.random.Generator, px: int) -> RoomTextur
     """The room's texture drawn from ``textures`` (:class:`TextureSets` or
     :class:`~pvnet_data.assets.backgrounds.Backgrounds`) with ``rng``: a
     Backgrounds draws as it always has (a random crop of a random image, or a
-    procedural one), its crop recorded; anything else with Backgrounds'
-    ``sample`` alone (no crop to record) is drawn with that."""
+    procedural one), its crop recorded."""
     if isinstance(textures, TextureSets):
         return textures.draw(rng, px)
-    if isinstance(textures, Backgrounds):
-        image, name, how = textures.draw(rng, px, px)
-    else:
-        (image, name), how = textures.sample(rng, px, px), {}
+    image, name, how = textures.draw(rng, px, px)
     record = {"kind": "procedural"} if name == "procedural" else {"kind": "image", **({"crop": how} if how else {})}
     return RoomTexture(name, np.ascontiguousarray(image), record=record)

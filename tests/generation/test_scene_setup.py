@@ -15,7 +15,6 @@ import yaml
 
 from pvnet_data.assets.backgrounds import Backgrounds
 from pvnet_data.assets.models import spec_models
-from pvnet_data.assets.synthetic import procedural_background
 from pvnet_data.errors import SpecError
 from pvnet_data.generation import scene_setup
 from pvnet_data.generation.physics import SettledScene, collision_shape
@@ -226,11 +225,8 @@ def test_a_distractor_mesh_keeps_its_origin_in_the_params(placed, tmp_path):
     mixed = chosen[:2] + (picked[-1],)  # two targets and the distractor, standing where placed put them
     _, centres = target_centres(mixed, placement.T_world_from_obj)
 
-    class Textures:
-        def sample(self, rng, width, height):
-            return procedural_background(rng, width, height), "procedural"
-
-    scene, texture = dress_scene(np.random.default_rng(4), spec.scenes, (7, 0), mixed, placement, centres, Textures())
+    scene, texture = dress_scene(np.random.default_rng(4), spec.scenes, (7, 0), mixed, placement, centres,
+                                 Backgrounds(None))  # procedural rooms
     objects = scene_params(0, scene, texture, placement, mixed)["objects"]
     assert [o.get("distractor") for o in objects] == [None, None, origin]
     assert [o["obj_id"] for o in objects] == [model.info.obj_id, model.info.obj_id, None]
