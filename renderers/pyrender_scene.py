@@ -70,15 +70,17 @@ def _index_color(j: int) -> np.ndarray:
     return np.array([k & 255, (k >> 8) & 255, (k >> 16) & 255], np.uint8)
 
 
-def _texture(image: np.ndarray, textures: dict, key=None) -> pyrender.Texture:
-    """A repeating RGB texture of ``image``, one per scene: ``textures`` holds
-    them by ``key`` (default: the ``id`` of the image's array), so that the
-    surfaces of one image share one."""
+def _texture(image, textures: dict, key=None) -> pyrender.Texture:
+    """A repeating RGB texture of ``image`` (an array, or a function that makes
+    it, called only when ``textures`` has none yet), one per scene:
+    ``textures`` holds them by ``key`` (default: the ``id`` of the image's
+    array), so that the surfaces of one image share one."""
     key = id(image) if key is None else key
     texture = textures.get(key)
     if texture is None:
         sampler = pyrender.Sampler(wrapS=pyrender.constants.GLTF.REPEAT, wrapT=pyrender.constants.GLTF.REPEAT)
-        texture = textures[key] = pyrender.Texture(source=np.ascontiguousarray(image), source_channels="RGB",
+        source = image() if callable(image) else image
+        texture = textures[key] = pyrender.Texture(source=np.ascontiguousarray(source), source_channels="RGB",
                                                    sampler=sampler)
     return texture
 
@@ -109,8 +111,7 @@ def _surface_material(surface, textures: dict) -> pyrender.MetallicRoughnessMate
     maps = {}
     if surface.roughness_map is not None or surface.metallic_map is not None:
         key = ("mr", id(surface.roughness_map), id(surface.metallic_map))
-        maps["metallicRoughnessTexture"] = textures.get(key) or _texture(metallic_roughness_image(surface),
-                                                                          textures, key)
+        maps["metallicRoughnessTexture"] = _texture(lambda: metallic_roughness_image(surface), textures, key)
     if surface.normal_map is not None:
         maps["normalTexture"] = _texture(surface.normal_map, textures)
     return pyrender.MetallicRoughnessMaterial(baseColorTexture=_texture(surface.texture, textures),

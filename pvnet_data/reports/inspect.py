@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections import Counter
+
 from pathlib import Path
 
 import numpy as np
@@ -113,9 +115,7 @@ def _scene_draws(first: dict, textures: dict[int, str]) -> list[str]:
         lines.append(f"  its view {first.get('view')}: camera {first['distance_m']:.3f} m from scene object "
                      f"{first.get('target')}'s centre, elevation {first['elevation_deg']:.1f}, azimuth "
                      f"{first['azimuth_deg']:.1f}, roll {first['inplane_deg']:.1f} deg")
-    counts: dict[str, int] = {}
-    for name in textures.values():
-        counts[name] = counts.get(name, 0) + 1
+    counts = Counter(textures.values())
     top = sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))
     more = f", and {len(top) - 5} more" if len(top) > 5 else ""
     lines.append(f"  room textures drawn ({_n(len(counts), 'texture')} over {_n(len(textures), 'scene')}): "
